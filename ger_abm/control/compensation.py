@@ -1,0 +1,148 @@
+"""Compensation: the clip (18) and the fast compensation strategy (FCS), (19)-(22).
+
+Signs (SPEC-NOTES): ``NP_c``, ``P_c``, ``MP_c`` are positive when this GER sends energy to its
+neighbours (its buffer discharges more), negative when it receives.
+
+(20)-(21) read as a transfer matrix; (22) as printed sums rows of C with mixed signs, so
+``MP_c(k) = sum_i transfer[i, k] - sum_j transfer[k, j]`` (sent minus received) is used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ger_abm.control._checks import FloatArray, as_float_array
+from ger_abm.errors import Problems
+
+
+def clip_compensation(
+    np_c: ArrayLike, p_b: ArrayLike, p_bn: ArrayLike, limit_kw: ArrayLike | None = None
+) -> FloatArray:
+    """(18): limit NP_c so that the buffer stays within its rating, ``|P_B + P_c| <= P_BN``.
+
+    Both printed branches of (18) are the clip ``P_c = clip(NP_c, -P_BN - P_B, P_BN - P_B)``.
+
+    Args:
+        np_c: kW, the FLC's expected exchange power.
+        p_b: kW, the buffer power the plan already asks for (> 0 discharging).
+        p_bn: kW, buffer rating.
+        limit_kw: kW, optional further limit ``|P_c| <= limit_kw`` (the R-port headroom;
+            the paper: "the R-port rating P_RN limits it too").
+
+    Returns:
+        P_c, kW, broadcast shape.
+    """
+    np_c = np.asarray(np_c, dtype=float)
+    p_b = np.asarray(p_b, dtype=float)
+    p_bn = np.asarray(p_bn, dtype=float)
+    lo = np.minimum(-p_bn - p_b, 0.0)
+    hi = np.maximum(p_bn - p_b, 0.0)
+    p_c = np.clip(np_c, lo, hi)
+    if limit_kw is not None:
+        lim = np.asarray(limit_kw, dtype=float)
+        p_c = np.clip(p_c, -lim, lim)
+    return np.asarray(p_c)
+
+
+@dataclass(frozen=True, eq=False)
+class FcsResult:
+    """Outcome of one FCS round.
+
+    Attributes:
+        transfer: (s, s) kW, ``transfer[i, j] >= 0`` is the power sent from GER j to GER i.
+        offers: (s, s) kW, the matrix B of (20): ``offers[i, j]`` offered by j to i.
+        mp_c: (s,) kW, compensation actually carried out (22): sent minus received.
+        unmatched: (s,) kW, ``P_c - MP_c``: what each GER wanted but did not get.
+    """
+
+    transfer: FloatArray
+    offers: FloatArray
+    mp_c: FloatArray
+    unmatched: FloatArray
+
+
+def check_adjacency(adjacency: ArrayLike, field: str = "adjacency") -> FloatArray:
+    """Validate an adjacency matrix: square, finite, non-negative, symmetric, zero diagonal.
+
+    Raises:
+        ConfigError: naming the first bad entries.
+    """
+    p = Problems("adjacency")
+    a = as_float_array(p, field, adjacency)
+    p.raise_if_any()
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        p.add(f"{field}.shape", a.shape, "must be square (s, s)")
+        p.raise_if_any()
+    if np.any(a < 0):
+        i, j = np.argwhere(a < 0)[0]
+        p.add(f"{field}[{i},{j}]", float(a[i, j]), "must be >= 0")
+    diag = np.flatnonzero(np.diag(a) != 0)
+    if diag.size:
+        p.add(
+            f"{field}[{diag[0]},{diag[0]}]", float(a[diag[0], diag[0]]), "must be 0 (no self-loop)"
+        )
+    asym = np.argwhere(a != a.T)
+    if asym.size:
+        i, j = asym[0]
+        p.add(
+            f"{field}[{i},{j}]",
+            float(a[i, j]),
+            f"must equal {field}[{j},{i}] = {a[j, i]} (symmetric)",
+        )
+    p.raise_if_any()
+    return a
+
+
+def fcs_offers(adjacency: FloatArray, p_c: FloatArray) -> FloatArray:
+    """(20): ``b[i, j] = surplus_j a[j, i] need_i / sum_g a[j, g] need_g`` (0 if the sum is 0).
+
+    Each giver j splits its surplus over its needy neighbours in proportion to their need.
+    """
+    need = np.maximum(-p_c, 0.0)
+    surplus = np.maximum(p_c, 0.0)
+    denom = adjacency @ need  # (s,) per giver j
+    weighted = adjacency.T * need[:, None]  # [i, j] = a[j, i] need_i <= denom_j
+    # The ratio first (<= 1), so that tiny needs cannot overflow the division.
+    ratio = np.divide(weighted, denom[None, :], out=np.zeros_like(weighted), where=denom > 0)
+    return np.asarray(ratio * surplus[None, :])
+
+
+def fcs_accept(offers: FloatArray, p_c: FloatArray) -> FloatArray:
+    """(21): receiver i scales its offers down to its need when they exceed it."""
+    need = np.maximum(-p_c, 0.0)
+    total = offers.sum(axis=1)
+    scale = np.where(
+        total > need, np.divide(need, total, out=np.ones_like(need), where=total > 0), 1.0
+    )
+    return np.asarray(offers * scale[:, None])
+
+
+def compensation_balance(transfer: FloatArray) -> FloatArray:
+    """(22) as corrected: ``MP_c(k) = sum_i transfer[i, k] - sum_j transfer[k, j]``, kW."""
+    return np.asarray(transfer.sum(axis=0) - transfer.sum(axis=1))
+
+
+def fast_compensation(adjacency: ArrayLike, p_c: ArrayLike) -> FcsResult:
+    """The fast compensation strategy (19)-(22), centralised.
+
+    Args:
+        adjacency: (s, s) symmetric, zero diagonal, ``a[i, j] = 1`` where GERs i and j are
+            connected.
+        p_c: (s,) kW, each GER's clipped compensation (18), > 0 to send.
+
+    Returns:
+        The transfers; invariants: ``sum MP_c = 0``; transfers only along edges, only from
+        ``P_c > 0`` to ``P_c < 0``; ``0 <= MP_c <= P_c`` for givers and
+        ``P_c <= MP_c <= 0`` for receivers.
+    """
+    a = check_adjacency(adjacency)
+    p = Problems("fast_compensation")
+    pc = as_float_array(p, "p_c", p_c, (a.shape[0],))
+    p.raise_if_any()
+    offers = fcs_offers(a, pc)
+    transfer = fcs_accept(offers, pc)
+    mp_c = compensation_balance(transfer)
+    return FcsResult(transfer=transfer, offers=offers, mp_c=mp_c, unmatched=pc - mp_c)
