@@ -24,8 +24,12 @@ def test_exact_not_above_ga(seed: int) -> None:
     ex = solve_mmpc(prob, "exact")
     ga = solve_mmpc(prob, "ga", seed=seed, pop_size=40, n_gen=60)
     assert ga.success and ex.success
-    tol = 1e-6 * max(1.0, ex.total_objective)
+    # Branch and bound proves optimality within 1e-4 relative / 1e-3 absolute.
+    assert ex.extras["proven_optimal"]
+    tol = max(1e-4 * ex.total_objective, 1e-3)
     assert ex.total_objective <= ga.total_objective + tol
+    # (the QP solver's own accuracy is about 3e-6 kW^2 absolute at this scale)
+    assert ex.extras["lower_bound"] <= ga.total_objective + 1e-5
 
 
 def test_tight_relaxation_is_optimal_against_perturbations() -> None:

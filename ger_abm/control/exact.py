@@ -71,7 +71,7 @@ def _energy_rows(problem: MmpcProblem, base: float) -> tuple[sparse.csc_matrix, 
 
 def solve_exact(
     problem: MmpcProblem, *, max_iter: int = 200, max_nodes: int = 400
-) -> tuple[FloatArray, FloatArray, bool, str, int]:
+) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]]:
     """Solve the problem's QP.
 
     Args:
@@ -81,7 +81,9 @@ def solve_exact(
             the relaxation is not tight.
 
     Returns:
-        (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations).
+        (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras
+        ``lower_bound`` (of the objective (2) plus tie-break), ``proven_optimal`` and
+        ``qp_solves``.
     """
     from ger_abm.control.mmpc import port_band, u_layer_power
 
@@ -104,11 +106,11 @@ def solve_exact(
         b = np.concatenate([h_e, h_b])
         cones = [clarabel.NonnegativeConeT(a.shape[0])]
         const = float(np.sum(r**2))
-        x, ok, msg, n_it = _solve_fixing_directions(
+        x, ok, msg, n_it, info = _solve_fixing_directions(
             p_mat, q, a, b, cones, const, base, bn, t, 0, max_iter, max_nodes
         )
         d, c = x[:t], x[t:]
-        return problem.p_r_given.copy(), (d - c) * base, ok, msg, n_it
+        return problem.p_r_given.copy(), (d - c) * base, ok, msg, n_it, info
 
     n = ns * t
     w = np.repeat(problem.omega, t)
@@ -146,12 +148,12 @@ def solve_exact(
     b = np.concatenate([b_eq, b_in])
     cones = [clarabel.ZeroConeT(t), clarabel.NonnegativeConeT(a_in.shape[0])]
     const = float(np.sum(w * eps * ref**2))
-    x, ok, msg, n_it = _solve_fixing_directions(
+    x, ok, msg, n_it, info = _solve_fixing_directions(
         p_mat, q, a, b, cones, const, base, bn, t, 3 * n, max_iter, max_nodes
     )
     d, c = x[3 * n : 3 * n + t], x[3 * n + t :]
     p_r = x[:n].reshape(ns, t) * base
-    return p_r, (d - c) * base, ok, msg, n_it
+    return p_r, (d - c) * base, ok, msg, n_it, info
 
 
 def _solve_fixing_directions(
@@ -167,15 +169,18 @@ def _solve_fixing_directions(
     dc_start: int,
     max_iter: int,
     max_nodes: int,
-) -> tuple[np.ndarray, bool, str, int]:
+    gap_rel: float = 1e-4,
+    gap_abs: float = 1e-3,
+) -> tuple[np.ndarray, bool, str, int, dict[str, object]]:
     """Solve the QP; where the relaxation charges and discharges at once, branch and bound.
 
     The last ``2T`` rows of ``b`` are the caps ``d <= P_BN``, ``c <= P_BN``; ``x`` holds d
     and c at ``dc_start``.  The split relaxation may burn energy by charging and discharging
     in one interval (only useful to it when E_max binds); then it is only a lower bound.
     Branch on the interval with the largest overlap (discharge only / charge only: a zero
-    cap), best bound first, until every open node's bound is within ``1e-7`` (relative) of the
-    incumbent or ``max_nodes`` QPs have been solved.  A node whose solution has no overlap
+    cap), best bound first, until every open node's bound is within ``gap_rel`` (relative) or
+    ``gap_abs`` (kW^2, absolute) of the incumbent -- "optimal" means optimal within these --
+    or ``max_nodes`` QPs have been solved.  A node whose solution has no overlap
     is feasible for the true recursion (6)-(7).  The first incumbent fixes every interval to
     the sign of the relaxed net power.
     """
@@ -189,8 +194,9 @@ def _solve_fixing_directions(
         bb[-t:] = np.where(fixed == 1, 0.0, bn)  # fixed to discharge: c = 0
         xx, okk, mm, it = qp.solve(bb)
         n_it += it
-        value = (qp.value(xx) + const) * base**2
         d, c = xx[dc_start : dc_start + t], xx[dc_start + t : dc_start + 2 * t]
+        # The objective (2) plus tie-break, without the tiny throughput term mu (d + c).
+        value = (qp.value(xx) - _MU * float(np.sum(d + c)) + const) * base**2
         overlap = np.minimum(d, c) * base
         worst = int(np.argmax(overlap))
         return xx, value, okk, mm, float(overlap[worst]), worst
@@ -198,7 +204,7 @@ def _solve_fixing_directions(
     free = np.full(t, -1)
     x, value, ok, msg, overlap, worst = solve(free)
     if not ok or overlap <= _OVERLAP_KW:
-        return x, ok, msg, n_it
+        return x, ok, msg, n_it, {"lower_bound": value, "proven_optimal": ok, "qp_solves": 1}
     lower_root = value
     d, c = x[dc_start : dc_start + t], x[dc_start + t : dc_start + 2 * t]
     signs = ((d - c) >= 0.0).astype(int)
@@ -208,9 +214,19 @@ def _solve_fixing_directions(
     heap: list[tuple[float, int, np.ndarray, int]] = [(value, 0, free, worst)]
     counter, nodes = 1, 2
     proved = False
+
+    floor = np.inf  # the least bound of the nodes pruned by bound
+
+    def pruned(bound: float) -> bool:
+        nonlocal floor
+        if bound >= best - max(gap_rel * abs(best), gap_abs):
+            floor = min(floor, bound)
+            return True
+        return False
+
     while heap and nodes < max_nodes:
         bound, _, fixed, k = heapq.heappop(heap)
-        if bound >= best - 1e-7 * max(1.0, abs(best)):
+        if pruned(bound):
             proved = True
             break
         for direction in (1, 0):
@@ -218,23 +234,40 @@ def _solve_fixing_directions(
             child[k] = direction
             xc, vc, okc, _, ovc, wc = solve(child)
             nodes += 1
-            if not okc or vc >= best - 1e-7 * max(1.0, abs(best)):
+            if not okc or pruned(vc):
                 continue
             if ovc <= _OVERLAP_KW:
                 best_x, best = xc, vc
-            else:
-                heapq.heappush(heap, (vc, counter, child, wc))
-                counter += 1
+                continue
+            heapq.heappush(heap, (vc, counter, child, wc))
+            counter += 1
+            # Rounding: fix the child's free intervals to the sign of its net power.  A good
+            # incumbent early prunes most of the tree.
+            dc = xc[dc_start : dc_start + t] - xc[dc_start + t : dc_start + 2 * t]
+            rounded = np.where(child >= 0, child, (dc >= 0.0).astype(int))
+            xr, vr, okr, _, ovr, _ = solve(rounded)
+            nodes += 1
+            if okr and ovr <= _OVERLAP_KW and vr < best:
+                best_x, best = xr, vr
     else:
         proved = not heap
+    info: dict[str, object] = {"lower_bound": lower_root, "qp_solves": nodes}
     if not np.isfinite(best):
-        return x, False, f"{msg}; no plan without simultaneous charge and discharge", n_it
-    gap = "optimal" if proved else f"node limit {max_nodes}: within [{lower_root:.6g}, {best:.6g}]"
+        info["proven_optimal"] = False
+        return x, False, f"{msg}; no plan without simultaneous charge and discharge", n_it, info
+    gap = (
+        f"optimal within {gap_rel:g} rel / {gap_abs:g} abs"
+        if proved
+        else f"node limit {max_nodes}: within [{lower_root:.6g}, {best:.6g}]"
+    )
     msg = (
         f"{msg}; relaxation not tight (charge and discharge overlapped by {overlap:.3g} kW, "
         f"bound {lower_root:.6g}): branch and bound on directions, {nodes} QPs, {gap}"
     )
-    return best_x, True, msg, n_it
+    # A valid lower bound: the least relaxation among open and pruned nodes.
+    info["lower_bound"] = float(min(best, floor, *(node[0] for node in heap)))
+    info["proven_optimal"] = proved
+    return best_x, True, msg, n_it, info
 
 
 class _Qp:

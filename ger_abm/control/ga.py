@@ -172,19 +172,35 @@ def _step_energy(problem: MmpcProblem, e: np.ndarray, p_b: np.ndarray) -> np.nda
     return np.clip(e - problem.dt_h * drain, problem.e_min, problem.e_max)
 
 
+def _power_for_energy(problem: MmpcProblem, e_from: np.ndarray, e_to: np.ndarray) -> np.ndarray:
+    """The buffer power (kW) that takes the energy from e_from to e_to in one interval, (6)-(7)."""
+    drain = (e_from - e_to) / problem.dt_h
+    return np.where(drain > 0, drain * problem.eta_dis, drain / problem.eta_ch)
+
+
 def decode(
-    problem: MmpcProblem, genes: ArrayLike, c: _Prepared | None = None
+    problem: MmpcProblem, genes: ArrayLike, c: _Prepared | None = None, encoding: str = "energy"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Genes (pop, T) in [0, 1] -> (p_b (pop, T) kW, p_r (pop, Ns, T) kW, shortfall (pop,) kW)."""
+    """Genes (pop, T) in [0, 1] -> (p_b (pop, T) kW, p_r (pop, Ns, T) kW, shortfall (pop,) kW).
+
+    ``encoding="energy"``: gene k is the target energy at the end of interval k, as a
+    fraction of ``[E_min, E_max]``; the buffer power that reaches it is clipped to the
+    feasible window.  ``encoding="power"``: gene k places P_B(k) inside the window.
+    """
     c = c or _prepare(problem)
     g = np.clip(np.atleast_2d(np.asarray(genes, dtype=float)), 0.0, 1.0)
     pop, t = g.shape
     e = np.full(pop, problem.e_init)
     p_b = np.empty((pop, t))
     shortfall = np.zeros(pop)
+    span_e = problem.e_max - problem.e_min
     for k in range(t):
         lo, hi, short = _buffer_window(problem, c, k, e)
-        p_b[:, k] = lo + g[:, k] * (hi - lo)
+        if encoding == "energy":
+            target = problem.e_min + g[:, k] * span_e
+            p_b[:, k] = np.clip(_power_for_energy(problem, e, target), lo, hi)
+        else:
+            p_b[:, k] = lo + g[:, k] * (hi - lo)
         shortfall += short
         e = _step_energy(problem, e, p_b[:, k])
     if c.given_sum is not None:
@@ -195,7 +211,9 @@ def decode(
     return p_b, p_r, shortfall
 
 
-def encode(problem: MmpcProblem, p_b: ArrayLike, c: _Prepared | None = None) -> np.ndarray:
+def encode(
+    problem: MmpcProblem, p_b: ArrayLike, c: _Prepared | None = None, encoding: str = "energy"
+) -> np.ndarray:
     """The genes (T,) whose decoding comes closest to the buffer plan ``p_b`` (T,) kW."""
     c = c or _prepare(problem)
     p_b = np.asarray(p_b, dtype=float)
@@ -203,11 +221,17 @@ def encode(problem: MmpcProblem, p_b: ArrayLike, c: _Prepared | None = None) -> 
         raise ConfigError([f"warm_start.shape = {p_b.shape} must be ({problem.horizon},)"])
     e = np.array([problem.e_init])
     g = np.empty(problem.horizon)
+    span_e = problem.e_max - problem.e_min
     for k in range(problem.horizon):
         lo, hi, _ = _buffer_window(problem, c, k, e)
-        span = float(hi[0] - lo[0])
-        g[k] = 0.5 if span <= 0 else float(np.clip((p_b[k] - lo[0]) / span, 0.0, 1.0))
-        e = _step_energy(problem, e, lo + g[k] * (hi - lo))
+        pb = np.clip(p_b[k : k + 1], lo, hi)
+        e_next = _step_energy(problem, e, pb)
+        if encoding == "energy":
+            g[k] = float(np.clip((e_next[0] - problem.e_min) / span_e, 0.0, 1.0))
+        else:
+            span = float(hi[0] - lo[0])
+            g[k] = 0.5 if span <= 0 else float(np.clip((pb[0] - lo[0]) / span, 0.0, 1.0))
+        e = e_next
     return g
 
 
@@ -224,17 +248,58 @@ def fitness(problem: MmpcProblem, p_b: np.ndarray, p_r: np.ndarray, c: _Prepared
 
 
 class _GaProblem(Problem):
-    def __init__(self, problem: MmpcProblem) -> None:
+    def __init__(self, problem: MmpcProblem, encoding: str) -> None:
         super().__init__(n_var=problem.horizon, n_obj=1, n_ieq_constr=1, xl=0.0, xu=1.0)
         self.mmpc = problem
         self.c = _prepare(problem)
+        self.encoding = encoding
 
     def _evaluate(
         self, x: np.ndarray, out: dict[str, object], *args: object, **kwargs: object
     ) -> None:
-        p_b, p_r, short = decode(self.mmpc, x, self.c)
+        p_b, p_r, short = decode(self.mmpc, x, self.c, self.encoding)
         out["F"] = fitness(self.mmpc, p_b, p_r, self.c)
         out["G"] = short[:, None]
+
+
+def polish(
+    problem: MmpcProblem,
+    genes: np.ndarray,
+    c: _Prepared,
+    encoding: str,
+    max_iter: int,
+    step: float = 0.1,
+    min_step: float = 1e-5,
+) -> tuple[np.ndarray, float, int]:
+    """Local refinement of the GA's best individual (a memetic step): a compass search that
+    tries +-step on every gene in one vectorised batch, moves to the best improvement, and
+    halves the step when none improves.
+
+    Returns:
+        (genes, fitness, iterations).
+    """
+    n = genes.size
+    moves = np.vstack([np.eye(n), -np.eye(n)])
+
+    def score(x: np.ndarray) -> np.ndarray:
+        p_b, p_r, short = decode(problem, x, c, encoding)
+        return fitness(problem, p_b, p_r, c) + np.where(short > 0, np.inf, 0.0)
+
+    g = genes.copy()
+    f = float(score(g[None, :])[0])
+    it = 0
+    while it < max_iter:
+        it += 1
+        cand = np.clip(g + step * moves, 0.0, 1.0)
+        fc = score(cand)
+        j = int(np.argmin(fc))
+        if fc[j] < f - 1e-12 * max(1.0, abs(f)):
+            g, f = cand[j], float(fc[j])
+        else:
+            step *= 0.5
+            if step < min_step:
+                break
+    return g, f, it
 
 
 def _seed_sequence(seed: int | np.random.Generator | None) -> np.random.SeedSequence:
@@ -252,6 +317,7 @@ def initial_population(
     warm_start: MmpcResult | ArrayLike | None = None,
     warm_fraction: float = 0.5,
     warm_sigma: float = 0.05,
+    encoding: str = "energy",
 ) -> np.ndarray:
     """The first population (pop_size, T): the medium-time dispatch, the warm start and its
     perturbations, the rest uniform."""
@@ -261,10 +327,10 @@ def initial_population(
     t = problem.horizon
     pop = rng.uniform(0.0, 1.0, size=(pop_size, t))
     # The medium-time dispatch: every port on its reference, the buffer takes P_U's variation.
-    pop[0] = encode(problem, -problem.p_u_var, c)
+    pop[0] = encode(problem, -problem.p_u_var, c, encoding)
     if warm_start is not None:
         plan = warm_start.p_b if isinstance(warm_start, MmpcResult) else warm_start
-        g0 = encode(problem, plan, c)
+        g0 = encode(problem, plan, c, encoding)
         n_warm = max(1, int(warm_fraction * pop_size))
         pop[1] = g0
         noise = rng.normal(0.0, warm_sigma, size=(n_warm - 1, t))
@@ -280,6 +346,8 @@ def solve_ga(
     pop_size: int = 60,
     n_gen: int = 150,
     warm_sigma: float = 0.05,
+    encoding: str = "power",
+    polish_iter: int = 300,
 ) -> tuple[np.ndarray, np.ndarray, bool, str, int, dict[str, object]]:
     """Run pymoo's GA (SBX crossover, polynomial mutation, tournament selection, elitist
     survival) on the feasible-by-construction encoding.
@@ -291,18 +359,29 @@ def solve_ga(
         pop_size: individuals per generation.
         n_gen: generations.
         warm_sigma: spread of the perturbations around the warm start, in gene units.
+        encoding: ``"power"`` (gene = place of P_B in its feasible window) or ``"energy"``
+            (gene = target energy); see :func:`decode`.
+        polish_iter: iterations of the local refinement of the best individual
+            (:func:`polish`); 0 for the plain GA.
 
     Returns:
         (p_r (Ns, T), p_b (T,), ok, message, evaluations, extras).
     """
+    if encoding not in ("energy", "power"):
+        raise ConfigError([f"encoding = {encoding!r} must be 'energy' or 'power'"], "solve_ga")
     if pop_size < 4 or n_gen < 1:
         raise ConfigError([f"pop_size = {pop_size}, n_gen = {n_gen} must be >= 4 and >= 1"])
     ss = _seed_sequence(seed)
     pop_ss, ga_ss = ss.spawn(2)
     x0 = initial_population(
-        problem, pop_size, np.random.default_rng(pop_ss), warm_start, warm_sigma=warm_sigma
+        problem,
+        pop_size,
+        np.random.default_rng(pop_ss),
+        warm_start,
+        warm_sigma=warm_sigma,
+        encoding=encoding,
     )
-    ga_problem = _GaProblem(problem)
+    ga_problem = _GaProblem(problem, encoding)
     algorithm = GA(pop_size=pop_size, sampling=x0, eliminate_duplicates=False)
     res = minimize(
         ga_problem,
@@ -320,6 +399,15 @@ def solve_ga(
         cv = pop.get("CV")[:, 0]
         best = np.asarray(pop.get("X")[int(np.argmin(cv))], dtype=float)
         ok, msg = False, "pymoo GA: no feasible plan (ports cannot balance the U-layer)"
-    p_b, p_r, _ = decode(problem, best[None, :], ga_problem.c)
     n_eval = int(res.algorithm.evaluator.n_eval)
-    return p_r[0].copy(), p_b[0], ok, msg, n_eval, {"genes": best}
+    extras: dict[str, object] = {
+        "ga_fitness": float(np.asarray(res.F).ravel()[0]) if res.F is not None else float("inf")
+    }
+    if ok and polish_iter > 0:
+        best, _, it = polish(problem, best, ga_problem.c, encoding, polish_iter)
+        n_eval += it * 2 * problem.horizon + 1
+        msg += f", then {it} iterations of compass search"
+        extras["polish_iterations"] = it
+    p_b, p_r, _ = decode(problem, best[None, :], ga_problem.c, encoding)
+    extras["genes"] = best
+    return p_r[0].copy(), p_b[0], ok, msg, n_eval, extras

@@ -408,8 +408,7 @@ def solve_mmpc(
 
         if warm_start is not None:
             raise ConfigError(["warm_start is only for method='ga'"], "solve_mmpc")
-        p_r, p_b, ok, msg, n_it = solve_exact(problem, **options)  # type: ignore[arg-type]
-        extras: dict[str, object] = {}
+        p_r, p_b, ok, msg, n_it, extras = solve_exact(problem, **options)  # type: ignore[arg-type]
     elif method == "ga":
         from ger_abm.control.ga import solve_ga
 

@@ -1,0 +1,179 @@
+"""Benchmark of the control core at the paper's size (2 R-ports x 24 intervals, Table 3).
+
+Prints, in one run:
+* exact (Clarabel) solve time: median over instances, with how many needed branch and bound;
+* GA time and gap to the exact optimum, cold and warm-started from the previous period's plan
+  shifted by one interval (the horizon rolls every 15 min);
+* FLC evaluations per second on a batch of 10,000: the fast route against scikit-fuzzy.
+
+Targets (issue "Control core"): GA within 2 % of the exact optimum in <= 2 s warm-started;
+exact <= 20 ms; fast FLC >= 1,000,000 evaluations/s.
+
+Usage: python benchmarks/bench_control.py [--instances N] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+from ger_abm.control import FuzzyTracker, MmpcProblem, shifted_plan, solve_mmpc
+
+TABLE3 = dict(alpha=[0.2, 0.05], p_rn=[160.0, 160.0], e_min=10.0, e_max=40.0, p_bn=80.0)
+T = 24
+
+
+def rolling_instance(seed: int, family: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """48 intervals of profiles: period 1 is [0, 24), period 2 is [1, 25).
+
+    ``random``: independent draws every interval (as measured while planning): P_ref uniform
+    in [-100, 120] kW, variation N(0, 40 kW).  ``smooth``: daily shapes: P_ref a random
+    level and sinusoid, variation two slow sinusoids (amplitudes up to 35 kW) plus N(0, 5 kW).
+    """
+    rng = np.random.default_rng(seed)
+    n = 2 * T
+    if family == "random":
+        p_ref = np.vstack([rng.uniform(-100, 120, n), rng.uniform(-100, 120, n)])
+        p_u_var = rng.normal(0.0, 40.0, n)
+    else:
+        k = np.arange(n)
+        p_ref = np.vstack([
+            rng.uniform(-60, 120)
+            + rng.uniform(10, 40) * np.sin(2 * np.pi * (k / 48 + rng.uniform()))
+            for _ in range(2)
+        ])  # fmt: skip
+        p_u_var = (
+            rng.uniform(10, 35) * np.sin(2 * np.pi * (k / 24 + rng.uniform()))
+            + rng.uniform(0, 15) * np.sin(2 * np.pi * (k / 8 + rng.uniform()))
+            + rng.normal(0.0, 5.0, n)
+        )
+    return p_ref, p_u_var, float(rng.uniform(12, 38))
+
+
+#: Below this optimum (kW^2, weighted) every band is met and only the tie-break is left:
+#: a relative gap means nothing there, so the absolute one is reported instead.
+TINY = 1.0
+
+
+def gap(value: float, best: float) -> float:
+    """Relative gap in % (for optima >= TINY)."""
+    return 100.0 * (value - best) / best
+
+
+def run_family(family: str, args: argparse.Namespace) -> None:
+    exact_t, relax_t, unproven = [], [], 0
+    cold_t, warm_t, small_t = [], [], []
+    cold_gap, warm_gap, small_gap, plain_gap, abs_gaps = [], [], [], [], []
+    print(f"-- {family} profiles: {args.instances} rolling instances (period 2 of 2)")
+    print(f"{'inst':>4} {'exact ms':>9} {'QPs':>4} {'proven':>6} {'optimum':>10} "
+          f"{'cold s':>7} {'cold gap':>9} {'warm s':>7} {'warm gap':>9}")  # fmt: skip
+    for seed in range(args.instances):
+        p_ref, p_u_var, e0 = rolling_instance(seed, family)
+        prob1 = MmpcProblem(p_ref=p_ref[:, :T], p_u_var=p_u_var[:T], e_init=e0, **TABLE3)
+        # Period 1, as the GA would have planned it.
+        ga1 = solve_mmpc(prob1, "ga", seed=seed, pop_size=args.pop, n_gen=args.cold_gen)
+        prob2 = MmpcProblem(p_ref=p_ref[:, 1 : T + 1], p_u_var=p_u_var[1 : T + 1],
+                            e_init=float(ga1.e_ref[0]), **TABLE3)  # fmt: skip
+        t0 = time.perf_counter()
+        ex = solve_mmpc(prob2, "exact")
+        exact_t.append(time.perf_counter() - t0)
+        qps = int(ex.extras["qp_solves"])  # type: ignore[call-overload]
+        proven = bool(ex.extras["proven_optimal"])
+        unproven += not proven
+        if qps == 1:
+            relax_t.append(exact_t[-1])
+        t0 = time.perf_counter()
+        cold = solve_mmpc(prob2, "ga", seed=1000 + seed, pop_size=args.pop, n_gen=args.cold_gen)
+        cold_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        warm = solve_mmpc(prob2, "ga", seed=2000 + seed, warm_start=shifted_plan(ga1),
+                          pop_size=args.pop, n_gen=args.warm_gen)  # fmt: skip
+        warm_t.append(time.perf_counter() - t0)
+        plain = solve_mmpc(prob2, "ga", seed=2000 + seed, warm_start=shifted_plan(ga1),
+                           pop_size=args.pop, n_gen=args.warm_gen, polish_iter=0)  # fmt: skip
+        # The same small budget without the warm start, to show what the warm start buys.
+        t0 = time.perf_counter()
+        small = solve_mmpc(prob2, "ga", seed=3000 + seed, pop_size=args.pop, n_gen=args.warm_gen)
+        small_t.append(time.perf_counter() - t0)
+        assert ex.success and cold.success and warm.success and small.success
+        best = ex.total_objective
+        if proven and best >= TINY:
+            cold_gap.append(gap(cold.total_objective, best))
+            warm_gap.append(gap(warm.total_objective, best))
+            small_gap.append(gap(small.total_objective, best))
+            plain_gap.append(gap(plain.total_objective, best))
+            cg, wg = f"{cold_gap[-1]:.3f}%", f"{warm_gap[-1]:.3f}%"
+        else:
+            abs_gaps.append((cold.total_objective - best, warm.total_objective - best))
+            cg = f"+{abs_gaps[-1][0]:.3g}"
+            wg = f"+{abs_gaps[-1][1]:.3g}"
+        print(f"{seed:>4} {exact_t[-1] * 1e3:>9.1f} {qps:>4} {'yes' if proven else 'NO':>6} "
+              f"{best:>10.4g} {cold_t[-1]:>7.2f} {cg:>9} {warm_t[-1]:>7.2f} {wg:>9}")  # fmt: skip
+
+    def stats(v: list[float]) -> str:
+        return f"median {np.median(v):.3f} %, max {np.max(v):.3f} %" if v else "n/a"
+
+    print(f"exact: median {np.median(exact_t) * 1e3:.1f} ms, max {np.max(exact_t) * 1e3:.1f} ms; "
+          f"{len(relax_t)} of {len(exact_t)} solved by the convex QP alone (median "
+          f"{np.median(relax_t) * 1e3 if relax_t else float('nan'):.1f} ms), the rest by branch "
+          f"and bound on charge/discharge directions; {unproven} not proven within the node "
+          f"limit [target <= 20 ms]")  # fmt: skip
+    print(f"GA cold (pop {args.pop}, {args.cold_gen} gen): median {np.median(cold_t):.2f} s; "
+          f"gap {stats(cold_gap)}")  # fmt: skip
+    print(f"GA warm (pop {args.pop}, {args.warm_gen} gen, previous plan shifted): median "
+          f"{np.median(warm_t):.2f} s; gap {stats(warm_gap)} "
+          f"[target <= 2 % in <= 2 s]")  # fmt: skip
+    print(f"GA warm without the compass-search polish: gap {stats(plain_gap)}")
+    print(f"GA cold on the warm budget ({args.warm_gen} gen): median {np.median(small_t):.2f} s; "
+          f"gap {stats(small_gap)}")  # fmt: skip
+    if abs_gaps:
+        print(f"instances with optimum < {TINY} (bands met, tie-break only) or not proven: "
+              f"{len(abs_gaps)}; absolute gaps cold/warm: "
+              + ", ".join(f"{a:.3g}/{b:.3g}" for a, b in abs_gaps))  # fmt: skip
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--instances", type=int, default=10)
+    ap.add_argument("--cold-gen", type=int, default=300)
+    ap.add_argument("--warm-gen", type=int, default=120)
+    ap.add_argument("--pop", type=int, default=100)
+    args = ap.parse_args()
+
+    solve_mmpc(MmpcProblem(p_ref=np.ones((2, T)), p_u_var=np.zeros(T), e_init=20.0, **TABLE3),
+               "exact")  # fmt: skip  # warm-up of imports and the solver library
+    for family in ("smooth", "random"):
+        run_family(family, args)
+
+    flc = FuzzyTracker(e_bd_kwh=30.0, p_cn_kw=80.0)
+    rng = np.random.default_rng(0)
+    n = 10_000
+    de, ma = rng.uniform(-30, 30, n), rng.uniform(0, 1, n)
+    flc.np_c(de, ma)
+    reps = []
+    for _ in range(30):
+        t0 = time.perf_counter()
+        flc.np_c(de, ma)
+        reps.append(time.perf_counter() - t0)
+    fast_rate = n / np.median(reps)
+    n_ref = 2_000
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        flc.np_c_reference(de[:10], ma[:10])  # builds the control system once
+        t0 = time.perf_counter()
+        ref = flc.np_c_reference(de[:n_ref], ma[:n_ref])
+        ref_rate = n_ref / (time.perf_counter() - t0)
+    err = np.max(np.abs(ref - flc.np_c(de[:n_ref], ma[:n_ref]))) / flc.p_cn_kw
+    print(f"FLC fast route: {fast_rate:,.0f} evaluations/s (median of 30 batches of {n:,}) "
+          f"[target >= 1,000,000]")  # fmt: skip
+    print(f"FLC scikit-fuzzy: {ref_rate:,.0f} evaluations/s (one batch of {n_ref:,}); ratio "
+          f"fast/scikit-fuzzy = {fast_rate / ref_rate:,.0f}; "
+          f"max difference {err:.2e} x P_cN")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
