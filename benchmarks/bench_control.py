@@ -65,6 +65,7 @@ def gap(value: float, best: float) -> float:
 
 def run_family(family: str, args: argparse.Namespace) -> None:
     exact_t, relax_t, unproven = [], [], 0
+    fast_t, fast_gap_abs, fast_gap_rel = [], [], []
     cold_t, warm_t, small_t = [], [], []
     cold_gap, warm_gap, small_gap, plain_gap, abs_gaps = [], [], [], [], []
     print(f"-- {family} profiles: {args.instances} rolling instances (period 2 of 2)")
@@ -85,6 +86,13 @@ def run_family(family: str, args: argparse.Namespace) -> None:
         unproven += not proven
         if qps == 1:
             relax_t.append(exact_t[-1])
+        # The fast path: the relaxation and one sign-fixed re-solve (two QPs), no proof.
+        t0 = time.perf_counter()
+        fast = solve_mmpc(prob2, "exact", max_nodes=2)
+        fast_t.append(time.perf_counter() - t0)
+        fast_gap_abs.append(fast.total_objective - ex.total_objective)
+        if ex.total_objective >= TINY:
+            fast_gap_rel.append(gap(fast.total_objective, ex.total_objective))
         t0 = time.perf_counter()
         cold = solve_mmpc(prob2, "ga", seed=1000 + seed, pop_size=args.pop, n_gen=args.cold_gen)
         cold_t.append(time.perf_counter() - t0)
@@ -121,6 +129,11 @@ def run_family(family: str, args: argparse.Namespace) -> None:
           f"{np.median(relax_t) * 1e3 if relax_t else float('nan'):.1f} ms), the rest by branch "
           f"and bound on charge/discharge directions; {unproven} not proven within the node "
           f"limit [target <= 20 ms]")  # fmt: skip
+    n_opt = sum(abs(g) <= max(1e-3, 1e-4 * abs(g)) for g in fast_gap_abs)
+    print(f"exact fast path (max_nodes=2: relaxation + sign-fixed re-solve): median "
+          f"{np.median(fast_t) * 1e3:.1f} ms, max {np.max(fast_t) * 1e3:.1f} ms; at the proven "
+          f"optimum in {n_opt} of {len(fast_t)}; gap where optimum >= {TINY}: "
+          f"{stats(fast_gap_rel)}")  # fmt: skip
     print(f"GA cold (pop {args.pop}, {args.cold_gen} gen): median {np.median(cold_t):.2f} s; "
           f"gap {stats(cold_gap)}")  # fmt: skip
     print(f"GA warm (pop {args.pop}, {args.warm_gen} gen, previous plan shifted): median "
