@@ -96,28 +96,57 @@ def check_adjacency(adjacency: ArrayLike, field: str = "adjacency") -> FloatArra
     return a
 
 
+def fcs_offers_column(a_row: FloatArray, need: FloatArray, surplus: float) -> FloatArray:
+    """(20) for one giver j: its offers to every GER, (s,) kW.
+
+    Args:
+        a_row: (s,) row j of the adjacency.
+        need: (s,) every GER's need ``max(-P_c, 0)`` as j knows it (0 where unknown).
+        surplus: j's own ``max(P_c, 0)``.
+
+    :func:`fcs_offers` calls this for each column, so the distributed protocol reproduces
+    the centralised matrix exactly.
+    """
+    weighted = a_row * need  # a[j, i] need_i <= denom
+    denom = float(weighted.sum())
+    if denom > 0:
+        # The ratio first (<= 1), so that tiny needs cannot overflow the division.
+        return np.asarray(weighted / denom * surplus)
+    return np.zeros_like(weighted)
+
+
+def fcs_accept_row(offers_row: FloatArray, need: float) -> FloatArray:
+    """(21) for one receiver i: its accepted share of each offer, (s,) kW."""
+    total = offers_row.sum()
+    if total > need and total > 0:
+        return np.asarray(offers_row * (need / total))
+    return np.asarray(offers_row * 1.0)
+
+
 def fcs_offers(adjacency: FloatArray, p_c: FloatArray) -> FloatArray:
     """(20): ``b[i, j] = surplus_j a[j, i] need_i / sum_g a[j, g] need_g`` (0 if the sum is 0).
 
     Each giver j splits its surplus over its needy neighbours in proportion to their need.
+    Column by column through :func:`fcs_offers_column`, the giver's own computation.
     """
     need = np.maximum(-p_c, 0.0)
     surplus = np.maximum(p_c, 0.0)
-    denom = adjacency @ need  # (s,) per giver j
-    weighted = adjacency.T * need[:, None]  # [i, j] = a[j, i] need_i <= denom_j
-    # The ratio first (<= 1), so that tiny needs cannot overflow the division.
-    ratio = np.divide(weighted, denom[None, :], out=np.zeros_like(weighted), where=denom > 0)
-    return np.asarray(ratio * surplus[None, :])
+    offers = np.zeros_like(adjacency)
+    for j in np.flatnonzero(surplus > 0):
+        offers[:, j] = fcs_offers_column(adjacency[j], need, float(surplus[j]))
+    return offers
 
 
 def fcs_accept(offers: FloatArray, p_c: FloatArray) -> FloatArray:
-    """(21): receiver i scales its offers down to its need when they exceed it."""
+    """(21): receiver i scales its offers down to its need when they exceed it.
+
+    Row by row through :func:`fcs_accept_row`, the receiver's own computation.
+    """
     need = np.maximum(-p_c, 0.0)
-    total = offers.sum(axis=1)
-    scale = np.where(
-        total > need, np.divide(need, total, out=np.ones_like(need), where=total > 0), 1.0
-    )
-    return np.asarray(offers * scale[:, None])
+    out = np.zeros_like(offers)
+    for i in range(offers.shape[0]):
+        out[i] = fcs_accept_row(offers[i], float(need[i]))
+    return out
 
 
 def compensation_balance(transfer: FloatArray) -> FloatArray:

@@ -1,0 +1,193 @@
+"""The fleet's state as arrays indexed by agent, and its energy-level integration.
+
+Between two events every GER's buffer power is set by the DC-bus balance (the B-layer
+regulates the bus and takes the imbalance, SPEC-NOTES (1)):
+
+    P_B = -(P_U + sum of port powers into the GER)
+
+with ``P_U = -sum P_ref + p_u_var + dP`` (SPEC-NOTES' (5): the medium-time forecast, the
+short-term variation the MMPC knows, and the real-time variation ``dP`` sampled by the
+variation process).  Within one sample period the powers are constant, so the energy
+recursion (6)-(7) is exact over it: ``E -= dt * (max(P_B,0)/eta_dis + min(P_B,0)*eta_ch)``.
+
+Where the buffer cannot follow (``|P_B| > P_BN``, or ``E`` would leave ``[E_min, E_max]``),
+it delivers what it can and the rest is **curtailed** (load shed or generation spilled) and
+counted, so that the ledger ``in = stored + losses + curtailed`` always closes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ger_abm.control._checks import FloatArray
+
+KWMS_PER_KWH = 3_600_000.0
+
+
+@dataclass
+class Ledger:
+    """Energy crossing each GER's boundary, kWh, integrated once, here.
+
+    ``u_in + port_in + ext_in = stored + losses + curtailed`` per GER, where ``curtailed``
+    is signed (> 0: surplus spilled, < 0: load shed).
+    """
+
+    u_in: FloatArray
+    port_in: FloatArray
+    ext_in: FloatArray
+    losses: FloatArray
+    curtailed: FloatArray
+    e_start: FloatArray
+
+    @classmethod
+    def zeros(cls, e_start: FloatArray) -> Ledger:
+        n = e_start.size
+        z = [np.zeros(n) for _ in range(5)]
+        return cls(z[0], z[1], z[2], z[3], z[4], e_start.copy())
+
+    def residual(self, e_now: FloatArray) -> FloatArray:
+        """(n,) kWh: in - stored - losses - curtailed (0 up to rounding)."""
+        stored = e_now - self.e_start
+        return self.u_in + self.port_in + self.ext_in - stored - self.losses - self.curtailed
+
+
+@dataclass
+class Fleet:
+    """Arrays of the whole fleet and the exact energy-level integrator.
+
+    Attributes:
+        e_b: (n,) kWh buffer energy.
+        incidence: (n, m) +1 at edge (u, v)'s u, -1 at its v: edge powers are "into u".
+        port_sched: (m,) kW, MMPC port powers on the edges, into u.
+        port_comp: (m,) kW, compensation (FCS) powers on the edges, into u.
+        ext: (n,) kW, external (grid) port power into each GER.
+        p_u_plan: (n,) kW, U-layer power without the real-time variation.
+        sample_ms: the variation's sample period, ms.
+    """
+
+    e_b: FloatArray
+    e_min: FloatArray
+    e_max: FloatArray
+    p_bn: FloatArray
+    eta_ch: FloatArray
+    eta_dis: FloatArray
+    incidence: FloatArray
+    sample_ms: int
+    port_sched: FloatArray = field(init=False)
+    port_comp: FloatArray = field(init=False)
+    ext: FloatArray = field(init=False)
+    p_u_plan: FloatArray = field(init=False)
+    ledger: Ledger = field(init=False)
+    t_last: int = 0
+    block_t0: int = 0
+    block_dp: FloatArray = field(init=False)  # (S, n) kW, the current block's samples
+    acc_p_b: FloatArray = field(init=False)  # kW*ms since the last reset
+    acc_dp: FloatArray = field(init=False)
+    acc_ms: int = 0
+
+    def __post_init__(self) -> None:
+        n, m = self.incidence.shape
+        self.port_sched = np.zeros(m)
+        self.port_comp = np.zeros(m)
+        self.ext = np.zeros(n)
+        self.p_u_plan = np.zeros(n)
+        self.ledger = Ledger.zeros(self.e_b)
+        self.block_dp = np.zeros((1, n))
+        self.acc_p_b = np.zeros(n)
+        self.acc_dp = np.zeros(n)
+
+    @property
+    def n(self) -> int:
+        return int(self.e_b.size)
+
+    def port_in(self) -> FloatArray:
+        """(n,) kW, total port power into each GER."""
+        return np.asarray(self.incidence @ (self.port_sched + self.port_comp))
+
+    def buffer_demand(self, dp: FloatArray) -> FloatArray:
+        """P_B the bus asks of the buffer for U-layer variation(s) ``dp`` (..., n), kW."""
+        return -(self.p_u_plan + dp + self.port_in() + self.ext)
+
+    def new_block(self, t0_ms: int, dp: FloatArray) -> None:
+        """Start a block of variation samples at ``t0_ms`` (the fleet must be advanced to it)."""
+        if t0_ms != self.t_last:
+            raise RuntimeError(f"new_block at {t0_ms} ms but the fleet is at {self.t_last} ms")
+        self.block_t0 = t0_ms
+        self.block_dp = np.atleast_2d(dp)
+
+    def current_dp(self) -> FloatArray:
+        """(n,) kW, the variation sample in force now."""
+        s = min((self.t_last - self.block_t0) // self.sample_ms, self.block_dp.shape[0] - 1)
+        return np.asarray(self.block_dp[s])
+
+    def advance(self, t_ms: int) -> None:
+        """Integrate from the last time to ``t_ms`` with the powers in force, exactly."""
+        t0 = self.t_last
+        if t_ms <= t0:
+            if t_ms < t0:
+                raise RuntimeError(f"advance to {t_ms} ms but the fleet is at {t0} ms")
+            return
+        dt = self.sample_ms
+        rel0, rel1 = t0 - self.block_t0, t_ms - self.block_t0
+        s0, s1 = rel0 // dt, -(-rel1 // dt)  # samples touched: [s0, s1)
+        starts = np.arange(s0, s1) * dt
+        w = (np.minimum(starts + dt, rel1) - np.maximum(starts, rel0)).astype(float)  # ms
+        idx = np.minimum(np.arange(s0, s1), self.block_dp.shape[0] - 1)
+        dp = self.block_dp[idx]  # (S, n)
+        demand = self.buffer_demand(dp)  # (S, n)
+        p_b = self._deliverable(demand, w)
+        wcol = w[:, None]
+        drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch)
+        self.e_b = np.clip(
+            self.e_b - (wcol * drain).sum(axis=0) / KWMS_PER_KWH, self.e_min, self.e_max
+        )
+        led = self.ledger
+        led.u_in += (wcol * (self.p_u_plan + dp)).sum(axis=0) / KWMS_PER_KWH
+        span = float(w.sum())
+        led.port_in += span * self.port_in() / KWMS_PER_KWH
+        led.ext_in += span * self.ext / KWMS_PER_KWH
+        led.losses += (wcol * (drain - p_b)).sum(axis=0) / KWMS_PER_KWH
+        led.curtailed += (wcol * (p_b - demand)).sum(axis=0) / KWMS_PER_KWH
+        self.acc_p_b += (wcol * p_b).sum(axis=0)
+        self.acc_dp += (wcol * dp).sum(axis=0)
+        self.acc_ms += int(span)
+        self.t_last = t_ms
+
+    def _deliverable(self, demand: FloatArray, w: FloatArray) -> FloatArray:
+        """The buffer power each sample can really deliver: rating, then energy bounds.
+
+        Within a sample the power is constant; where the energy would cross a bound, the
+        sample's power is reduced so that the energy lands on the bound (the same energy,
+        and so the same losses, as full power until the bound and zero after).
+        """
+        p_b = np.clip(demand, -self.p_bn, self.p_bn)
+        drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch) * w[:, None]
+        path = self.e_b - np.cumsum(drain, axis=0) / KWMS_PER_KWH
+        bad = np.any((path < self.e_min - 1e-12) | (path > self.e_max + 1e-12), axis=0)
+        if not np.any(bad):
+            return p_b
+        for i in np.flatnonzero(bad):  # rare: the sequential route for those GERs only
+            e = self.e_b[i]
+            for s in range(p_b.shape[0]):
+                p = p_b[s, i]
+                d = (p / self.eta_dis[i] if p > 0 else p * self.eta_ch[i]) * w[s] / KWMS_PER_KWH
+                if e - d < self.e_min[i]:
+                    p = (e - self.e_min[i]) * KWMS_PER_KWH / w[s] * self.eta_dis[i]
+                    d = e - self.e_min[i]
+                elif e - d > self.e_max[i]:
+                    p = (e - self.e_max[i]) * KWMS_PER_KWH / w[s] / self.eta_ch[i]
+                    d = e - self.e_max[i]
+                p_b[s, i] = p
+                e -= d
+        return p_b
+
+    def take_averages(self) -> tuple[FloatArray, FloatArray]:
+        """(P_B, dP) averaged since the last call, kW; resets the accumulators."""
+        span = max(self.acc_ms, 1)
+        out = (self.acc_p_b / span, self.acc_dp / span)
+        self.acc_p_b = np.zeros(self.n)
+        self.acc_dp = np.zeros(self.n)
+        self.acc_ms = 0
+        return out

@@ -1,0 +1,88 @@
+"""The simulation kernel: a ``simpy.Environment`` on an integer-millisecond clock.
+
+``env.now`` is an ``int`` (ms).  Float time drifts (ten 0.1 s steps end at
+0.9999999999999999 s); integer milliseconds do not.  Events at one instant run in the order
+of their named :class:`Priority`, then in the order they were scheduled.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Generator
+from enum import IntEnum
+from typing import Any
+
+import simpy
+from simpy.events import Event
+
+MS_PER_S = 1_000
+MS_PER_MIN = 60_000
+MS_PER_H = 3_600_000
+MMPC_PERIOD_MS = 900_000  # 15 min
+TRACKING_PERIOD_MS = 180_000  # 3 min
+
+
+class Priority(IntEnum):
+    """Order of events at the same instant (lower first).
+
+    SimPy's own URGENT (0) and NORMAL (1) come before these.
+    """
+
+    MEASURE = 10  #: the variation process draws and the fleet is advanced to now
+    MMPC = 20  #: the 15-min dispatch (the tracker must see the new ME_ref)
+    TRACKING = 30  #: the 3-min FLC and the start of the FCS rounds
+    MESSAGE = 40  #: message delivery
+    DEADLINE = 45  #: protocol deadlines
+    INTEGRATION = 50  #: converter integration steps
+    RECORD = 60  #: recording
+
+
+class _At(Event):
+    """An event that fires ``delay_ms`` from now with a given priority (a prioritised Timeout)."""
+
+    def __init__(self, env: simpy.Environment, delay_ms: int, priority: int, value: Any = None):
+        super().__init__(env)
+        self._ok = True
+        self._value = value
+        env.schedule(self, priority, delay_ms)  # type: ignore[arg-type]  # our named ints
+
+
+class Kernel:
+    """The engine's clock and scheduler.
+
+    Attributes:
+        env: the SimPy environment (``env.now`` in ms, an ``int``).
+    """
+
+    def __init__(self) -> None:
+        self.env = simpy.Environment(initial_time=0)
+
+    @property
+    def now_ms(self) -> int:
+        """The current time, ms."""
+        return int(self.env.now)
+
+    def timeout(self, delay_ms: int, priority: Priority = Priority.INTEGRATION) -> Event:
+        """An event ``delay_ms`` (an int >= 0) from now, ordered by ``priority`` at its instant."""
+        if not isinstance(delay_ms, int) or delay_ms < 0:
+            raise ValueError(f"delay_ms = {delay_ms!r} must be a non-negative int (ms)")
+        return _At(self.env, delay_ms, int(priority))
+
+    def call_at(self, time_ms: int, priority: Priority, callback: Callable[[], None]) -> Event:
+        """Call ``callback()`` at ``time_ms`` (>= now) with ``priority``; no process needed."""
+        ev = self.timeout(time_ms - self.now_ms, priority)
+        ev.callbacks.append(lambda _ev: callback())
+        return ev
+
+    def process(self, generator: Generator[Event, Any, Any]) -> simpy.Process:
+        """Start a SimPy process."""
+        return self.env.process(generator)
+
+    def run(self, until_ms: int) -> None:
+        """Run until ``until_ms`` (events at exactly ``until_ms`` are not processed)."""
+        self.env.run(until=until_ms)
+
+    def events_scheduled(self) -> int:
+        """How many events have been scheduled so far (SimPy's own event id counter)."""
+        # simpy.Environment numbers every scheduled event with next(self._eid).
+        eid = self.env._eid
+        return int(eid.__reduce__()[1][0])

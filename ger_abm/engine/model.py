@@ -1,0 +1,556 @@
+"""The agent-based model: Mesa agents on the network graph, driven by SimPy processes.
+
+The domain state lives in arrays (:class:`~ger_abm.engine.fleet.Fleet`); each Mesa agent
+(:class:`GerAgent`) holds its index, its role, its plan and its own policy objects.  Four
+processes bind them to the clock (:mod:`~ger_abm.engine.kernel`):
+
+* **variation** (``Priority.MEASURE``, every 3 min): advances the fleet, draws the next
+  block of real-time variation samples (one per ``sample_ms``) for all GERs at once;
+* **MMPC** (``Priority.MMPC``, every 15 min): masters plan, then slaves follow (2)-(15);
+* **tracking** (``Priority.TRACKING``, every 3 min): (16)-(18) for all agents in one numpy
+  call per policy, then each agent's sharing protocol starts its FCS message rounds;
+* **messages** (``Priority.MESSAGE``): deliveries over the links (:mod:`.network`).
+
+The converter integration is the fleet's exact energy-level integrator, advanced whenever an
+event reads or changes the powers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Generator
+from dataclasses import dataclass
+from typing import Any
+
+import mesa
+import networkx as nx
+import numpy as np
+from mesa.discrete_space import FixedAgent, Network
+from scipy.signal import lfilter
+
+from ger_abm.control import FuzzyTracker, MmpcProblem, MmpcResult, emergency_factor, solve_mmpc
+from ger_abm.control._checks import FloatArray
+from ger_abm.engine.fleet import Fleet
+from ger_abm.engine.kernel import (
+    MMPC_PERIOD_MS,
+    MS_PER_H,
+    TRACKING_PERIOD_MS,
+    Kernel,
+    Priority,
+)
+from ger_abm.engine.network import MessageNetwork
+from ger_abm.engine.protocol import (
+    FlcTracking,
+    NoSharing,
+    SharingProtocol,
+    TrackingInputs,
+    TrackingPolicy,
+)
+from ger_abm.engine.spec import NetworkScenario
+
+
+class GerAgent(FixedAgent):
+    """One GER: a Mesa agent fixed to its node of the network graph.
+
+    Attributes:
+        index: position in the fleet's arrays.
+        role: ``"master"`` or ``"slave"``.
+        tracking: the policy that turns its state into ``P_c``.
+        protocol: its sharing protocol (FCS rounds over messages).
+        plan: the latest MMPC result.
+    """
+
+    def __init__(
+        self,
+        model: GridModel,
+        index: int,
+        role: str,
+        tracking: TrackingPolicy,
+        protocol: SharingProtocol,
+    ) -> None:
+        super().__init__(model)
+        self.index = index
+        self.role = role
+        self.tracking = tracking
+        self.protocol = protocol
+        self.plan: MmpcResult | None = None
+        self.cell = model.grid[index]
+        protocol.bind(model, index)
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """What a run produced, per 3-min interval (rows) and agent (columns).
+
+    Attributes:
+        t_ms: (K,) ms, start of each interval.
+        e_b_kwh: (K, n) buffer energy at the end of the interval.
+        p_b_kw: (K, n) mean buffer power over the interval (> 0 discharging).
+        dp_kw: (K, n) mean real-time variation dP.
+        delta_e_ref_in_kwh: (K, n) dE_ref at the interval's start (the FLC's input, Fig. 13d).
+        delta_e_ref_kwh: (K, n) dE_ref at the interval's end (Fig. 13c/e).
+        m_a: (K, n) the FLC's second input.
+        np_c_kw, p_c_kw: (K, n) the FLC's output and its clip (18).
+        mp_c_kw: (K, n) compensation carried out (sent - received) (22).
+        edge_kw: (K, m) mean power on each edge, into its first GER.
+        edge_sched_kw: (K, m) the MMPC part of it at the interval's start.
+        ledger: per-GER energy terms, kWh (``u_in``, ``port_in``, ``ext_in``, ``stored``,
+            ``losses``, ``curtailed``, ``residual``).
+        energy_residual_kwh: the network's ledger residual (0 up to rounding).
+        events: events scheduled by the kernel.
+        messages: message counters.
+        wall_s: wall time of the run, s.
+        sim_ms: simulated time, ms.
+        success: the run completed.
+        message: what happened.
+        timings_s: wall time spent per part of the model, s.
+    """
+
+    t_ms: np.ndarray
+    e_b_kwh: FloatArray
+    p_b_kw: FloatArray
+    dp_kw: FloatArray
+    delta_e_ref_in_kwh: FloatArray
+    delta_e_ref_kwh: FloatArray
+    m_a: FloatArray
+    np_c_kw: FloatArray
+    p_c_kw: FloatArray
+    mp_c_kw: FloatArray
+    edge_kw: FloatArray
+    edge_sched_kw: FloatArray
+    ledger: dict[str, FloatArray]
+    energy_residual_kwh: float
+    events: int
+    messages: dict[str, Any]
+    wall_s: float
+    sim_ms: int
+    success: bool
+    message: str
+    timings_s: dict[str, float]
+    names: tuple[str, ...] = ()
+    edges: tuple[tuple[int, int], ...] = ()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-interval arrays by name (for saving and comparing)."""
+        return {
+            k: getattr(self, k)
+            for k in (
+                "t_ms",
+                "e_b_kwh",
+                "p_b_kw",
+                "dp_kw",
+                "delta_e_ref_in_kwh",
+                "delta_e_ref_kwh",
+                "m_a",
+                "np_c_kw",
+                "p_c_kw",
+                "mp_c_kw",
+                "edge_kw",
+                "edge_sched_kw",
+            )
+        }
+
+
+class GridModel(mesa.Model):
+    """A GER network as a Mesa model, run on the SimPy kernel.
+
+    Args:
+        scenario: the validated scenario.
+        seed: the run's seed (default: the scenario's); every stream derives from it.
+        tracking: extra tracking policies by name, for ``GerSpec.tracking``.
+        protocol: a factory ``(agent_index) -> SharingProtocol`` (default: the paper's FCS).
+    """
+
+    def __init__(
+        self,
+        scenario: NetworkScenario,
+        seed: int | None = None,
+        tracking: dict[str, TrackingPolicy] | None = None,
+        protocol: Callable[[int], SharingProtocol] | None = None,
+    ) -> None:
+        policies: dict[str, TrackingPolicy] = {"none": NoSharing()}
+        policies.update(tracking or {})
+        scenario.validate(known_tracking=("flc", *policies))
+        self.scenario = scenario
+        self.seed_used = scenario.seed if seed is None else int(seed)
+        root = np.random.SeedSequence(self.seed_used)
+        s_mesa, s_var, s_links, s_mmpc = root.spawn(4)
+        super().__init__(rng=int(s_mesa.generate_state(1)[0]))
+        gers, edges = scenario.gers, scenario.edges
+        n, m = len(gers), len(edges)
+        self.n_agents = n
+        self.edge_list = tuple((e.a, e.b) for e in edges)
+        self.graph = nx.Graph()
+        self.graph.add_nodes_from(range(n))
+        self.graph.add_edges_from(self.edge_list)
+        self.grid = Network(self.graph, random=self.random)
+        self.adjacency = nx.to_numpy_array(self.graph, nodelist=range(n), dtype=float)
+        self.neighbours = [sorted(self.graph.neighbors(i)) for i in range(n)]
+        self.kernel = Kernel()
+        self.net = MessageNetwork(
+            self.kernel,
+            self.edge_list,
+            [e.link for e in edges],
+            [np.random.default_rng(s) for s in s_links.spawn(m)],
+        )
+        self.var_rngs = [np.random.default_rng(s) for s in s_var.spawn(n)]
+        self.mmpc_seeds = s_mmpc
+        # The port of each edge is controlled by its master end (else its first GER).
+        self.edge_index = {}
+        for k, (a, b) in enumerate(self.edge_list):
+            self.edge_index[(a, b)] = k
+            self.edge_index[(b, a)] = k
+        self.controller = np.array(
+            [b if gers[b].role == "master" else a for (a, b) in self.edge_list], dtype=int
+        )
+        incidence = np.zeros((n, m))
+        for k, (a, b) in enumerate(self.edge_list):
+            incidence[a, k], incidence[b, k] = 1.0, -1.0
+        arr = lambda f: np.array([getattr(g, f) for g in gers], dtype=float)  # noqa: E731
+        self.fleet = Fleet(
+            e_b=arr("e_init_kwh"), e_min=arr("e_min_kwh"), e_max=arr("e_max_kwh"),
+            p_bn=arr("p_bn_kw"), eta_ch=arr("eta_ch"), eta_dis=arr("eta_dis"),
+            incidence=incidence, sample_ms=scenario.sample_ms,
+        )  # fmt: skip
+        flc_groups: dict[tuple[float, float], FlcTracking] = {}
+        factory = protocol or (lambda i: SharingProtocol(scenario.timings))
+        self.ger_agents: list[GerAgent] = []
+        for i, g in enumerate(gers):
+            if g.tracking == "flc":
+                key = (g.e_bd_kwh, g.p_cn_kw)
+                if key not in flc_groups:
+                    flc_groups[key] = FlcTracking(FuzzyTracker(g.e_bd_kwh, g.p_cn_kw))
+                pol: TrackingPolicy = flc_groups[key]
+            else:
+                pol = policies[g.tracking]
+            agent = GerAgent(self, i, g.role, pol, factory(i))
+            self.ger_agents.append(agent)
+        for i in range(n):
+            self.net.handlers[i] = self.ger_agents[i].protocol.on_message
+        # Plan arrays, vectorised across agents for the tracker.
+        t = scenario.horizon
+        self.plan_t0 = 0
+        self.me_points = np.tile(self.fleet.e_b[:, None], (1, t + 1))  # (n, T+1) kWh
+        self.t_a_ms = np.full(n, float(t * MMPC_PERIOD_MS))
+        self.p_b_plan = np.zeros(n)
+        self.var_state = np.zeros(n)
+        self.timings = {"mmpc": 0.0, "tracking": 0.0, "variation": 0.0, "messages": 0.0}
+        self.records: list[dict[str, np.ndarray]] = []
+        self.edge_acc = np.zeros(m)
+        self.edge_acc_ms = 0
+        self._pending: dict[str, np.ndarray] | None = None
+        self.period = -1
+        self.transfers = np.zeros((n, n))
+        self.mmpc_calls = 0
+        self.mmpc_failures = 0
+
+    # ------------------------------------------------------------------ profiles
+
+    def _slots(self, t_ms: int, count: int) -> np.ndarray:
+        k = t_ms // MMPC_PERIOD_MS
+        return k + np.arange(count)
+
+    @staticmethod
+    def _cyc(profile: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        return np.asarray(profile, dtype=float)[slots % np.size(profile)]
+
+    def ports_of(self, i: int) -> list[tuple[str, int, float]]:
+        """The R-ports of GER i: ("edge", k, sign into i) per incident edge, then its grid port."""
+        out: list[tuple[str, int, float]] = []
+        for j in self.neighbours[i]:
+            k = self.edge_index[(i, j)]
+            out.append(("edge", k, 1.0 if self.edge_list[k][0] == i else -1.0))
+        if self.scenario.gers[i].grid is not None:
+            out.append(("grid", -1, 1.0))
+        return out
+
+    def _port_data(self, i: int, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        g = self.scenario.gers[i]
+        refs, alphas, rns = [], [], []
+        for kind, k, sign in self.ports_of(i):
+            if kind == "edge":
+                e = self.scenario.edges[k]
+                refs.append(sign * self._cyc(e.p_ref_kw, slots))
+                alphas.append(e.alpha_a if e.a == i else e.alpha_b)
+                rns.append(e.p_rn_kw)
+            else:
+                assert g.grid is not None
+                refs.append(self._cyc(g.grid.p_ref_kw, slots))
+                alphas.append(g.grid.alpha)
+                rns.append(g.grid.p_rn_kw)
+        return np.array(refs), np.array(alphas), np.array(rns)
+
+    # ------------------------------------------------------------------ processes
+
+    def _variation(self) -> Generator[Any, Any, None]:
+        sc = self.scenario
+        n_s = TRACKING_PERIOD_MS // sc.sample_ms
+        sig = np.array([g.sigma_kw for g in sc.gers])
+        tau = np.array([g.tau_s for g in sc.gers]) * 1000.0
+        a = np.where(tau > 0, np.exp(-sc.sample_ms / np.maximum(tau, 1e-300)), 0.0)
+        gain = sig * np.sqrt(1.0 - a**2)
+        first = True
+        while True:
+            t0 = time.perf_counter()
+            now = self.kernel.now_ms
+            self.advance_to_now()
+            if not first:
+                self._close_period()
+            block = np.empty((n_s, self.n_agents))
+            for i, rng in enumerate(self.var_rngs):
+                xi = rng.standard_normal(n_s) * gain[i]
+                if first:  # start in the stationary distribution
+                    self.var_state[i] = sig[i] * rng.standard_normal()
+                y, _ = lfilter([1.0], [1.0, -a[i]], xi, zi=[a[i] * self.var_state[i]])
+                block[:, i] = y
+                self.var_state[i] = y[-1]
+            first = False
+            self.fleet.new_block(now, block)
+            self.timings["variation"] += time.perf_counter() - t0
+            yield self.kernel.timeout(TRACKING_PERIOD_MS, Priority.MEASURE)
+
+    def _mmpc(self) -> Generator[Any, Any, None]:
+        while True:
+            t0 = time.perf_counter()
+            self.run_mmpc()
+            self.timings["mmpc"] += time.perf_counter() - t0
+            yield self.kernel.timeout(MMPC_PERIOD_MS, Priority.MMPC)
+
+    def _tracking(self) -> Generator[Any, Any, None]:
+        while True:
+            t0 = time.perf_counter()
+            self.run_tracking()
+            self.timings["tracking"] += time.perf_counter() - t0
+            yield self.kernel.timeout(TRACKING_PERIOD_MS, Priority.TRACKING)
+
+    # ------------------------------------------------------------------ MMPC
+
+    def run_mmpc(self) -> None:
+        """The 15-min dispatch: masters plan, then slaves follow their masters' ports."""
+        sc = self.scenario
+        now = self.kernel.now_ms
+        self.advance_to_now()
+        slots = self._slots(now, sc.horizon)
+        plans_r: dict[int, np.ndarray] = {}  # master index -> its P_R rows (ports x T)
+        order = [i for i in range(self.n_agents) if sc.gers[i].role == "master"]
+        order += [i for i in range(self.n_agents) if sc.gers[i].role == "slave"]
+        p_u_plan = np.zeros(self.n_agents)
+        for i in order:
+            g = sc.gers[i]
+            p_ref, alpha, p_rn = self._port_data(i, slots)
+            p_u_var = self._cyc(g.p_u_var_kw, slots)
+            p_u_plan[i] = -p_ref[:, 0].sum() + p_u_var[0]
+            kwargs: dict[str, Any] = dict(
+                p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=p_u_var,
+                e_init=float(self.fleet.e_b[i]), e_min=g.e_min_kwh, e_max=g.e_max_kwh,
+                p_bn=g.p_bn_kw, eta_ch=g.eta_ch, eta_dis=g.eta_dis, dt_h=0.25, role=g.role,
+            )  # fmt: skip
+            if g.role == "slave":
+                given = p_ref.copy()
+                for row, (kind, k, _sign) in enumerate(self.ports_of(i)):
+                    if kind == "edge":
+                        j = (
+                            self.edge_list[k][1]
+                            if self.edge_list[k][0] == i
+                            else self.edge_list[k][0]
+                        )
+                        if j in plans_r:
+                            jrow = next(
+                                kk for kk, (_, k2, _) in enumerate(self.ports_of(j)) if k2 == k
+                            )
+                            given[row] = -plans_r[j][jrow]
+                kwargs.update(p_r_given=given, alpha=np.maximum(alpha, 0.0))
+            problem = MmpcProblem(**kwargs)
+            seed = int(self.mmpc_seeds.spawn(1)[0].generate_state(1)[0])
+            opts = dict(sc.mmpc_options) if sc.mmpc_method == "exact" else {}
+            res = solve_mmpc(problem, sc.mmpc_method, seed=seed, **opts)  # type: ignore[arg-type]
+            self.mmpc_calls += 1
+            if not res.success:
+                self.mmpc_failures += 1
+            agent = self.ger_agents[i]
+            agent.plan = res
+            if g.role == "master":
+                plans_r[i] = res.p_r
+            for row, (kind, k, sign) in enumerate(self.ports_of(i)):
+                if kind == "grid":
+                    self.fleet.ext[i] = res.p_r[row, 0]
+                elif g.role == "master" or (
+                    sc.gers[self.edge_list[k][0]].role == "slave"
+                    and sc.gers[self.edge_list[k][1]].role == "slave"
+                    and self.edge_list[k][0] == i
+                ):
+                    self.fleet.port_sched[k] = sign * res.p_r[row, 0]
+            # The tracker's reference: ME_ref from the measured energy, shifted on [t0, t_a].
+            shift0 = res.delta_e_sh if res.t_a is not None else 0.0
+            self.me_points[i, 0] = float(self.fleet.e_b[i]) + shift0
+            self.me_points[i, 1:] = res.me_ref
+            t_a = res.t_a if res.t_a is not None else sc.horizon - 1
+            self.t_a_ms[i] = float((t_a + 1) * MMPC_PERIOD_MS)
+            self.p_b_plan[i] = res.p_b[0]
+        self.fleet.p_u_plan = p_u_plan
+        self.plan_t0 = now
+
+    # ------------------------------------------------------------------ tracking
+
+    def me_ref_now(self) -> FloatArray:
+        """(n,) kWh, ME_ref interpolated linearly between the plan's 15-min points."""
+        tau = (self.kernel.now_ms - self.plan_t0) / MMPC_PERIOD_MS
+        k = min(int(tau), self.me_points.shape[1] - 2)
+        frac = tau - k
+        return np.asarray(self.me_points[:, k] * (1 - frac) + self.me_points[:, k + 1] * frac)
+
+    def run_tracking(self) -> None:
+        """(16)-(18) for all agents, then the FCS rounds start."""
+        now = self.kernel.now_ms
+        self.advance_to_now()
+        self.fleet.port_comp[:] = 0.0
+        self.transfers = np.zeros((self.n_agents, self.n_agents))
+        self.period += 1
+        de = self.me_ref_now() - self.fleet.e_b
+        horizon_ms = self.scenario.horizon * MMPC_PERIOD_MS
+        m_a = emergency_factor(self.t_a_ms, now - self.plan_t0, horizon_ms)
+        np_c = np.zeros(self.n_agents)
+        p_c = np.zeros(self.n_agents)
+        groups: dict[int, list[int]] = {}
+        for a in self.ger_agents:
+            groups.setdefault(id(a.tracking), []).append(a.index)
+        for members in groups.values():
+            idx = np.array(members)
+            pol = self.ger_agents[members[0]].tracking
+            out_np, out_p = pol(
+                TrackingInputs(idx, de[idx], m_a[idx], self.p_b_plan[idx], self.fleet.p_bn[idx])
+            )
+            np_c[idx], p_c[idx] = out_np, out_p
+        self._pending = {
+            "t_ms": np.array(now), "delta_e_ref_in_kwh": de, "m_a": m_a, "np_c_kw": np_c,
+            "p_c_kw": p_c, "edge_sched_kw": self.fleet.port_sched.copy(),
+        }  # fmt: skip
+        for a in self.ger_agents:
+            a.protocol.start(self.period, float(p_c[a.index]))
+
+    def _close_period(self) -> None:
+        """Record the interval that ends now (before the MMPC may replace the plans)."""
+        if self._pending is None:
+            return
+        p_b, dp = self.fleet.take_averages()
+        rec = dict(self._pending)
+        rec["e_b_kwh"] = self.fleet.e_b.copy()
+        rec["delta_e_ref_kwh"] = self.me_ref_now() - self.fleet.e_b
+        rec["p_b_kw"], rec["dp_kw"] = p_b, dp
+        rec["mp_c_kw"] = self.transfers.sum(axis=0) - self.transfers.sum(axis=1)
+        span = max(self.edge_acc_ms, 1)
+        rec["edge_kw"] = self.edge_acc / span
+        self.edge_acc = np.zeros(len(self.edge_list))
+        self.edge_acc_ms = 0
+        self.records.append(rec)
+        self._pending = None
+
+    # ------------------------------------------------------------------ port setpoints
+
+    def _apply(self, giver: int, receiver: int, kw: float) -> None:
+        self.advance_to_now()
+        k = self.edge_index[(giver, receiver)]
+        into_first = kw if self.edge_list[k][0] == receiver else -kw
+        self.fleet.port_comp[k] += into_first
+        self.transfers[receiver, giver] += kw
+
+    def on_acceptance_sent(self, receiver: int, giver: int, kw: float) -> None:
+        """A receiver agreed ``kw`` from ``giver``: applied now if it controls the port."""
+        if self.controller[self.edge_index[(giver, receiver)]] == receiver:
+            self._apply(giver, receiver, kw)
+
+    def on_acceptance_heard(self, giver: int, receiver: int, kw: float) -> None:
+        """A giver heard an acceptance: applied now if the giver controls the port."""
+        if self.controller[self.edge_index[(giver, receiver)]] == giver:
+            self._apply(giver, receiver, kw)
+
+    def advance_to_now(self) -> None:
+        """Integrate the fleet (and the edge-power record) up to now."""
+        now = self.kernel.now_ms
+        span = now - self.fleet.t_last
+        if span > 0:
+            self.edge_acc += span * (self.fleet.port_sched + self.fleet.port_comp)
+            self.edge_acc_ms += span
+        self.fleet.advance(now)
+
+    # ------------------------------------------------------------------ run
+
+    def run(self, until_ms: int | None = None) -> SimulationResult:
+        """Run the scenario (or up to ``until_ms``) and collect the results."""
+        until = self.scenario.duration_ms if until_ms is None else int(until_ms)
+        if until % TRACKING_PERIOD_MS:
+            raise ValueError(f"until_ms = {until} must be a multiple of {TRACKING_PERIOD_MS}")
+        wall0 = time.perf_counter()
+        self.kernel.process(self._variation())
+        self.kernel.process(self._mmpc())
+        self.kernel.process(self._tracking())
+        self.kernel.run(until)
+        # Close the last interval at exactly `until` (the kernel stops before its events).
+        self._advance_edges_to(until)
+        self.fleet.advance(until)
+        self._close_period()
+        wall = time.perf_counter() - wall0
+        return self._result(until, wall)
+
+    def _advance_edges_to(self, t_ms: int) -> None:
+        span = t_ms - self.fleet.t_last
+        if span > 0:
+            self.edge_acc += span * (self.fleet.port_sched + self.fleet.port_comp)
+            self.edge_acc_ms += span
+
+    def _result(self, until: int, wall: float) -> SimulationResult:
+        recs = self.records
+        if not recs:
+            raise RuntimeError("the run recorded no interval")
+        stack: dict[str, np.ndarray] = {k: np.array([r[k] for r in recs]) for k in recs[0]}
+        led = self.fleet.ledger
+        stored = self.fleet.e_b - led.e_start
+        residual = led.residual(self.fleet.e_b)
+        ledger = {
+            "u_in": led.u_in.copy(), "port_in": led.port_in.copy(), "ext_in": led.ext_in.copy(),
+            "stored": stored, "losses": led.losses.copy(), "curtailed": led.curtailed.copy(),
+            "residual": residual,
+        }  # fmt: skip
+        # The network: ports between GERs cancel; what is left must close too.
+        net_residual = float(
+            led.u_in.sum() + led.ext_in.sum() + led.port_in.sum()
+            - stored.sum() - led.losses.sum() - led.curtailed.sum()
+        )  # fmt: skip
+        worst = max(abs(net_residual), float(np.max(np.abs(residual), initial=0.0)))
+        msg = (
+            f"{len(recs)} intervals; {self.mmpc_calls} MMPC solves "
+            f"({self.mmpc_failures} not successful)"
+        )
+        return SimulationResult(
+            t_ms=stack["t_ms"].astype(np.int64),
+            e_b_kwh=stack["e_b_kwh"],
+            p_b_kw=stack["p_b_kw"],
+            dp_kw=stack["dp_kw"],
+            delta_e_ref_in_kwh=stack["delta_e_ref_in_kwh"],
+            delta_e_ref_kwh=stack["delta_e_ref_kwh"],
+            m_a=stack["m_a"],
+            np_c_kw=stack["np_c_kw"],
+            p_c_kw=stack["p_c_kw"],
+            mp_c_kw=stack["mp_c_kw"],
+            edge_kw=stack["edge_kw"],
+            edge_sched_kw=stack["edge_sched_kw"],
+            ledger=ledger,
+            energy_residual_kwh=worst,
+            events=self.kernel.events_scheduled(),
+            messages=self.net.totals(),
+            wall_s=wall,
+            sim_ms=until,
+            success=True,
+            message=msg,
+            timings_s=dict(self.timings),
+            names=tuple(g.name for g in self.scenario.gers),
+            edges=self.edge_list,
+        )
+
+
+def simulate(scenario: NetworkScenario, seed: int | None = None, **kwargs: Any) -> SimulationResult:
+    """Build the model and run it: the one call most users need."""
+    return GridModel(scenario, seed=seed, **kwargs).run()
+
+
+__all__ = ["MS_PER_H", "GerAgent", "GridModel", "SimulationResult", "simulate"]

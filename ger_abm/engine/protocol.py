@@ -1,0 +1,265 @@
+"""Tracking policies and the distributed fast compensation protocol (SPEC-NOTES).
+
+A **tracking policy** turns each agent's measured state into the compensation it asks for,
+``P_c`` (kW, > 0 to send).  Policies are vectorised: the engine groups the agents that share
+a policy object and calls it once for all of them.
+
+A **sharing protocol** carries the FCS (19)-(22) over messages in three rounds: (a) every
+GER sends its ``P_c`` to its neighbours; (b) each giver, once it has all its neighbours'
+values or its deadline passes, sends its offers (20); (c) each receiver, once it has the
+offers of every giver it knows of or its deadline passes, scales them (21) and sends its
+acceptances.  The agreed power on an edge is applied by the side that controls the port,
+when it knows the value: the receiver at once, the giver when the acceptance arrives.  A
+missing message counts as zero; a lost acceptance leaves the other side's buffer to absorb
+the difference through the physical port (energy is conserved, tracking suffers).
+
+Every computation calls the same helpers as :func:`ger_abm.control.fast_compensation`, on
+full-length vectors, so that without loss and within the deadlines the outcome equals the
+centralised one bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from ger_abm.control import FuzzyTracker, clip_compensation
+from ger_abm.control._checks import FloatArray
+from ger_abm.control.compensation import fcs_accept_row, fcs_offers_column
+from ger_abm.engine.network import Message
+
+if TYPE_CHECKING:
+    from ger_abm.engine.model import GridModel
+
+
+@dataclass(frozen=True)
+class TrackingInputs:
+    """What a tracking policy sees, for the agents it serves (arrays of equal length).
+
+    Attributes:
+        index: agent indices.
+        delta_e_ref_kwh: (16).
+        m_a: (17).
+        p_b_plan_kw: the buffer power the MMPC plan asks for (the P_B of (18)).
+        p_bn_kw: buffer ratings.
+    """
+
+    index: np.ndarray
+    delta_e_ref_kwh: FloatArray
+    m_a: FloatArray
+    p_b_plan_kw: FloatArray
+    p_bn_kw: FloatArray
+
+
+class TrackingPolicy(Protocol):
+    """Returns ``(NP_c, P_c)``, kW, for the agents in ``inputs``."""
+
+    def __call__(self, inputs: TrackingInputs) -> tuple[FloatArray, FloatArray]: ...
+
+
+@dataclass(frozen=True)
+class FlcTracking:
+    """The paper's tracking: the FLC of Tables 1-2, then the clip (18)."""
+
+    flc: FuzzyTracker
+
+    def __call__(self, inputs: TrackingInputs) -> tuple[FloatArray, FloatArray]:
+        np_c = self.flc.np_c(inputs.delta_e_ref_kwh, inputs.m_a)
+        return np_c, clip_compensation(np_c, inputs.p_b_plan_kw, inputs.p_bn_kw)
+
+
+@dataclass(frozen=True)
+class NoSharing:
+    """Asks for nothing: the buffer alone absorbs the variation ("without" curves)."""
+
+    def __call__(self, inputs: TrackingInputs) -> tuple[FloatArray, FloatArray]:
+        z = np.zeros(inputs.index.size)
+        return z, z.copy()
+
+
+# ------------------------------------------------------------------------------ protocol
+
+
+@dataclass
+class PeriodState:
+    """One agent's view of one FCS exchange."""
+
+    period: int
+    p_c: float
+    pc_of: dict[int, float] = field(default_factory=dict)
+    offers_in: dict[int, float] = field(default_factory=dict)
+    offers_sent: bool = False
+    accepted: bool = False
+    accepted_out: dict[int, float] = field(default_factory=dict)  # as receiver: to giver
+    accepted_in: dict[int, float] = field(default_factory=dict)  # as giver: from receiver
+
+
+@dataclass
+class FcsTimings:
+    """Deadlines of the three rounds after the start of an exchange, ms."""
+
+    offer_deadline_ms: int = 2_000
+    accept_deadline_ms: int = 4_000
+    exchange_ms: int = 6_000
+
+
+class SharingProtocol:
+    """The paper's single-round FCS over messages, for one agent.
+
+    Subclass and override :meth:`on_exchange_done` to run more exchanges within the period
+    (see ``scenarios/iterative_fcs.py``).
+
+    Args:
+        timings: the round deadlines.
+    """
+
+    def __init__(self, timings: FcsTimings | None = None) -> None:
+        self.timings = timings or FcsTimings()
+        self.model: GridModel | None = None
+        self.index = -1
+        self.state: PeriodState | None = None
+        self.exchange = 0
+        self.t_exchange = 0
+
+    # -- wiring
+    def bind(self, model: GridModel, index: int) -> None:
+        """Attach to the model as agent ``index``."""
+        self.model = model
+        self.index = index
+
+    @property
+    def neighbours(self) -> list[int]:
+        assert self.model is not None
+        return self.model.neighbours[self.index]
+
+    def send(self, kind: str, dst: int, value: float) -> None:
+        assert self.model is not None and self.state is not None
+        now = self.model.kernel.now_ms
+        self.model.net.send(Message(kind, self.index, dst, now, self.state.period, float(value)))
+
+    def at(self, delay_ms: int, callback: Callable[[], None]) -> None:
+        from ger_abm.engine.kernel import Priority
+
+        assert self.model is not None
+        k = self.model.kernel
+        k.call_at(k.now_ms + delay_ms, Priority.DEADLINE, callback)
+
+    # -- the exchange
+    def start(self, period: int, p_c_kw: float, exchange: int = 0) -> None:
+        """Round (a): send ``P_c`` to every neighbour and arm the deadlines."""
+        assert self.model is not None
+        self.state = PeriodState(period=period, p_c=float(p_c_kw))
+        self.exchange = exchange
+        self.t_exchange = self.model.kernel.now_ms
+        for j in self.neighbours:
+            self.send("pc", j, p_c_kw)
+        tag = (period, exchange)
+        self.at(self.timings.offer_deadline_ms, lambda: self._deadline_offers(tag))
+        self.at(self.timings.accept_deadline_ms, lambda: self._deadline_accept(tag))
+        self.at(self.timings.exchange_ms, lambda: self._done(tag))
+        self._maybe_offer()
+
+    def _current(self, tag: tuple[int, int]) -> bool:
+        return self.state is not None and (self.state.period, self.exchange) == tag
+
+    def on_message(self, msg: Message) -> None:
+        """Deliveries from the network."""
+        st = self.state
+        if st is None or msg.period != st.period or msg.sent_ms < self.t_exchange:
+            return  # late: a previous exchange's message
+        if msg.kind == "pc":
+            st.pc_of[msg.src] = msg.value
+            self._maybe_offer()
+            self._maybe_accept()
+        elif msg.kind == "offer":
+            st.offers_in[msg.src] = msg.value
+            self._maybe_accept()
+        elif msg.kind == "accept":
+            if not st.accepted_out.get(-1):  # a giver records every acceptance it hears
+                st.accepted_in[msg.src] = msg.value
+                assert self.model is not None
+                self.model.on_acceptance_heard(giver=self.index, receiver=msg.src, kw=msg.value)
+
+    # round (b)
+    def _maybe_offer(self) -> None:
+        st = self.state
+        assert st is not None
+        if st.offers_sent or st.p_c <= 0:
+            return
+        if all(j in st.pc_of for j in self.neighbours):
+            self._send_offers()
+
+    def _deadline_offers(self, tag: tuple[int, int]) -> None:
+        if self._current(tag) and self.state is not None and not self.state.offers_sent:
+            if self.state.p_c > 0:
+                self._send_offers()
+
+    def _send_offers(self) -> None:
+        st = self.state
+        assert st is not None and self.model is not None
+        st.offers_sent = True
+        n = self.model.n_agents
+        need = np.zeros(n)
+        for j, v in st.pc_of.items():
+            need[j] = max(-v, 0.0)
+        offers = fcs_offers_column(self.model.adjacency[self.index], need, max(st.p_c, 0.0))
+        for i in self.neighbours:
+            if offers[i] > 0:
+                self.send("offer", i, offers[i])
+
+    # round (c)
+    def _expected_givers(self) -> list[int]:
+        st = self.state
+        assert st is not None
+        return [j for j in self.neighbours if st.pc_of.get(j, 0.0) > 0]
+
+    def _maybe_accept(self) -> None:
+        st = self.state
+        assert st is not None
+        if st.accepted or st.p_c >= 0:
+            return
+        if not all(j in st.pc_of for j in self.neighbours):
+            return
+        if all(j in st.offers_in for j in self._expected_givers()):
+            self._accept()
+
+    def _deadline_accept(self, tag: tuple[int, int]) -> None:
+        if self._current(tag) and self.state is not None and not self.state.accepted:
+            if self.state.p_c < 0:
+                self._accept()
+
+    def _accept(self) -> None:
+        st = self.state
+        assert st is not None and self.model is not None
+        st.accepted = True
+        row = np.zeros(self.model.n_agents)
+        for j, v in st.offers_in.items():
+            row[j] = v
+        accepted = fcs_accept_row(row, max(-st.p_c, 0.0))
+        for jj in np.flatnonzero(accepted > 0):
+            j, kw = int(jj), float(accepted[jj])
+            st.accepted_out[j] = kw
+            self.send("accept", j, kw)
+            self.model.on_acceptance_sent(receiver=self.index, giver=j, kw=kw)
+
+    def _done(self, tag: tuple[int, int]) -> None:
+        if self._current(tag):
+            self.on_exchange_done()
+
+    def on_exchange_done(self) -> None:
+        """Hook at the end of an exchange; the paper's protocol does nothing more."""
+
+
+# Re-exported for the engine's use.
+__all__ = [
+    "FcsTimings",
+    "FlcTracking",
+    "NoSharing",
+    "PeriodState",
+    "SharingProtocol",
+    "TrackingInputs",
+    "TrackingPolicy",
+]

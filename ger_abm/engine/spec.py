@@ -1,0 +1,199 @@
+"""The engine's scenario: GERs, edges and run settings, validated as a whole before a run.
+
+Every problem is collected into one :class:`~ger_abm.errors.ConfigError`, each naming the
+field and the value (as mosaik's ``World.connect`` checks a whole scenario first).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ger_abm.control._checks import FloatArray
+from ger_abm.engine.kernel import MMPC_PERIOD_MS, TRACKING_PERIOD_MS
+from ger_abm.engine.network import LinkSpec
+from ger_abm.engine.protocol import FcsTimings
+from ger_abm.errors import Problems
+
+
+@dataclass(frozen=True)
+class GridPortSpec:
+    """A GER's port to the upstream grid (an R-port without a GER behind it).
+
+    Attributes:
+        p_ref_kw: medium-time dispatch, kW into the GER, one value per 15-min slot (cyclic).
+        p_rn_kw: rating, kW.
+        alpha: permitted relative variation.
+    """
+
+    p_ref_kw: FloatArray
+    p_rn_kw: float = 200.0
+    alpha: float = 0.2
+
+
+@dataclass(frozen=True)
+class GerSpec:
+    """One GER.
+
+    Attributes:
+        name: label.
+        role: ``"master"`` or ``"slave"`` (section 3.1.1).
+        e_min_kwh, e_max_kwh, e_init_kwh: buffer energy bounds and start.
+        p_bn_kw: buffer converter rating.
+        eta_ch, eta_dis: efficiencies.
+        e_bd_kwh, p_cn_kw: the FLC's basic domains (Table 1).
+        p_u_var_kw: short-term forecast variation of the U-layer, kW per 15-min slot (cyclic).
+        sigma_kw: standard deviation of the real-time variation dP (Gaussian), kW.
+        tau_s: correlation time of dP (an AR(1) process sampled every ``sample_ms``), s; 0 is
+            white noise.
+        tracking: ``"flc"`` (the paper), ``"none"``, or a name registered with the model.
+        grid: the GER's grid port, if any.
+    """
+
+    name: str
+    role: str = "slave"
+    e_min_kwh: float = 10.0
+    e_max_kwh: float = 40.0
+    e_init_kwh: float = 25.0
+    p_bn_kw: float = 80.0
+    eta_ch: float = 0.9
+    eta_dis: float = 0.9
+    e_bd_kwh: float = 30.0
+    p_cn_kw: float = 80.0
+    p_u_var_kw: FloatArray = field(default_factory=lambda: np.zeros(1))
+    sigma_kw: float = 10.0
+    tau_s: float = 600.0
+    tracking: str = "flc"
+    grid: GridPortSpec | None = None
+
+
+@dataclass(frozen=True)
+class EdgeSpec:
+    """An electrical connection between GERs ``a`` and ``b`` (agent indices).
+
+    Attributes:
+        p_ref_kw: medium-time dispatch of the flow into ``a`` from ``b``, kW per slot.
+        p_rn_kw: port rating at both ends, kW.
+        alpha_a, alpha_b: the permitted variation at each end.
+        link: the communication link along the edge.
+    """
+
+    a: int
+    b: int
+    p_ref_kw: FloatArray
+    p_rn_kw: float = 160.0
+    alpha_a: float = 0.2
+    alpha_b: float = 0.2
+    link: LinkSpec = field(default_factory=LinkSpec)
+
+
+@dataclass(frozen=True)
+class NetworkScenario:
+    """A whole run.
+
+    Attributes:
+        name: label.
+        gers: the GERs, in agent-index order.
+        edges: the connections.
+        duration_ms: simulated time, ms (a multiple of the 3-min tracking period).
+        sample_ms: sample period of the real-time variation, ms (1 s by default).
+        horizon: MMPC horizon, 15-min intervals.
+        mmpc_method: ``"exact"`` or ``"ga"``.
+        mmpc_options: passed to :func:`ger_abm.control.solve_mmpc` (e.g. ``max_nodes``).
+        timings: FCS round deadlines.
+        seed: the run's one seed.
+    """
+
+    name: str
+    gers: tuple[GerSpec, ...]
+    edges: tuple[EdgeSpec, ...]
+    duration_ms: int
+    sample_ms: int = 1_000
+    horizon: int = 24
+    mmpc_method: str = "exact"
+    mmpc_options: dict[str, object] = field(default_factory=lambda: {"max_nodes": 2})
+    timings: FcsTimings = field(default_factory=FcsTimings)
+    seed: int = 0
+
+    def validate(self, known_tracking: tuple[str, ...] = ("flc", "none")) -> None:
+        """Check the whole scenario; raise one ConfigError listing every problem."""
+        p = Problems(f"scenario {self.name!r}")
+        n = len(self.gers)
+        if n < 1:
+            p.add("gers", [], "must list at least one GER")
+        if not isinstance(self.duration_ms, int) or self.duration_ms <= 0:
+            p.add("duration_ms", self.duration_ms, "must be a positive int")
+        elif self.duration_ms % TRACKING_PERIOD_MS:
+            p.add("duration_ms", self.duration_ms, f"must be a multiple of {TRACKING_PERIOD_MS}")
+        if (
+            not isinstance(self.sample_ms, int)
+            or self.sample_ms <= 0
+            or TRACKING_PERIOD_MS % self.sample_ms
+        ):
+            p.add(
+                "sample_ms", self.sample_ms, f"must be a positive divisor of {TRACKING_PERIOD_MS}"
+            )
+        if not isinstance(self.horizon, int) or self.horizon < 1:
+            p.add("horizon", self.horizon, "must be an int >= 1")
+        if self.mmpc_method not in ("exact", "ga"):
+            p.add("mmpc_method", self.mmpc_method, "must be 'exact' or 'ga'")
+        t = self.timings
+        if not (
+            0 < t.offer_deadline_ms < t.accept_deadline_ms < t.exchange_ms < TRACKING_PERIOD_MS
+        ):
+            p.add(
+                "timings",
+                (t.offer_deadline_ms, t.accept_deadline_ms, t.exchange_ms),
+                f"must satisfy 0 < offer < accept < exchange < {TRACKING_PERIOD_MS} ms",
+            )
+        for i, g in enumerate(self.gers):
+            w = f"gers[{i}]"
+            if g.role not in ("master", "slave"):
+                p.add(f"{w}.role", g.role, "must be 'master' or 'slave'")
+            if not g.e_min_kwh < g.e_max_kwh:
+                p.add(f"{w}.e_min_kwh", g.e_min_kwh, f"must be < e_max_kwh = {g.e_max_kwh}")
+            elif not g.e_min_kwh <= g.e_init_kwh <= g.e_max_kwh:
+                p.add(
+                    f"{w}.e_init_kwh", g.e_init_kwh, f"must lie in [{g.e_min_kwh}, {g.e_max_kwh}]"
+                )
+            for f in ("p_bn_kw", "e_bd_kwh", "p_cn_kw"):
+                if not getattr(g, f) > 0:
+                    p.add(f"{w}.{f}", getattr(g, f), "must be > 0")
+            for f in ("eta_ch", "eta_dis"):
+                if not 0 < getattr(g, f) <= 1:
+                    p.add(f"{w}.{f}", getattr(g, f), "must lie in (0, 1]")
+            if g.sigma_kw < 0 or g.tau_s < 0:
+                p.add(f"{w}.sigma_kw/tau_s", (g.sigma_kw, g.tau_s), "must be >= 0")
+            if g.tracking not in known_tracking:
+                p.add(f"{w}.tracking", g.tracking, f"must be one of {known_tracking}")
+            if not np.all(np.isfinite(g.p_u_var_kw)) or np.size(g.p_u_var_kw) < 1:
+                p.add(f"{w}.p_u_var_kw", "<array>", "must be a non-empty array of finite numbers")
+            if g.grid is not None and (g.grid.p_rn_kw <= 0 or g.grid.alpha <= 0):
+                p.add(
+                    f"{w}.grid", (g.grid.p_rn_kw, g.grid.alpha), "needs p_rn_kw > 0 and alpha > 0"
+                )
+        seen: set[tuple[int, int]] = set()
+        for k, e in enumerate(self.edges):
+            w = f"edges[{k}]"
+            if not (0 <= e.a < n and 0 <= e.b < n):
+                p.add(f"{w}.(a, b)", (e.a, e.b), f"must be GER indices in [0, {n})")
+                continue
+            if e.a == e.b:
+                p.add(f"{w}.(a, b)", (e.a, e.b), "must join two different GERs (no self-loop)")
+            key = (min(e.a, e.b), max(e.a, e.b))
+            if key in seen:
+                p.add(f"{w}.(a, b)", (e.a, e.b), "duplicates an earlier edge")
+            seen.add(key)
+            if self.gers[e.a].role == "master" and self.gers[e.b].role == "master":
+                p.add(f"{w}.(a, b)", (e.a, e.b), "joins two master GERs: one end must follow")
+            if e.p_rn_kw <= 0 or e.alpha_a <= 0 or e.alpha_b <= 0:
+                p.add(f"{w}.p_rn_kw/alpha", (e.p_rn_kw, e.alpha_a, e.alpha_b), "must be > 0")
+            if not np.all(np.isfinite(e.p_ref_kw)) or np.size(e.p_ref_kw) < 1:
+                p.add(f"{w}.p_ref_kw", "<array>", "must be a non-empty array of finite numbers")
+            e.link.validate(p, f"{w}.link")
+        p.raise_if_any()
+
+    @property
+    def slots_per_day(self) -> int:
+        return 86_400_000 // MMPC_PERIOD_MS

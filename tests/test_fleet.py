@@ -1,0 +1,73 @@
+"""The energy-level integrator: exact blocks against naive 1 ms stepping; the ledger."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ger_abm.engine.fleet import KWMS_PER_KWH, Fleet, Ledger
+
+
+def _fleet(seed: int, n: int = 4, m: int = 3) -> Fleet:
+    rng = np.random.default_rng(seed)
+    inc = np.zeros((n, m))
+    for k in range(m):
+        a, b = rng.choice(n, 2, replace=False)
+        inc[a, k], inc[b, k] = 1.0, -1.0
+    f = Fleet(
+        e_b=rng.uniform(11, 39, n), e_min=np.full(n, 10.0), e_max=np.full(n, 40.0),
+        p_bn=np.full(n, 80.0), eta_ch=rng.uniform(0.85, 1.0, n), eta_dis=rng.uniform(0.85, 1.0, n),
+        incidence=inc, sample_ms=1_000,
+    )  # fmt: skip
+    f.port_sched = rng.normal(0, 20, m)
+    f.p_u_plan = rng.normal(0, 30, n)
+    f.new_block(0, rng.normal(0, 20, (180, n)))
+    return f
+
+
+def _naive(f: Fleet, t_end: int) -> np.ndarray:
+    """1 ms steps in plain Python: the reference."""
+    e = f.e_b.copy()
+    for t in range(f.t_last, t_end):
+        dp = f.block_dp[min(t // f.sample_ms, f.block_dp.shape[0] - 1)]
+        demand = -(f.p_u_plan + dp + f.port_in() + f.ext)
+        for i in range(f.n):
+            p = min(max(demand[i], -f.p_bn[i]), f.p_bn[i])
+            d = (p / f.eta_dis[i] if p > 0 else p * f.eta_ch[i]) / KWMS_PER_KWH
+            e[i] = min(max(e[i] - d, f.e_min[i]), f.e_max[i])
+    return e
+
+
+@given(st.integers(0, 1000), st.lists(st.integers(1, 40_000), min_size=1, max_size=6))
+@settings(max_examples=20, deadline=None)
+def test_block_integration_equals_naive_stepping(seed: int, cuts: list[int]) -> None:
+    f = _fleet(seed)
+    ref = _fleet(seed)
+    t = 0
+    for c in cuts:
+        t = min(t + c, 180_000)
+        f.advance(t)
+    expected = _naive(ref, t)
+    np.testing.assert_allclose(f.e_b, expected, rtol=0, atol=1e-9)
+
+
+def test_ledger_closes_with_curtailment() -> None:
+    f = _fleet(7)
+    f.p_u_plan = np.array([150.0, -150.0, 60.0, -60.0])  # beyond P_BN: curtailed
+    f.advance(180_000)
+    res = f.ledger.residual(f.e_b)
+    assert np.max(np.abs(res)) < 1e-9
+    assert abs(f.ledger.curtailed[0]) > 1.0 and abs(f.ledger.curtailed[1]) > 1.0
+
+
+def test_bounds_are_held() -> None:
+    f = _fleet(8)
+    f.e_b = np.array([10.5, 39.5, 25.0, 25.0])
+    f.ledger = Ledger.zeros(f.e_b)
+    f.p_u_plan = np.array([-70.0, 70.0, 0.0, 0.0])  # drains GER 0, fills GER 1
+    f.port_sched[:] = 0.0
+    f.block_dp[:] = 0.0
+    f.advance(180_000)
+    assert f.e_b[0] == 10.0 and f.e_b[1] == 40.0
+    assert np.max(np.abs(f.ledger.residual(f.e_b))) < 1e-9
