@@ -40,11 +40,13 @@ def rolling_instance(seed: int, family: str) -> tuple[np.ndarray, np.ndarray, fl
         p_u_var = rng.normal(0.0, 40.0, n)
     else:
         k = np.arange(n)
-        p_ref = np.vstack([
-            rng.uniform(-60, 120)
-            + rng.uniform(10, 40) * np.sin(2 * np.pi * (k / 48 + rng.uniform()))
-            for _ in range(2)
-        ])  # fmt: skip
+        p_ref = np.vstack(
+            [
+                rng.uniform(-60, 120)
+                + rng.uniform(10, 40) * np.sin(2 * np.pi * (k / 48 + rng.uniform()))
+                for _ in range(2)
+            ]
+        )
         p_u_var = (
             rng.uniform(10, 35) * np.sin(2 * np.pi * (k / 24 + rng.uniform()))
             + rng.uniform(0, 15) * np.sin(2 * np.pi * (k / 8 + rng.uniform()))
@@ -69,15 +71,21 @@ def run_family(family: str, args: argparse.Namespace) -> None:
     cold_t, warm_t, small_t = [], [], []
     cold_gap, warm_gap, small_gap, plain_gap, abs_gaps = [], [], [], [], []
     print(f"-- {family} profiles: {args.instances} rolling instances (period 2 of 2)")
-    print(f"{'inst':>4} {'exact ms':>9} {'QPs':>4} {'proven':>6} {'optimum':>10} "
-          f"{'cold s':>7} {'cold gap':>9} {'warm s':>7} {'warm gap':>9}")  # fmt: skip
+    print(
+        f"{'inst':>4} {'exact ms':>9} {'QPs':>4} {'proven':>6} {'optimum':>10} "
+        f"{'cold s':>7} {'cold gap':>9} {'warm s':>7} {'warm gap':>9}"
+    )
     for seed in range(args.instances):
         p_ref, p_u_var, e0 = rolling_instance(seed, family)
         prob1 = MmpcProblem(p_ref=p_ref[:, :T], p_u_var=p_u_var[:T], e_init=e0, **TABLE3)
         # Period 1, as the GA would have planned it.
         ga1 = solve_mmpc(prob1, "ga", seed=seed, pop_size=args.pop, n_gen=args.cold_gen)
-        prob2 = MmpcProblem(p_ref=p_ref[:, 1 : T + 1], p_u_var=p_u_var[1 : T + 1],
-                            e_init=float(ga1.e_ref[0]), **TABLE3)  # fmt: skip
+        prob2 = MmpcProblem(
+            p_ref=p_ref[:, 1 : T + 1],
+            p_u_var=p_u_var[1 : T + 1],
+            e_init=float(ga1.e_ref[0]),
+            **TABLE3,
+        )
         t0 = time.perf_counter()
         ex = solve_mmpc(prob2, "exact")
         exact_t.append(time.perf_counter() - t0)
@@ -97,11 +105,24 @@ def run_family(family: str, args: argparse.Namespace) -> None:
         cold = solve_mmpc(prob2, "ga", seed=1000 + seed, pop_size=args.pop, n_gen=args.cold_gen)
         cold_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        warm = solve_mmpc(prob2, "ga", seed=2000 + seed, warm_start=shifted_plan(ga1),
-                          pop_size=args.pop, n_gen=args.warm_gen)  # fmt: skip
+        warm = solve_mmpc(
+            prob2,
+            "ga",
+            seed=2000 + seed,
+            warm_start=shifted_plan(ga1),
+            pop_size=args.pop,
+            n_gen=args.warm_gen,
+        )
         warm_t.append(time.perf_counter() - t0)
-        plain = solve_mmpc(prob2, "ga", seed=2000 + seed, warm_start=shifted_plan(ga1),
-                           pop_size=args.pop, n_gen=args.warm_gen, polish_iter=0)  # fmt: skip
+        plain = solve_mmpc(
+            prob2,
+            "ga",
+            seed=2000 + seed,
+            warm_start=shifted_plan(ga1),
+            pop_size=args.pop,
+            n_gen=args.warm_gen,
+            polish_iter=0,
+        )
         # The same small budget without the warm start, to show what the warm start buys.
         t0 = time.perf_counter()
         small = solve_mmpc(prob2, "ga", seed=3000 + seed, pop_size=args.pop, n_gen=args.warm_gen)
@@ -118,34 +139,48 @@ def run_family(family: str, args: argparse.Namespace) -> None:
             abs_gaps.append((cold.total_objective - best, warm.total_objective - best))
             cg = f"+{abs_gaps[-1][0]:.3g}"
             wg = f"+{abs_gaps[-1][1]:.3g}"
-        print(f"{seed:>4} {exact_t[-1] * 1e3:>9.1f} {qps:>4} {'yes' if proven else 'NO':>6} "
-              f"{best:>10.4g} {cold_t[-1]:>7.2f} {cg:>9} {warm_t[-1]:>7.2f} {wg:>9}")  # fmt: skip
+        print(
+            f"{seed:>4} {exact_t[-1] * 1e3:>9.1f} {qps:>4} {'yes' if proven else 'NO':>6} "
+            f"{best:>10.4g} {cold_t[-1]:>7.2f} {cg:>9} {warm_t[-1]:>7.2f} {wg:>9}"
+        )
 
     def stats(v: list[float]) -> str:
         return f"median {np.median(v):.3f} %, max {np.max(v):.3f} %" if v else "n/a"
 
-    print(f"exact: median {np.median(exact_t) * 1e3:.1f} ms, max {np.max(exact_t) * 1e3:.1f} ms; "
-          f"{len(relax_t)} of {len(exact_t)} solved by the convex QP alone (median "
-          f"{np.median(relax_t) * 1e3 if relax_t else float('nan'):.1f} ms), the rest by branch "
-          f"and bound on charge/discharge directions; {unproven} not proven within the node "
-          f"limit [target <= 20 ms]")  # fmt: skip
+    print(
+        f"exact: median {np.median(exact_t) * 1e3:.1f} ms, max {np.max(exact_t) * 1e3:.1f} ms; "
+        f"{len(relax_t)} of {len(exact_t)} solved by the convex QP alone (median "
+        f"{np.median(relax_t) * 1e3 if relax_t else float('nan'):.1f} ms), the rest by branch "
+        f"and bound on charge/discharge directions; {unproven} not proven within the node "
+        f"limit [target <= 20 ms]"
+    )
     n_opt = sum(abs(g) <= max(1e-3, 1e-4 * abs(g)) for g in fast_gap_abs)
-    print(f"exact fast path (max_nodes=2: relaxation + sign-fixed re-solve): median "
-          f"{np.median(fast_t) * 1e3:.1f} ms, max {np.max(fast_t) * 1e3:.1f} ms; at the proven "
-          f"optimum in {n_opt} of {len(fast_t)}; gap where optimum >= {TINY}: "
-          f"{stats(fast_gap_rel)}")  # fmt: skip
-    print(f"GA cold (pop {args.pop}, {args.cold_gen} gen): median {np.median(cold_t):.2f} s; "
-          f"gap {stats(cold_gap)}")  # fmt: skip
-    print(f"GA warm (pop {args.pop}, {args.warm_gen} gen, previous plan shifted): median "
-          f"{np.median(warm_t):.2f} s; gap {stats(warm_gap)} "
-          f"[target <= 2 % in <= 2 s]")  # fmt: skip
+    print(
+        f"exact fast path (max_nodes=2: relaxation + sign-fixed re-solve): median "
+        f"{np.median(fast_t) * 1e3:.1f} ms, max {np.max(fast_t) * 1e3:.1f} ms; at the proven "
+        f"optimum in {n_opt} of {len(fast_t)}; gap where optimum >= {TINY}: "
+        f"{stats(fast_gap_rel)}"
+    )
+    print(
+        f"GA cold (pop {args.pop}, {args.cold_gen} gen): median {np.median(cold_t):.2f} s; "
+        f"gap {stats(cold_gap)}"
+    )
+    print(
+        f"GA warm (pop {args.pop}, {args.warm_gen} gen, previous plan shifted): median "
+        f"{np.median(warm_t):.2f} s; gap {stats(warm_gap)} "
+        f"[target <= 2 % in <= 2 s]"
+    )
     print(f"GA warm without the compass-search polish: gap {stats(plain_gap)}")
-    print(f"GA cold on the warm budget ({args.warm_gen} gen): median {np.median(small_t):.2f} s; "
-          f"gap {stats(small_gap)}")  # fmt: skip
+    print(
+        f"GA cold on the warm budget ({args.warm_gen} gen): median {np.median(small_t):.2f} s; "
+        f"gap {stats(small_gap)}"
+    )
     if abs_gaps:
-        print(f"instances with optimum < {TINY} (bands met, tie-break only) or not proven: "
-              f"{len(abs_gaps)}; absolute gaps cold/warm: "
-              + ", ".join(f"{a:.3g}/{b:.3g}" for a, b in abs_gaps))  # fmt: skip
+        print(
+            f"instances with optimum < {TINY} (bands met, tie-break only) or not proven: "
+            f"{len(abs_gaps)}; absolute gaps cold/warm: "
+            + ", ".join(f"{a:.3g}/{b:.3g}" for a, b in abs_gaps)
+        )
     print()
 
 
@@ -181,11 +216,15 @@ def main() -> None:
         ref = flc.np_c_reference(de[:n_ref], ma[:n_ref])
         ref_rate = n_ref / (time.perf_counter() - t0)
     err = np.max(np.abs(ref - flc.np_c(de[:n_ref], ma[:n_ref]))) / flc.p_cn_kw
-    print(f"FLC fast route: {fast_rate:,.0f} evaluations/s (median of 30 batches of {n:,}) "
-          f"[target >= 1,000,000]")  # fmt: skip
-    print(f"FLC scikit-fuzzy: {ref_rate:,.0f} evaluations/s (one batch of {n_ref:,}); ratio "
-          f"fast/scikit-fuzzy = {fast_rate / ref_rate:,.0f}; "
-          f"max difference {err:.2e} x P_cN")  # fmt: skip
+    print(
+        f"FLC fast route: {fast_rate:,.0f} evaluations/s (median of 30 batches of {n:,}) "
+        f"[target >= 1,000,000]"
+    )
+    print(
+        f"FLC scikit-fuzzy: {ref_rate:,.0f} evaluations/s (one batch of {n_ref:,}); ratio "
+        f"fast/scikit-fuzzy = {fast_rate / ref_rate:,.0f}; "
+        f"max difference {err:.2e} x P_cN"
+    )
 
 
 if __name__ == "__main__":

@@ -72,8 +72,17 @@ def main(argv: list[str] | None = None) -> int:
     tmp.rename(out)
 
     print(f"{config.title}  (seed {seed}; t_a, t_b 1-based)")
-    cols = [("sub", 3), ("method", 6), ("E_init", 7), ("UC_2", 8), ("UC_3", 8), ("dE_sh", 7),
-            ("t_a", 4), ("t_b", 4), ("time_s", 7)]  # fmt: skip
+    cols = [
+        ("sub", 3),
+        ("method", 6),
+        ("E_init", 7),
+        ("UC_2", 8),
+        ("UC_3", 8),
+        ("dE_sh", 7),
+        ("t_a", 4),
+        ("t_b", 4),
+        ("time_s", 7),
+    ]
     print(" ".join(f"{name:>{width}}" for name, width in cols))
     for row in data["subcases"]:
         print(

@@ -61,6 +61,10 @@ def random_scenario(
         EdgeSpec(a=a, b=b, p_ref_kw=rng.normal(0, 15, 96), link=link) for a, b in sorted(g.edges)
     ]
     return NetworkScenario(
-        name=f"random-{seed}", gers=tuple(gers), edges=tuple(edges), duration_ms=duration_ms,
-        seed=seed, timings=FcsTimings(),
-    )  # fmt: skip
+        name=f"random-{seed}",
+        gers=tuple(gers),
+        edges=tuple(edges),
+        duration_ms=duration_ms,
+        seed=seed,
+        timings=FcsTimings(),
+    )

@@ -55,8 +55,9 @@ def test_slave_follows_its_given_ports() -> None:
     t = 8
     p_ref = np.full((2, t), 50.0)
     given = p_ref + np.array([[10.0] * t, [-5.0] * t])  # the masters take 5 kW more net
-    prob = MmpcProblem(p_ref=p_ref, p_u_var=np.zeros(t), e_init=25.0, role="slave",
-                       p_r_given=given, **TABLE3)  # fmt: skip
+    prob = MmpcProblem(
+        p_ref=p_ref, p_u_var=np.zeros(t), e_init=25.0, role="slave", p_r_given=given, **TABLE3
+    )
     res = solve_mmpc(prob, "exact")
     assert res.success, res.message
     np.testing.assert_allclose(res.p_b, -5.0, atol=1e-5)  # the buffer charges the 5 kW
@@ -67,9 +68,18 @@ def test_slave_follows_its_given_ports() -> None:
 def test_slave_mismatch_when_buffer_is_full() -> None:
     def slave(t: int) -> MmpcProblem:
         p_ref = np.full((1, t), 50.0)
-        return MmpcProblem(p_ref=p_ref, alpha=[0.1], p_rn=[160.0], p_u_var=np.full(t, 100.0),
-                           e_init=40.0, e_min=10.0, e_max=40.0, p_bn=80.0, role="slave",
-                           p_r_given=p_ref)  # fmt: skip
+        return MmpcProblem(
+            p_ref=p_ref,
+            alpha=[0.1],
+            p_rn=[160.0],
+            p_u_var=np.full(t, 100.0),
+            e_init=40.0,
+            e_min=10.0,
+            e_max=40.0,
+            p_bn=80.0,
+            role="slave",
+            p_r_given=p_ref,
+        )
 
     # One interval: a full buffer cannot charge, so load control must cover all 100 kW.
     res = solve_mmpc(slave(1), "exact")

@@ -16,10 +16,15 @@ def _fleet(seed: int, n: int = 4, m: int = 3) -> Fleet:
         a, b = rng.choice(n, 2, replace=False)
         inc[a, k], inc[b, k] = 1.0, -1.0
     f = Fleet(
-        e_b=rng.uniform(11, 39, n), e_min=np.full(n, 10.0), e_max=np.full(n, 40.0),
-        p_bn=np.full(n, 80.0), eta_ch=rng.uniform(0.85, 1.0, n), eta_dis=rng.uniform(0.85, 1.0, n),
-        incidence=inc, sample_ms=1_000,
-    )  # fmt: skip
+        e_b=rng.uniform(11, 39, n),
+        e_min=np.full(n, 10.0),
+        e_max=np.full(n, 40.0),
+        p_bn=np.full(n, 80.0),
+        eta_ch=rng.uniform(0.85, 1.0, n),
+        eta_dis=rng.uniform(0.85, 1.0, n),
+        incidence=inc,
+        sample_ms=1_000,
+    )
     f.port_sched = rng.normal(0, 20, m)
     f.p_u_plan = rng.normal(0, 30, n)
     f.new_block(0, rng.normal(0, 20, (180, n)))

@@ -41,8 +41,15 @@ def test_u_layer_sign() -> None:
     # Only the load varies: dP_U = -dP_Load.
     u = UErrorModel(load=GaussianError(0.1, 0.0), wind=GaussianError(0, 0), pv=BetaPvError())
     rng = np.random.default_rng(5)
-    d = u.sample(rng, load_kw=np.full(3, 100.0), pv_kw=np.zeros(3), wind_kw=np.zeros(3),
-                 load_rating_kw=200.0, pv_rating_kw=100.0, wind_rating_kw=100.0)  # fmt: skip
+    d = u.sample(
+        rng,
+        load_kw=np.full(3, 100.0),
+        pv_kw=np.zeros(3),
+        wind_kw=np.zeros(3),
+        load_rating_kw=200.0,
+        pv_rating_kw=100.0,
+        wind_rating_kw=100.0,
+    )
     r_load = np.random.default_rng(5).spawn(3)[0]
     expected = -GaussianError(0.1, 0.0).sample(np.full(3, 100.0), 200.0, r_load)
     np.testing.assert_allclose(d, expected)

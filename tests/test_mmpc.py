@@ -69,8 +69,16 @@ def test_perfect_forecast_gives_zero_buffer_power(table3: dict[str, object]) -> 
 
 def test_finish_plan_flags_an_infeasible_plan(table3: dict[str, object]) -> None:
     prob = MmpcProblem(p_ref=P_REF, p_u_var=np.zeros(3), e_init=11.0, **table3)
-    res = finish_plan(prob, P_REF - 30.0, np.full(3, 60.0), method="test", solver_ok=True,
-                      solver_message="given", solve_time_s=0.0, n_evaluations=0)  # fmt: skip
+    res = finish_plan(
+        prob,
+        P_REF - 30.0,
+        np.full(3, 60.0),
+        method="test",
+        solver_ok=True,
+        solver_message="given",
+        solve_time_s=0.0,
+        n_evaluations=0,
+    )
     assert not res.success
     assert "infeasible" in res.message
     assert res.max_violation > 1.0
@@ -107,9 +115,15 @@ def test_energy_recursion_matches_a_plain_loop(
 # ------------------------------------------------------------------------- validation
 
 GOOD = dict(
-    p_ref=P_REF, alpha=[0.2, 0.05], p_rn=[160.0, 160.0], p_u_var=[0.0, 0.0, 0.0],
-    e_init=20.0, e_min=10.0, e_max=40.0, p_bn=80.0,
-)  # fmt: skip
+    p_ref=P_REF,
+    alpha=[0.2, 0.05],
+    p_rn=[160.0, 160.0],
+    p_u_var=[0.0, 0.0, 0.0],
+    e_init=20.0,
+    e_min=10.0,
+    e_max=40.0,
+    p_bn=80.0,
+)
 
 
 @pytest.mark.parametrize(

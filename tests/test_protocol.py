@@ -45,8 +45,9 @@ def test_with_loss_ledger_closes_and_buffers_stay_in_bounds(seed: int) -> None:
     led = res.ledger
     np.testing.assert_allclose(
         led["u_in"] + led["port_in"] + led["ext_in"],
-        led["stored"] + led["losses"] + led["curtailed"], atol=1e-6,
-    )  # fmt: skip
+        led["stored"] + led["losses"] + led["curtailed"],
+        atol=1e-6,
+    )
 
 
 def test_lost_acceptance_leaves_the_other_buffer_to_absorb() -> None:

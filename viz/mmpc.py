@@ -42,8 +42,9 @@ def plot_mmpc_subcase(
         (1 - problem.alpha[:, None]) * problem.p_ref,
         (1 + problem.alpha[:, None]) * problem.p_ref,
     )
-    fig, axes = plt.subplots(problem.n_ports + 1, 1, figsize=(8, 2.6 * (problem.n_ports + 1)),
-                             sharex=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        problem.n_ports + 1, 1, figsize=(8, 2.6 * (problem.n_ports + 1)), sharex=True
+    )
     for i, ax in enumerate(axes[:-1]):
         name = port_names[i] if i < len(port_names) else f"R{i + 1}"
         ax.fill_between(k, lo[i], hi[i], step="mid", color="0.9", label="permitted band")

@@ -87,8 +87,9 @@ class BetaPvError:
         f = np.asarray(forecast_kw, dtype=float)
         r = np.broadcast_to(np.asarray(rating_kw, dtype=float), f.shape)
         mu = np.clip(np.divide(f, r, out=np.zeros_like(f), where=r > 0), 1e-3, 1 - 1e-3)
-        draw = stats.beta.rvs(mu * self.concentration, (1 - mu) * self.concentration,
-                              size=f.shape, random_state=rng)  # fmt: skip
+        draw = stats.beta.rvs(
+            mu * self.concentration, (1 - mu) * self.concentration, size=f.shape, random_state=rng
+        )
         return np.asarray(np.where(f > 0, draw * r - f, 0.0))
 
 

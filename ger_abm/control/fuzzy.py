@@ -92,10 +92,14 @@ def _centroid(f: np.ndarray) -> np.ndarray:
     overlap = h - h * h
     area = (a - 0.5 * a * a) + (b - 0.5 * b * b) - overlap
     moment_t = (
-        0.5 * a * ua * ua + 1.0 / 6.0 - 0.5 * ua * ua + ua * ua * ua / 3.0
-        + b * b * b / 3.0 + 0.5 * b * (1.0 - b * b)
+        0.5 * a * ua * ua
+        + 1.0 / 6.0
+        - 0.5 * ua * ua
+        + ua * ua * ua / 3.0
+        + b * b * b / 3.0
+        + 0.5 * b * (1.0 - b * b)
         - 0.5 * overlap
-    )  # fmt: skip
+    )
     offsets = np.arange(-2.0, 2.0)
     return np.asarray((moment_t + offsets * area).sum(axis=-1) / area.sum(axis=-1))
 

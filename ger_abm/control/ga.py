@@ -112,8 +112,9 @@ def split_ports(s_kw: ArrayLike, c: _Prepared) -> np.ndarray:
         (..., T, Ns) kW.
     """
     s = np.clip(np.asarray(s_kw, dtype=float), -c.rn.sum(), c.rn.sum())
-    points = np.stack([c.lo, c.hi, np.broadcast_to(-c.rn, c.lo.shape),
-                       np.broadcast_to(c.rn, c.lo.shape)], axis=-1)  # (T, Ns, 4)  # fmt: skip
+    points = np.stack(
+        [c.lo, c.hi, np.broadcast_to(-c.rn, c.lo.shape), np.broadcast_to(c.rn, c.lo.shape)], axis=-1
+    )  # (T, Ns, 4)
     lam_b = _marginal(np.moveaxis(points, -1, 0), c)  # (4, T, Ns)
     lam_b = np.sort(np.moveaxis(lam_b, 0, -1).reshape(lam_b.shape[1], -1), axis=-1)  # (T, K)
     # Total port power at every breakpoint: (T, K).

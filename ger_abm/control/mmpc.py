@@ -160,9 +160,22 @@ class MmpcProblem:
 
 
 _FIELDS = (
-    "p_ref", "alpha", "p_rn", "p_u_var", "e_init", "e_min", "e_max", "p_bn", "eta_ch",
-    "eta_dis", "dt_h", "role", "p_r_given", "tie_break", "bound_tol_frac",
-)  # fmt: skip
+    "p_ref",
+    "alpha",
+    "p_rn",
+    "p_u_var",
+    "e_init",
+    "e_min",
+    "e_max",
+    "p_bn",
+    "eta_ch",
+    "eta_dis",
+    "dt_h",
+    "role",
+    "p_r_given",
+    "tie_break",
+    "bound_tol_frac",
+)
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,7 +6,8 @@ processes bind them to the clock (:mod:`~ger_abm.engine.kernel`):
 
 * **variation** (``Priority.MEASURE``, every 3 min): advances the fleet, draws the next
   block of real-time variation samples (one per ``sample_ms``) for all GERs at once;
-* **MMPC** (``Priority.MMPC``, every 15 min): masters plan, then slaves follow (2)-(15);
+* **MMPC** (``Priority.MMPC``, every 15 min by default): masters plan, then slaves follow
+  (2)-(15);
 * **tracking** (``Priority.TRACKING``, every 3 min): (16)-(18) for all agents in one numpy
   call per policy, then each agent's sharing protocol starts its FCS message rounds;
 * **messages** (``Priority.MESSAGE``): deliveries over the links (:mod:`.network`).
@@ -208,10 +209,15 @@ class GridModel(mesa.Model):
             incidence[a, k], incidence[b, k] = 1.0, -1.0
         arr = lambda f: np.array([getattr(g, f) for g in gers], dtype=float)  # noqa: E731
         self.fleet = Fleet(
-            e_b=arr("e_init_kwh"), e_min=arr("e_min_kwh"), e_max=arr("e_max_kwh"),
-            p_bn=arr("p_bn_kw"), eta_ch=arr("eta_ch"), eta_dis=arr("eta_dis"),
-            incidence=incidence, sample_ms=scenario.sample_ms,
-        )  # fmt: skip
+            e_b=arr("e_init_kwh"),
+            e_min=arr("e_min_kwh"),
+            e_max=arr("e_max_kwh"),
+            p_bn=arr("p_bn_kw"),
+            eta_ch=arr("eta_ch"),
+            eta_dis=arr("eta_dis"),
+            incidence=incidence,
+            sample_ms=scenario.sample_ms,
+        )
         flc_groups: dict[tuple[float, float], FlcTracking] = {}
         factory = protocol or (lambda i: SharingProtocol(scenario.timings))
         self.ger_agents: list[GerAgent] = []
@@ -314,7 +320,7 @@ class GridModel(mesa.Model):
             t0 = time.perf_counter()
             self.run_mmpc()
             self.timings["mmpc"] += time.perf_counter() - t0
-            yield self.kernel.timeout(MMPC_PERIOD_MS, Priority.MMPC)
+            yield self.kernel.timeout(self.scenario.mmpc_period_ms, Priority.MMPC)
 
     def _tracking(self) -> Generator[Any, Any, None]:
         while True:
@@ -341,10 +347,19 @@ class GridModel(mesa.Model):
             p_u_var = self._cyc(g.p_u_var_kw, slots)
             p_u_plan[i] = -p_ref[:, 0].sum() + p_u_var[0]
             kwargs: dict[str, Any] = dict(
-                p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=p_u_var,
-                e_init=float(self.fleet.e_b[i]), e_min=g.e_min_kwh, e_max=g.e_max_kwh,
-                p_bn=g.p_bn_kw, eta_ch=g.eta_ch, eta_dis=g.eta_dis, dt_h=0.25, role=g.role,
-            )  # fmt: skip
+                p_ref=p_ref,
+                alpha=alpha,
+                p_rn=p_rn,
+                p_u_var=p_u_var,
+                e_init=float(self.fleet.e_b[i]),
+                e_min=g.e_min_kwh,
+                e_max=g.e_max_kwh,
+                p_bn=g.p_bn_kw,
+                eta_ch=g.eta_ch,
+                eta_dis=g.eta_dis,
+                dt_h=0.25,
+                role=g.role,
+            )
             if g.role == "slave":
                 given = p_ref.copy()
                 for row, (kind, k, _sign) in enumerate(self.ports_of(i)):
@@ -396,7 +411,7 @@ class GridModel(mesa.Model):
         """(n,) kWh, ME_ref interpolated linearly between the plan's 15-min points."""
         tau = (self.kernel.now_ms - self.plan_t0) / MMPC_PERIOD_MS
         k = min(int(tau), self.me_points.shape[1] - 2)
-        frac = tau - k
+        frac = min(tau - k, 1.0)  # beyond the horizon: hold the last point
         return np.asarray(self.me_points[:, k] * (1 - frac) + self.me_points[:, k + 1] * frac)
 
     def run_tracking(self) -> None:
@@ -422,9 +437,13 @@ class GridModel(mesa.Model):
             )
             np_c[idx], p_c[idx] = out_np, out_p
         self._pending = {
-            "t_ms": np.array(now), "delta_e_ref_in_kwh": de, "m_a": m_a, "np_c_kw": np_c,
-            "p_c_kw": p_c, "edge_sched_kw": self.fleet.port_sched.copy(),
-        }  # fmt: skip
+            "t_ms": np.array(now),
+            "delta_e_ref_in_kwh": de,
+            "m_a": m_a,
+            "np_c_kw": np_c,
+            "p_c_kw": p_c,
+            "edge_sched_kw": self.fleet.port_sched.copy(),
+        }
         for a in self.ger_agents:
             a.protocol.start(self.period, float(p_c[a.index]))
 
@@ -507,15 +526,23 @@ class GridModel(mesa.Model):
         stored = self.fleet.e_b - led.e_start
         residual = led.residual(self.fleet.e_b)
         ledger = {
-            "u_in": led.u_in.copy(), "port_in": led.port_in.copy(), "ext_in": led.ext_in.copy(),
-            "stored": stored, "losses": led.losses.copy(), "curtailed": led.curtailed.copy(),
+            "u_in": led.u_in.copy(),
+            "port_in": led.port_in.copy(),
+            "ext_in": led.ext_in.copy(),
+            "stored": stored,
+            "losses": led.losses.copy(),
+            "curtailed": led.curtailed.copy(),
             "residual": residual,
-        }  # fmt: skip
+        }
         # The network: ports between GERs cancel; what is left must close too.
         net_residual = float(
-            led.u_in.sum() + led.ext_in.sum() + led.port_in.sum()
-            - stored.sum() - led.losses.sum() - led.curtailed.sum()
-        )  # fmt: skip
+            led.u_in.sum()
+            + led.ext_in.sum()
+            + led.port_in.sum()
+            - stored.sum()
+            - led.losses.sum()
+            - led.curtailed.sum()
+        )
         worst = max(abs(net_residual), float(np.max(np.abs(residual), initial=0.0)))
         msg = (
             f"{len(recs)} intervals; {self.mmpc_calls} MMPC solves "

@@ -100,6 +100,9 @@ class NetworkScenario:
         sample_ms: sample period of the real-time variation, ms (1 s by default).
         horizon: MMPC horizon, 15-min intervals.
         mmpc_method: ``"exact"`` or ``"ga"``.
+        mmpc_period_ms: time between two MMPC solves, ms (15 min; a multiple of it).  A
+            tracking study against one fixed plan (as the paper's case 4.2) sets the run's
+            length.
         mmpc_options: passed to :func:`ger_abm.control.solve_mmpc` (e.g. ``max_nodes``).
         timings: FCS round deadlines.
         seed: the run's one seed.
@@ -112,6 +115,7 @@ class NetworkScenario:
     sample_ms: int = 1_000
     horizon: int = 24
     mmpc_method: str = "exact"
+    mmpc_period_ms: int = MMPC_PERIOD_MS
     mmpc_options: dict[str, object] = field(default_factory=lambda: {"max_nodes": 2})
     timings: FcsTimings = field(default_factory=FcsTimings)
     seed: int = 0
@@ -136,6 +140,12 @@ class NetworkScenario:
             )
         if not isinstance(self.horizon, int) or self.horizon < 1:
             p.add("horizon", self.horizon, "must be an int >= 1")
+        if (
+            not isinstance(self.mmpc_period_ms, int)
+            or self.mmpc_period_ms <= 0
+            or (self.mmpc_period_ms % MMPC_PERIOD_MS)
+        ):
+            p.add("mmpc_period_ms", self.mmpc_period_ms, f"must be a multiple of {MMPC_PERIOD_MS}")
         if self.mmpc_method not in ("exact", "ga"):
             p.add("mmpc_method", self.mmpc_method, "must be 'exact' or 'ga'")
         t = self.timings

@@ -171,17 +171,34 @@ def write_plans_csv(runs: list[SubcaseRun], ports: tuple[str, ...], path: Path) 
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
-            ["subcase", "method", "k", *[f"p_{n}_kw" for n in ports],
-             *[f"p_ref_{n}_kw" for n in ports], "p_b_kw", "e_ref_kwh", "me_ref_kwh",
-             *[f"j_{n}_kw" for n in ports]]
-        )  # fmt: skip
+            [
+                "subcase",
+                "method",
+                "k",
+                *[f"p_{n}_kw" for n in ports],
+                *[f"p_ref_{n}_kw" for n in ports],
+                "p_b_kw",
+                "e_ref_kwh",
+                "me_ref_kwh",
+                *[f"j_{n}_kw" for n in ports],
+            ]
+        )
         for r in runs:
             res = r.result
             for k in range(r.problem.horizon):
                 w.writerow(
-                    [r.index, r.method, k + 1, *res.p_r[:, k], *r.problem.p_ref[:, k],
-                     res.p_b[k], res.e_ref[k], res.me_ref[k], *res.j[:, k]]
-                )  # fmt: skip
+                    [
+                        r.index,
+                        r.method,
+                        k + 1,
+                        *res.p_r[:, k],
+                        *r.problem.p_ref[:, k],
+                        res.p_b[k],
+                        res.e_ref[k],
+                        res.me_ref[k],
+                        *res.j[:, k],
+                    ]
+                )
 
 
 def write_summary(data: dict[str, Any], path: Path) -> None:

@@ -22,8 +22,14 @@ def summary(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     out = tmp_path_factory.mktemp("case41") / "out"
     assert case_4_1.main(["--out", str(out)]) == 0
     names = {p.name for p in out.iterdir()}
-    assert {"summary.json", "plans.csv", "fig08_subcase1.png", "fig09_subcase2.png",
-            "fig10_subcase3.png", "fig11_flc_surface.png"} <= names  # fmt: skip
+    assert {
+        "summary.json",
+        "plans.csv",
+        "fig08_subcase1.png",
+        "fig09_subcase2.png",
+        "fig10_subcase3.png",
+        "fig11_flc_surface.png",
+    } <= names
     return json.loads((out / "summary.json").read_text())
 
 

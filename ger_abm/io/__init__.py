@@ -1,0 +1,1 @@
+"""I/O: scenario files in, results out."""

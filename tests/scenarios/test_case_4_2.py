@@ -1,0 +1,72 @@
+"""Case 4.2 end to end: sharing lowers the RMS of dE_ref; the ledger closes."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "scenarios"))
+
+from _run_network import main  # noqa: E402
+
+from ger_abm.errors import ConfigError  # noqa: E402
+from ger_abm.io.network_toml import load_network  # noqa: E402
+from viz.tracking import plot_fig13  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("case42") / "out"
+    rc = main(
+        ROOT / "scenarios" / "case_4_2.toml",
+        str(d),
+        lambda w, wo, o: plot_fig13(w, wo, o / "fig13_tracking.png"),
+        ["--out", str(d)],
+    )
+    assert rc == 0
+    return d
+
+
+def test_sharing_lowers_rms(out: Path) -> None:
+    s = json.loads((out / "summary.json").read_text())
+    assert s["rms_delta_e_with_kwh"] < s["rms_delta_e_without_kwh"]
+    assert s["rms_ratio_with_over_without"] == pytest.approx(
+        s["rms_delta_e_with_kwh"] / s["rms_delta_e_without_kwh"]
+    )
+    assert s["energy_residual_kwh"] < 1e-6
+    assert s["with"]["intervals"] == 100 and len(s["gers"]) == 10
+    for key in ("energy_residual_kwh", "events", "wall_s", "sim_ms"):
+        assert key in s and key in s["with"] and key in s["without"]
+    assert s["sim_ms"] == 100 * 180_000
+
+
+def test_outputs(out: Path) -> None:
+    names = {p.name for p in out.iterdir()}
+    assert {
+        "summary.json",
+        "timeseries_with.csv",
+        "timeseries_without.csv",
+        "arrays_with.npz",
+        "fig13_tracking.png",
+    } <= names
+    arr = np.load(out / "arrays_with.npz")
+    assert arr["delta_e_ref_kwh"].shape == (100, 10)
+    header = (out / "timeseries_with.csv").read_text().splitlines()[0].split(",")
+    assert "delta_e_ref_kwh:DER1" in header and "mp_c_kw:DER10" in header
+
+
+def test_bad_network_file(tmp_path: Path) -> None:
+    text = (ROOT / "scenarios" / "case_4_2.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        text.replace("[0, 4], [2, 7]", "[0, 4], [0, 5], [2, 2]").replace("loss = 0.0", "loss = 1.5")
+    )
+    with pytest.raises(ConfigError) as info:
+        load_network(bad)
+    msg = str(info.value)
+    assert "joins two master GERs" in msg and "no self-loop" in msg and "loss = 1.5" in msg

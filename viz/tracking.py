@@ -1,0 +1,76 @@
+"""Figures of the tracking case (paper Fig. 13 (a)-(f)) from simulation results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ger_abm.engine import SimulationResult
+
+
+def plot_fig13(with_: SimulationResult, without: SimulationResult, path: str | Path) -> Path:
+    """Fig. 13: (a) dP, (b) MP_c, (c) dE_ref without sharing, (d) the FLC's input dE_ref,
+    (e) dE_ref with sharing, (f) m_a; one line per GER, against the interval number."""
+    k = np.arange(1, with_.t_ms.size + 1)
+    panels = [
+        ("(a) real-time variation dP (kW)", with_.dp_kw),
+        ("(b) compensation carried out MP_c (kW, > 0 sends)", with_.mp_c_kw),
+        ("(c) ΔE_ref without sharing (kWh)", without.delta_e_ref_kwh),
+        ("(d) ΔE_ref, the FLC's input (kWh)", with_.delta_e_ref_in_kwh),
+        ("(e) ΔE_ref with FLC + FCS (kWh)", with_.delta_e_ref_kwh),
+        ("(f) emergency factor m_a", with_.m_a),
+    ]
+    fig, axes = plt.subplots(3, 2, figsize=(12, 10), sharex=True)
+    for ax, (title, data) in zip(axes.ravel(), panels, strict=True):
+        for i, name in enumerate(with_.names):
+            ax.plot(k, data[:, i], lw=0.9, label=name)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    lim = max(np.abs(without.delta_e_ref_kwh).max(), np.abs(with_.delta_e_ref_kwh).max()) * 1.05
+    for ax in (axes[1, 0], axes[2, 0]):
+        ax.set_ylim(-lim, lim)
+    for ax in axes[-1]:
+        ax.set_xlabel("interval (3 min)")
+    axes[0, 0].legend(fontsize=7, ncol=5, loc="upper left")
+    rms_w = float(np.sqrt(np.mean(with_.delta_e_ref_kwh**2)))
+    rms_wo = float(np.sqrt(np.mean(without.delta_e_ref_kwh**2)))
+    fig.suptitle(
+        f"Ten-GER tracking (ours; paper Fig. 13): RMS ΔE_ref {rms_w:.2f} kWh with "
+        f"sharing, {rms_wo:.2f} kWh without"
+    )
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_day(res: SimulationResult, path: str | Path) -> Path:
+    """A day's overview: buffer energy, buffer power and dE_ref per GER over time."""
+    t_h = res.t_ms / 3.6e6
+    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
+    for ax, (title, data) in zip(
+        axes,
+        [
+            ("E_B (kWh)", res.e_b_kwh),
+            ("P_B (kW, > 0 discharging)", res.p_b_kw),
+            ("ΔE_ref (kWh)", res.delta_e_ref_kwh),
+        ],
+        strict=True,
+    ):
+        for i, name in enumerate(res.names):
+            ax.plot(t_h, data[:, i], lw=0.8, label=name)
+        ax.set_ylabel(title)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=5)
+    axes[-1].set_xlabel("time (h)")
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
