@@ -68,8 +68,11 @@ class Kernel:
         return _At(self.env, delay_ms, int(priority))
 
     def call_at(self, time_ms: int, priority: Priority, callback: Callable[[], None]) -> Event:
-        """Call ``callback()`` at ``time_ms`` (>= now) with ``priority``; no process needed."""
-        ev = self.timeout(time_ms - self.now_ms, priority)
+        """Call ``callback()`` at ``time_ms`` (an int >= now) with ``priority``; no process."""
+        delay = time_ms - self.env.now
+        if not isinstance(delay, int) or delay < 0:
+            raise ValueError(f"time_ms = {time_ms!r} must be an int >= now = {self.env.now} ms")
+        ev = _At(self.env, delay, priority)
         ev.callbacks.append(lambda _ev: callback())
         return ev
 

@@ -1,0 +1,128 @@
+"""Benchmark of the engine: the ten-GER day and the kernel against bare SimPy, in one run.
+
+Prints:
+* bare SimPy's event rate (processes yielding plain timeouts) -- the baseline;
+* the kernel's event rate on the same loop through ``Kernel.timeout`` (named priorities)
+  and through ``Kernel.call_at`` (the callback events that deliver messages), as ratios;
+* the 24-hour ten-GER run (``scenarios/ten_ger_day.toml``): wall time, events, events/s,
+  the wall time by part of the model, and the event rate net of the model's own numerical
+  work (MMPC solves, FLC, variation draws), as a ratio to bare SimPy.
+
+Targets (issue "Simulation engine"): the engine keeps >= 50 % of bare SimPy's event rate;
+24 h of 10 GERs at the energy level in <= 10 s.
+
+Usage: python benchmarks/bench_engine.py [--repeat 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import simpy
+
+from ger_abm.engine import Kernel, Priority, simulate
+from ger_abm.io.network_toml import load_network
+
+ROOT = Path(__file__).resolve().parents[1]
+N_PROC, N_STEPS = 100, 2_000
+
+
+def bare_simpy() -> float:
+    env = simpy.Environment()
+
+    def proc():
+        for _ in range(N_STEPS):
+            yield env.timeout(1)
+
+    for _ in range(N_PROC):
+        env.process(proc())
+    t0 = time.perf_counter()
+    env.run()
+    return N_PROC * N_STEPS / (time.perf_counter() - t0)
+
+
+def kernel_timeouts() -> float:
+    k = Kernel()
+
+    def proc():
+        for _ in range(N_STEPS):
+            yield k.timeout(1, Priority.INTEGRATION)
+
+    for _ in range(N_PROC):
+        k.process(proc())
+    t0 = time.perf_counter()
+    k.run(N_STEPS + 1)
+    return N_PROC * N_STEPS / (time.perf_counter() - t0)
+
+
+def kernel_callbacks() -> float:
+    """Chains of callback events, each scheduling the next 1 ms later (as message hops do)."""
+    k = Kernel()
+    count = [0]
+
+    def hop(left: int) -> None:
+        count[0] += 1
+        if left > 1:
+            k.call_at(k.now_ms + 1, Priority.MESSAGE, lambda: hop(left - 1))
+
+    for _ in range(N_PROC):
+        k.call_at(1, Priority.MESSAGE, lambda: hop(N_STEPS))
+    t0 = time.perf_counter()
+    k.run(N_STEPS + 2)
+    assert count[0] == N_PROC * N_STEPS
+    return N_PROC * N_STEPS / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    bare, kern, cb = [], [], []
+    for _ in range(args.repeat):  # interleaved, so that machine noise hits all alike
+        bare.append(bare_simpy())
+        kern.append(kernel_timeouts())
+        cb.append(kernel_callbacks())
+    b, k, c = statistics.median(bare), statistics.median(kern), statistics.median(cb)
+    print(
+        f"bare SimPy: {b:,.0f} events/s (median of {args.repeat}; {N_PROC} processes x "
+        f"{N_STEPS} timeouts)"
+    )
+    print(
+        f"kernel timeouts with named priorities: {k:,.0f} events/s, ratio {k / b:.2f} "
+        f"[target >= 0.50]"
+    )
+    print(f"kernel call_at callbacks (message delivery): {c:,.0f} events/s, ratio {c / b:.2f}")
+
+    sc = load_network(ROOT / "scenarios" / "ten_ger_day.toml")
+    walls, res = [], None
+    for _ in range(max(1, args.repeat // 2)):
+        t0 = time.perf_counter()
+        res = simulate(sc)
+        walls.append(time.perf_counter() - t0)
+    assert res is not None
+    wall = statistics.median(walls)
+    model_s = sum(res.timings_s.values())
+    rate = res.events / wall
+    net_rate = res.events / max(wall - model_s, 1e-9)
+    print(
+        f"ten-GER day: {res.sim_ms / 3.6e6:.0f} h simulated, wall {wall:.2f} s (median of "
+        f"{len(walls)}) [target <= 10 s]; {res.events:,} events, {rate:,.0f} events/s "
+        f"(ratio to bare SimPy {rate / b:.3f}); {res.messages['sent']:,} messages"
+    )
+    parts = ", ".join(f"{k2} {v:.2f} s" for k2, v in res.timings_s.items())
+    print(
+        f"  wall by part: {parts}; the rest (kernel, messages, protocol, integration) "
+        f"{wall - model_s:.2f} s"
+    )
+    print(
+        f"  event rate net of the model's numerical work: {net_rate:,.0f} events/s, ratio "
+        f"to bare SimPy {net_rate / b:.2f}"
+    )
+    print(f"  energy residual {res.energy_residual_kwh:.2e} kWh; {res.message}")
+
+
+if __name__ == "__main__":
+    main()
