@@ -95,6 +95,10 @@ class SimulationResult:
         mp_c_kw: (K, n) compensation carried out (sent - received) (22).
         edge_kw: (K, m) mean power on each edge, into its first GER.
         edge_sched_kw: (K, m) the MMPC part of it at the interval's start.
+        me_ref_kwh: (K, n) ME_ref at the interval's start.
+        ext_kw: (K, n) mean power of each GER's grid port (0 without one).
+        message_log: every message: ``kind``, ``src``, ``dst``, ``sent_ms``, ``delay_ms``
+            (-1: lost or dropped).
         ledger: per-GER energy terms, kWh (``u_in``, ``port_in``, ``ext_in``, ``stored``,
             ``losses``, ``curtailed``, ``residual``).
         energy_residual_kwh: the network's ledger residual (0 up to rounding).
@@ -130,6 +134,11 @@ class SimulationResult:
     timings_s: dict[str, float]
     names: tuple[str, ...] = ()
     edges: tuple[tuple[int, int], ...] = ()
+    me_ref_kwh: FloatArray | None = None
+    ext_kw: FloatArray | None = None
+    e_min_kwh: FloatArray | None = None
+    e_max_kwh: FloatArray | None = None
+    message_log: dict[str, np.ndarray] | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-interval arrays by name (for saving and comparing)."""
@@ -148,6 +157,8 @@ class SimulationResult:
                 "mp_c_kw",
                 "edge_kw",
                 "edge_sched_kw",
+                "me_ref_kwh",
+                "ext_kw",
             )
         }
 
@@ -243,7 +254,12 @@ class GridModel(mesa.Model):
         self.timings = {"mmpc": 0.0, "tracking": 0.0, "variation": 0.0, "messages": 0.0}
         self.records: list[dict[str, np.ndarray]] = []
         self.edge_acc = np.zeros(m)
+        self.ext_acc = np.zeros(n)
         self.edge_acc_ms = 0
+        self.msg_log: dict[str, list[Any]] = {
+            k: [] for k in ("kind", "src", "dst", "sent_ms", "delay_ms")
+        }
+        self.net.observers.append(self._log_message)
         self._pending: dict[str, np.ndarray] | None = None
         self.period = -1
         self.transfers = np.zeros((n, n))
@@ -421,7 +437,8 @@ class GridModel(mesa.Model):
         self.fleet.port_comp[:] = 0.0
         self.transfers = np.zeros((self.n_agents, self.n_agents))
         self.period += 1
-        de = self.me_ref_now() - self.fleet.e_b
+        me_ref = self.me_ref_now()
+        de = me_ref - self.fleet.e_b
         horizon_ms = self.scenario.horizon * MMPC_PERIOD_MS
         m_a = emergency_factor(self.t_a_ms, now - self.plan_t0, horizon_ms)
         np_c = np.zeros(self.n_agents)
@@ -443,6 +460,7 @@ class GridModel(mesa.Model):
             "np_c_kw": np_c,
             "p_c_kw": p_c,
             "edge_sched_kw": self.fleet.port_sched.copy(),
+            "me_ref_kwh": me_ref,
         }
         for a in self.ger_agents:
             a.protocol.start(self.period, float(p_c[a.index]))
@@ -459,10 +477,20 @@ class GridModel(mesa.Model):
         rec["mp_c_kw"] = self.transfers.sum(axis=0) - self.transfers.sum(axis=1)
         span = max(self.edge_acc_ms, 1)
         rec["edge_kw"] = self.edge_acc / span
+        rec["ext_kw"] = self.ext_acc / span
         self.edge_acc = np.zeros(len(self.edge_list))
+        self.ext_acc = np.zeros(self.n_agents)
         self.edge_acc_ms = 0
         self.records.append(rec)
         self._pending = None
+
+    def _log_message(self, msg: Any, delay: int | None) -> None:
+        log = self.msg_log
+        log["kind"].append(msg.kind)
+        log["src"].append(msg.src)
+        log["dst"].append(msg.dst)
+        log["sent_ms"].append(msg.sent_ms)
+        log["delay_ms"].append(-1 if delay is None else delay)
 
     # ------------------------------------------------------------------ port setpoints
 
@@ -489,25 +517,49 @@ class GridModel(mesa.Model):
         span = now - self.fleet.t_last
         if span > 0:
             self.edge_acc += span * (self.fleet.port_sched + self.fleet.port_comp)
+            self.ext_acc += span * self.fleet.ext
             self.edge_acc_ms += span
         self.fleet.advance(now)
 
     # ------------------------------------------------------------------ run
 
-    def run(self, until_ms: int | None = None) -> SimulationResult:
-        """Run the scenario (or up to ``until_ms``) and collect the results."""
+    def run(
+        self,
+        until_ms: int | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        progress_every_ms: int = MMPC_PERIOD_MS,
+    ) -> SimulationResult:
+        """Run the scenario (or up to ``until_ms``) and collect the results.
+
+        Args:
+            until_ms: stop time, a multiple of 3 min (default: the scenario's duration).
+            progress: called as ``progress(now_ms, until_ms)`` every ``progress_every_ms``
+                of simulated time.
+        """
         until = self.scenario.duration_ms if until_ms is None else int(until_ms)
-        if until % TRACKING_PERIOD_MS:
-            raise ValueError(f"until_ms = {until} must be a multiple of {TRACKING_PERIOD_MS}")
+        if until <= 0 or until % TRACKING_PERIOD_MS:
+            raise ValueError(
+                f"until_ms = {until} must be a positive multiple of {TRACKING_PERIOD_MS}"
+            )
         wall0 = time.perf_counter()
         self.kernel.process(self._variation())
         self.kernel.process(self._mmpc())
         self.kernel.process(self._tracking())
+        if progress is not None:
+
+            def tick() -> Generator[Any, Any, None]:
+                while True:
+                    progress(self.kernel.now_ms, until)
+                    yield self.kernel.timeout(progress_every_ms, Priority.RECORD)
+
+            self.kernel.process(tick())
         self.kernel.run(until)
         # Close the last interval at exactly `until` (the kernel stops before its events).
         self._advance_edges_to(until)
         self.fleet.advance(until)
         self._close_period()
+        if progress is not None:
+            progress(until, until)
         wall = time.perf_counter() - wall0
         return self._result(until, wall)
 
@@ -515,6 +567,7 @@ class GridModel(mesa.Model):
         span = t_ms - self.fleet.t_last
         if span > 0:
             self.edge_acc += span * (self.fleet.port_sched + self.fleet.port_comp)
+            self.ext_acc += span * self.fleet.ext
             self.edge_acc_ms += span
 
     def _result(self, until: int, wall: float) -> SimulationResult:
@@ -572,6 +625,17 @@ class GridModel(mesa.Model):
             timings_s=dict(self.timings),
             names=tuple(g.name for g in self.scenario.gers),
             edges=self.edge_list,
+            me_ref_kwh=stack["me_ref_kwh"],
+            ext_kw=stack["ext_kw"],
+            e_min_kwh=self.fleet.e_min.copy(),
+            e_max_kwh=self.fleet.e_max.copy(),
+            message_log={
+                "kind": np.array(self.msg_log["kind"], dtype=str),
+                **{
+                    k: np.array(self.msg_log[k], dtype=np.int64)
+                    for k in ("src", "dst", "sent_ms", "delay_ms")
+                },
+            },
         )
 
 

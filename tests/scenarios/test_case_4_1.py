@@ -3,24 +3,22 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
+from ger_abm.cli import main
+from ger_abm.errors import ConfigError
+from ger_abm.studies.mmpc_case import load_mmpc_case
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "scenarios"))
-
-import case_4_1  # noqa: E402
-
-from ger_abm.errors import ConfigError  # noqa: E402
-from ger_abm.studies.mmpc_case import load_mmpc_case  # noqa: E402
+CASE = str(ROOT / "scenarios" / "case_4_1.toml")
 
 
 @pytest.fixture(scope="module")
 def summary(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     out = tmp_path_factory.mktemp("case41") / "out"
-    assert case_4_1.main(["--out", str(out)]) == 0
+    assert main(["run", CASE, "--out", str(out)]) == 0
     names = {p.name for p in out.iterdir()}
     assert {
         "summary.json",
@@ -83,5 +81,5 @@ def test_bad_case_file(tmp_path: Path) -> None:
         load_mmpc_case(bad)
     msg = str(info.value)
     assert "eta_ch = 1.5" in msg and "p_bn = -1.0" in msg
-    assert case_4_1.main(["--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()

@@ -3,31 +3,22 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from ger_abm.cli import main
+from ger_abm.errors import ConfigError
+from ger_abm.io.network_toml import load_network
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "scenarios"))
-
-from _run_network import main  # noqa: E402
-
-from ger_abm.errors import ConfigError  # noqa: E402
-from ger_abm.io.network_toml import load_network  # noqa: E402
-from viz.tracking import plot_fig13  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("case42") / "out"
-    rc = main(
-        ROOT / "scenarios" / "case_4_2.toml",
-        str(d),
-        lambda w, wo, o: plot_fig13(w, wo, o / "fig13_tracking.png"),
-        ["--out", str(d)],
-    )
+    rc = main(["run", str(ROOT / "scenarios" / "case_4_2.toml"), "--out", str(d)])
     assert rc == 0
     return d
 
@@ -54,9 +45,9 @@ def test_outputs(out: Path) -> None:
         "arrays_with.npz",
         "fig13_tracking.png",
     } <= names
-    arr = np.load(out / "arrays_with.npz")
+    arr = np.load(out / "arrays.npz")
     assert arr["delta_e_ref_kwh"].shape == (100, 10)
-    header = (out / "timeseries_with.csv").read_text().splitlines()[0].split(",")
+    header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
     assert "delta_e_ref_kwh:DER1" in header and "mp_c_kw:DER10" in header
 
 

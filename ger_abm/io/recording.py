@@ -1,0 +1,174 @@
+"""rerun recordings of a run: every GER's series, the network graph, the messages.
+
+Timeline ``sim_time`` (a duration since the start of the run).  Entity paths:
+
+=================================  =================================================  =====
+path                               what                                               unit
+=================================  =================================================  =====
+``ger/<name>/soc``                 state of charge ``(E_B - E_min)/(E_max - E_min)``   1
+``ger/<name>/e_b``                 buffer energy at the end of each 3-min interval     kWh
+``ger/<name>/me_ref``              shifted reference ME_ref at the interval's start    kWh
+``ger/<name>/p_b``                 mean buffer power (> 0 discharging)                 kW
+``ger/<name>/r/<port>/p``          mean power of R-port ``<port>`` into the GER        kW
+                                   (``<port>`` = the neighbour's name, or ``grid``)
+``ger/<name>/mp_c``                compensation carried out (> 0 sent)                 kW
+``ger/<name>/p_c``                 the FLC's clipped request (18)                      kW
+``ger/<name>/de_ref``              dE_ref at the interval's end (16)                   kWh
+``ger/<name>/m_a``                 emergency factor (17)                               1
+``ger/<name>/dp``                  mean real-time variation                            kW
+``network/graph``                  the GERs and their links (GraphNodes/GraphEdges)    -
+``network/edge/<a>-<b>/p``         mean power on the link, into ``<a>``                kW
+``network/messages``               one TextLog line per message: kind, sender,         -
+                                   receiver, delay (or "lost")
+=================================  =================================================  =====
+
+Dense data goes through ``send_columns`` (one call per series), so a day of ten GERs
+writes in well under a second.  ``set_log_time_enabled(False)`` keeps wall-clock times out
+of the file.  A blueprint lays the recording out: one time-series panel per quantity with
+the GERs as series, the graph, and the message log.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+if TYPE_CHECKING:
+    from ger_abm.engine import SimulationResult
+
+TIMELINE = "sim_time"
+PANELS = (
+    ("SOC", "soc"),
+    ("E_B and ME_ref (kWh)", ("e_b", "me_ref")),
+    ("P_B (kW)", "p_b"),
+    ("MP_c (kW)", "mp_c"),
+    ("ΔE_ref (kWh)", "de_ref"),
+    ("dP (kW)", "dp"),
+    ("m_a", "m_a"),
+)
+
+
+def blueprint(names: tuple[str, ...]) -> rrb.Blueprint:
+    """One panel per quantity, the GERs as its series; the graph and the message log."""
+    views: list[rrb.View] = []
+    for title, q in PANELS:
+        qs = q if isinstance(q, tuple) else (q,)
+        views.append(rrb.TimeSeriesView(name=title, origin="/ger",
+                                        contents=[f"/ger/{n}/{x}" for n in names for x in qs]))  # fmt: skip
+    views.append(rrb.TimeSeriesView(name="R-port powers (kW)", origin="/ger",
+                                    contents=[f"/ger/{n}/r/**" for n in names]))  # fmt: skip
+    views.append(rrb.GraphView(name="Network", origin="/network/graph"))
+    views.append(rrb.TextLogView(name="Messages", origin="/network/messages"))
+    return rrb.Blueprint(rrb.Grid(*views), collapse_panels=True)
+
+
+def _series(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndarray) -> None:
+    rr.send_columns(
+        path,
+        indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
+        columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
+        recording=rec,
+    )
+
+
+def write_recording(
+    res: SimulationResult,
+    path: str | Path | None,
+    *,
+    spawn: bool = False,
+    connect: str | None = None,
+    application_id: str = "ger-abm",
+    recording_id: str = "ger-abm-run",
+    messages: bool = True,
+) -> Path | None:
+    """Write (or stream) a run's recording.
+
+    Args:
+        res: the run.
+        path: the ``.rrd`` file to write, or None to only stream.
+        spawn: also start a viewer and stream to it.
+        connect: also stream to a running viewer at this gRPC URL.
+        application_id, recording_id: the recording's identity (fixed: reproducible files).
+        messages: include the message log.
+
+    Returns:
+        The file written, if any.
+    """
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    rec.set_log_time_enabled(False)
+    out = Path(path) if path is not None else None
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(out)
+    if spawn:
+        rec.spawn(connect=True)
+    if connect:
+        rec.connect_grpc(connect)
+    rr.send_blueprint(blueprint(res.names), recording=rec)
+    # Series are stamped at the end of their interval, references at its start.
+    t0 = res.t_ms / 1000.0
+    t_end = t0 + 180.0
+    e_lo, e_hi = res.e_min_kwh, res.e_max_kwh
+    for i, name in enumerate(res.names):
+        base = f"ger/{name}"
+        if e_lo is not None and e_hi is not None:
+            soc = (res.e_b_kwh[:, i] - e_lo[i]) / (e_hi[i] - e_lo[i])
+            _series(rec, f"{base}/soc", t_end, soc)
+        _series(rec, f"{base}/e_b", t_end, res.e_b_kwh[:, i])
+        if res.me_ref_kwh is not None:
+            _series(rec, f"{base}/me_ref", t0, res.me_ref_kwh[:, i])
+        _series(rec, f"{base}/p_b", t_end, res.p_b_kw[:, i])
+        _series(rec, f"{base}/mp_c", t_end, res.mp_c_kw[:, i])
+        _series(rec, f"{base}/p_c", t0, res.p_c_kw[:, i])
+        _series(rec, f"{base}/de_ref", t_end, res.delta_e_ref_kwh[:, i])
+        _series(rec, f"{base}/m_a", t0, res.m_a[:, i])
+        _series(rec, f"{base}/dp", t_end, res.dp_kw[:, i])
+        if res.ext_kw is not None and np.any(res.ext_kw[:, i] != 0):
+            _series(rec, f"{base}/r/grid/p", t_end, res.ext_kw[:, i])
+    for k, (a, b) in enumerate(res.edges):
+        na, nb = res.names[a], res.names[b]
+        _series(rec, f"ger/{na}/r/{nb}/p", t_end, res.edge_kw[:, k])
+        _series(rec, f"ger/{nb}/r/{na}/p", t_end, -res.edge_kw[:, k])
+        _series(rec, f"network/edge/{na}-{nb}/p", t_end, res.edge_kw[:, k])
+    rr.log("network/graph", rr.GraphNodes(list(res.names), labels=list(res.names)),
+           rr.GraphEdges([(res.names[a], res.names[b]) for a, b in res.edges],
+                         graph_type="undirected"), static=True, recording=rec)  # fmt: skip
+    log = res.message_log
+    if messages and log is not None and log["kind"].size:
+        order = np.argsort(log["sent_ms"], kind="stable")
+        text = [
+            f"{log['kind'][j]} {res.names[log['src'][j]]} -> {res.names[log['dst'][j]]}: "
+            + (f"delay {log['delay_ms'][j]} ms" if log["delay_ms"][j] >= 0 else "lost")
+            for j in order
+        ]
+        rr.send_columns(
+            "network/messages",
+            indexes=[rr.TimeColumn(TIMELINE, duration=log["sent_ms"][order] / 1000.0)],
+            columns=rr.TextLog.columns(text=text),
+            recording=rec,
+        )
+    rec.flush()
+    rec.disconnect()
+    return out
+
+
+def read_scalars(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Read every scalar series of a recording back: ``{entity: (t_s, values)}``."""
+    import rerun.chunk as rc
+
+    out: dict[str, tuple[list[float], list[float]]] = {}
+    for chunk in rc.RrdReader(str(path)).stream():
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if "Scalars:scalars" not in names or TIMELINE not in names:
+            continue
+        t = batch.column(TIMELINE).to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
+        v = [x[0] for x in batch.column("Scalars:scalars").to_pylist()]
+        ts, vs = out.setdefault(chunk.entity_path, ([], []))
+        ts.extend(t.tolist())
+        vs.extend(v)
+    return {k: (np.array(t), np.array(v)) for k, (t, v) in out.items()}
