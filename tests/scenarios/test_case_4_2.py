@@ -40,9 +40,9 @@ def test_outputs(out: Path) -> None:
     names = {p.name for p in out.iterdir()}
     assert {
         "summary.json",
-        "timeseries_with.csv",
+        "timeseries.csv",
         "timeseries_without.csv",
-        "arrays_with.npz",
+        "arrays.npz",
         "fig13_tracking.png",
     } <= names
     arr = np.load(out / "arrays.npz")
