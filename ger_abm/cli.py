@@ -171,13 +171,13 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     tick = bar if bar.enabled else None
     res = GridModel(sc, seed=seed).run(progress=tick)
     write_timeseries_csv(res, tmp / "timeseries.csv")
-    np.savez_compressed(tmp / "arrays.npz", **res.arrays())
+    np.savez_compressed(tmp / "arrays.npz", **res.arrays())  # type: ignore[arg-type]
     plot_day(res, tmp / "fig_overview.png")
     if raw.get("case", {}).get("compare_without", False):
         off = GridModel(without_sharing(sc), seed=seed).run(progress=tick)
         data = pair_summary(sc, res, off, seed)
         write_timeseries_csv(off, tmp / "timeseries_without.csv")
-        np.savez_compressed(tmp / "arrays_without.npz", **off.arrays())
+        np.savez_compressed(tmp / "arrays_without.npz", **off.arrays())  # type: ignore[arg-type]
         plot_fig13(res, off, tmp / "fig13_tracking.png")
     else:
         data = {"case": sc.name, "seed": seed, "gers": list(res.names),

@@ -14,6 +14,7 @@ the medium-time dispatch is ``N(0, edge_level_kw)`` plus a daily sinusoid of amp
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -205,8 +206,42 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
     try:
         sc.validate(known_tracking=("flc", "none"))
     except ConfigError as exc:
-        raise ConfigError(exc.problems, source) from exc
+        raise ConfigError(
+            _in_file_terms(exc.problems, ger_tables, defaults, edge_def), source
+        ) from exc
     return sc
+
+
+_GER_FIELD = re.compile(r"^gers\[(\d+)\]\.(\w+) = (.*)$")
+_LINK_FIELD = re.compile(r"^edges\[(\d+)\]\.link\.(\w+) = (.*)$")
+
+
+def _in_file_terms(
+    problems: tuple[str, ...],
+    ger_tables: list[dict[str, Any]],
+    defaults: dict[str, Any],
+    edge_def: dict[str, Any],
+) -> list[str]:
+    """Name the problems as the file does: a value from ``[defaults]`` once, as
+    ``defaults.<field>``; the run length as ``run.duration_min``; GERs as ``ger[i]``."""
+    out: list[str] = []
+    for prob in problems:
+        m = _GER_FIELD.match(prob)
+        n = _LINK_FIELD.match(prob)
+        if m and m.group(2) not in ger_tables[int(m.group(1))] and m.group(2) in defaults:
+            prob = f"defaults.{m.group(2)} = {m.group(3)}"
+        elif m:
+            prob = f"ger[{m.group(1)}].{m.group(2)} = {m.group(3)}"
+        elif n and n.group(2) in edge_def:
+            prob = f"edge_defaults.{n.group(2)} = {n.group(3)}"
+        elif prob.startswith("edges["):
+            prob = "topology." + prob.replace(".(a, b) = (", " = [", 1).replace(")", "]", 1)
+        elif prob.startswith("duration_ms = "):
+            value, _, why = prob[len("duration_ms = ") :].partition(" ")
+            prob = f"run.duration_min = {int(value) / 60_000:g} {why.replace('180000', '3 min (180000 ms)')}"
+        if prob not in out:
+            out.append(prob)
+    return out
 
 
 def load_network(path: str | Path) -> NetworkScenario:

@@ -66,6 +66,22 @@ def blueprint(names: tuple[str, ...]) -> rrb.Blueprint:
     return rrb.Blueprint(rrb.Grid(*views), collapse_panels=True)
 
 
+def dense_series(
+    rec: rr.RecordingStream, entity: str, t_ms: np.ndarray, values: np.ndarray
+) -> None:
+    """Millisecond data in one columnar call: ``t_ms`` (N,) int ms, ``values`` (N,)."""
+    rr.send_columns(
+        entity,
+        indexes=[
+            rr.TimeColumn(
+                TIMELINE, duration=np.asarray(t_ms, dtype=np.int64).astype("timedelta64[ms]")
+            )
+        ],
+        columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
+        recording=rec,
+    )
+
+
 def _series(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndarray) -> None:
     rr.send_columns(
         path,

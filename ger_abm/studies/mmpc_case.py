@@ -14,6 +14,14 @@ import numpy as np
 from ger_abm.control import MmpcProblem, MmpcResult, solve_mmpc
 from ger_abm.errors import ConfigError, Problems
 
+#: MmpcProblem's field names -> the scenario file's.
+_FILE_NAMES = {
+    "alpha": "ger.alpha", "p_rn": "ger.p_rn_kw", "p_bn": "ger.p_bn_kw",
+    "e_min": "ger.e_min_kwh", "e_max": "ger.e_max_kwh", "eta_ch": "ger.eta_ch",
+    "eta_dis": "ger.eta_dis", "dt_h": "ger.dt_h", "p_ref": "profiles.p_ref_kw",
+    "p_u_var": "profiles.p_u_var_kw",
+}  # fmt: skip
+
 
 @dataclass(frozen=True)
 class MmpcCaseConfig:
@@ -90,11 +98,22 @@ def load_mmpc_case(path: str | Path) -> MmpcCaseConfig:
         p.add("subcases.e_init_kwh", list(e_init), "must list sub-cases 1 and 2 (3 is computed)")
     p.raise_if_any()
     # Let MmpcProblem check the physics, with the file's field names in the message.
-    try:
-        MmpcProblem(**base, e_init=e_init[0])
-        MmpcProblem(**base, e_init=e_init[1])
-    except ConfigError as exc:
-        raise ConfigError(exc.problems, f"{path}: [ger]/[profiles]/[subcases]") from exc
+    problems: list[str] = []
+    for k, e0 in enumerate(e_init):
+        try:
+            MmpcProblem(**base, e_init=e0)
+        except ConfigError as exc:
+            for prob in exc.problems:
+                name, _, rest = prob.partition(" = ")
+                head = name.split("[")[0].split(".")[0]
+                renamed = _FILE_NAMES.get(head, head) + name[len(head) :]
+                if head == "e_init":
+                    renamed = f"subcases.e_init_kwh[{k}]"
+                line = f"{renamed} = {rest}"
+                if line not in problems:
+                    problems.append(line)
+    if problems:
+        raise ConfigError(problems, str(path))
     if len(ports) != np.asarray(base["p_ref"]).shape[0]:
         raise ConfigError(
             [f"ger.ports = {list(ports)} must name every row of profiles.p_ref_kw"], str(path)

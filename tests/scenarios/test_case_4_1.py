@@ -80,6 +80,6 @@ def test_bad_case_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         load_mmpc_case(bad)
     msg = str(info.value)
-    assert "eta_ch = 1.5" in msg and "p_bn = -1.0" in msg
+    assert "ger.eta_ch = 1.5" in msg and "ger.p_bn_kw = -1.0" in msg
     assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()

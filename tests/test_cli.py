@@ -1,0 +1,95 @@
+"""The command line: validate on broken files, list, run with a short --until."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ger_abm.cli import main, parse_duration
+from ger_abm.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+BAD = sorted((ROOT / "tests" / "data" / "bad").glob("*.toml"))
+
+#: What each broken file's one line must name.
+EXPECTED = {
+    "01_syntax_error": "Expected ']'",
+    "02_missing_kind": "case.kind = None",
+    "03_unknown_kind": "case.kind = 'microgrid'",
+    "04_negative_rating": "defaults.p_bn_kw = -80.0",
+    "05_efficiency_above_one": "defaults.eta_ch = 1.2",
+    "06_e_init_outside_bounds": "ger[0].e_init_kwh = 55.0",
+    "07_edge_joins_two_masters": "topology.edges[11] = [0, 5] joins two master GERs",
+    "08_self_loop": "topology.edges[11] = [3, 3]",
+    "09_loss_probability": "edge_defaults.loss = 1.5",
+    "10_unknown_field": "ger[0].sigma_kv = 18.0 is not a known GER field",
+    "11_duration_not_multiple": "run.duration_min = 301",
+    "12_mmpc_alpha_zero": "ger.alpha[1] = 0.0",
+    "13_edge_index_out_of_range": "topology.edges[11] = [2, 17]",
+    "14_negative_seed": "run.seed = -3",
+    "15_mmpc_e_min_above_e_max": "ger.e_min_kwh = 45.0",
+}
+
+
+def test_every_bad_file_is_listed() -> None:
+    assert len(BAD) >= 12
+    assert {p.stem for p in BAD} == set(EXPECTED)
+
+
+@pytest.mark.parametrize("path", BAD, ids=lambda p: p.stem)
+def test_validate_bad_file(path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert EXPECTED[path.stem] in lines[0]
+    assert "Traceback" not in err
+
+
+def test_console_script_exit_code_and_one_line() -> None:
+    exe = Path(sys.executable).with_name("ger-abm")
+    r = subprocess.run([str(exe), "validate", str(BAD[3])], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_validate_and_list_good(capsys: pytest.CaptureFixture[str]) -> None:
+    for name in ("case_4_1", "case_4_2", "ten_ger_day"):
+        assert main(["validate", str(ROOT / "scenarios" / f"{name}.toml")]) == 0
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "case_4_2.toml" in out and "ten_ger_day.toml" in out
+
+
+def test_parse_duration() -> None:
+    assert parse_duration("90min") == 5_400_000
+    assert parse_duration("1.5h") == 5_400_000
+    assert parse_duration("2d") == 172_800_000
+    with pytest.raises(ConfigError, match=re.escape("--until = '5 parsecs'")):
+        parse_duration("5 parsecs")
+
+
+def test_run_until_with_recording(tmp_path: Path) -> None:
+    out, rrd = tmp_path / "day", tmp_path / "day.rrd"
+    args = ["run", str(ROOT / "scenarios" / "ten_ger_day.toml"), "--out", str(out),
+            "--rrd", str(rrd), "--until", "45min", "--seed", "3", "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sim_ms"] == 2_700_000 and s["intervals"] == 15 and s["seed"] == 3
+    assert s["energy_residual_kwh"] < 1e-6 and s["events"] > 0 and s["wall_s"] > 0
+    assert rrd.stat().st_size > 0
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_bad_until_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "x"
+    args = ["run", str(ROOT / "scenarios" / "case_4_2.toml"), "--out", str(out), "--until", "7min"]
+    assert main(args) == 2
+    assert "duration" in capsys.readouterr().err
+    assert not out.exists() and not list(tmp_path.glob(".*"))

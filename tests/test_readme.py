@@ -1,0 +1,42 @@
+"""The README's Quick start: two commands in a bash block; they work as written."""
+
+from __future__ import annotations
+
+import json
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def quick_start() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    block = re.search(r"```bash\n(.*?)```", section, re.S)
+    assert block, "no bash block under 'Quick start'"
+    return [line for line in block.group(1).splitlines() if line.strip()]
+
+
+def test_two_commands_and_ci_runs_the_second() -> None:
+    cmds = quick_start()
+    assert len(cmds) == 2
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert cmds[1] in ci  # CI runs the README's test command
+    assert "pip install" in cmds[0] and "ger-abm run scenarios/case_4_2.toml --rrd" in cmds[0]
+
+
+def test_main_job_runs_as_written() -> None:
+    # The install part has been done by whoever runs the tests; run the main job as written,
+    # from the repository root, with the installed console script.
+    main_job = quick_start()[0].split("&&")[-1].strip()
+    argv = shlex.split(main_job)
+    assert argv[0] == ".venv/bin/ger-abm"
+    argv[0] = str(Path(sys.executable).with_name("ger-abm"))
+    r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((ROOT / "runs" / "case_4_2" / "summary.json").read_text())
+    assert summary["rms_delta_e_with_kwh"] < summary["rms_delta_e_without_kwh"]
+    assert (ROOT / "runs" / "case_4_2.rrd").stat().st_size > 0
