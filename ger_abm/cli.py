@@ -162,7 +162,7 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
         without_sharing,
         write_timeseries_csv,
     )
-    from viz.tracking import plot_day, plot_fig13
+    from viz.tracking import plot_day, plot_fig13, plot_topology
 
     if args.until is not None:
         sc = dataclasses.replace(sc, duration_ms=parse_duration(args.until))
@@ -173,6 +173,8 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     write_timeseries_csv(res, tmp / "timeseries.csv")
     np.savez_compressed(tmp / "arrays.npz", **res.arrays())  # type: ignore[arg-type]
     plot_day(res, tmp / "fig_overview.png")
+    masters = tuple(i for i, g in enumerate(sc.gers) if g.role == "master")
+    plot_topology(res, tmp / "fig12_topology.png", masters)
     if raw.get("case", {}).get("compare_without", False):
         off = GridModel(without_sharing(sc), seed=seed).run(progress=tick)
         data = pair_summary(sc, res, off, seed)

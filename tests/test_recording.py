@@ -19,7 +19,7 @@ def test_recording_round_trip(tmp_path: Path) -> None:
     names = res.names
     expected = {
         "soc": (res.e_b_kwh - res.e_min_kwh) / (res.e_max_kwh - res.e_min_kwh),  # type: ignore[operator]
-        "e_b": res.e_b_kwh, "me_ref": res.me_ref_kwh, "p_b": res.p_b_kw, "mp_c": res.mp_c_kw,
+        "e_b": res.e_b_kwh, "me_ref": res.me_ref_kwh, "e_ref": res.e_ref_kwh, "p_b": res.p_b_kw, "mp_c": res.mp_c_kw,
         "p_c": res.p_c_kw, "de_ref": res.delta_e_ref_kwh, "m_a": res.m_a, "dp": res.dp_kw,
     }  # fmt: skip
     for i, n in enumerate(names):

@@ -74,3 +74,27 @@ def plot_day(res: SimulationResult, path: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_topology(res: SimulationResult, path: str | Path, masters: tuple[int, ...] = ()) -> Path:
+    """Fig. 12: the network, edges labelled with their mean power over the run (kW)."""
+    import networkx as nx
+
+    g = nx.Graph()
+    g.add_nodes_from(range(len(res.names)))
+    g.add_edges_from(res.edges)
+    pos = nx.circular_layout(g)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    colors = ["tab:red" if i in masters else "tab:blue" for i in g.nodes]
+    nx.draw_networkx(g, pos, ax=ax, labels=dict(enumerate(res.names)), node_color=colors,
+                     node_size=900, font_color="white", font_size=8)  # fmt: skip
+    mean = res.edge_kw.mean(axis=0)
+    nx.draw_networkx_edge_labels(g, pos, ax=ax, font_size=7,
+                                 edge_labels={e: f"{mean[k]:+.0f}" for k, e in enumerate(res.edges)})  # fmt: skip
+    ax.set_title("Topology (ours; paper Fig. 12)\nred: master GER; edge label: mean kW into its first GER", fontsize=9)
+    ax.axis("off")
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

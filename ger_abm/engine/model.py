@@ -96,6 +96,7 @@ class SimulationResult:
         edge_kw: (K, m) mean power on each edge, into its first GER.
         edge_sched_kw: (K, m) the MMPC part of it at the interval's start.
         me_ref_kwh: (K, n) ME_ref at the interval's start.
+        e_ref_kwh: (K, n) the plan's unshifted E_ref at the interval's start.
         ext_kw: (K, n) mean power of each GER's grid port (0 without one).
         message_log: every message: ``kind``, ``src``, ``dst``, ``sent_ms``, ``delay_ms``
             (-1: lost or dropped).
@@ -135,6 +136,7 @@ class SimulationResult:
     names: tuple[str, ...] = ()
     edges: tuple[tuple[int, int], ...] = ()
     me_ref_kwh: FloatArray | None = None
+    e_ref_kwh: FloatArray | None = None
     ext_kw: FloatArray | None = None
     e_min_kwh: FloatArray | None = None
     e_max_kwh: FloatArray | None = None
@@ -158,6 +160,7 @@ class SimulationResult:
                 "edge_kw",
                 "edge_sched_kw",
                 "me_ref_kwh",
+                "e_ref_kwh",
                 "ext_kw",
             )
         }
@@ -248,6 +251,7 @@ class GridModel(mesa.Model):
         t = scenario.horizon
         self.plan_t0 = 0
         self.me_points = np.tile(self.fleet.e_b[:, None], (1, t + 1))  # (n, T+1) kWh
+        self.e_points = self.me_points.copy()  # the unshifted E_ref
         self.t_a_ms = np.full(n, float(t * MMPC_PERIOD_MS))
         self.p_b_plan = np.zeros(n)
         self.var_state = np.zeros(n)
@@ -415,6 +419,8 @@ class GridModel(mesa.Model):
             shift0 = res.delta_e_sh if res.t_a is not None else 0.0
             self.me_points[i, 0] = float(self.fleet.e_b[i]) + shift0
             self.me_points[i, 1:] = res.me_ref
+            self.e_points[i, 0] = float(self.fleet.e_b[i])
+            self.e_points[i, 1:] = res.e_ref
             t_a = res.t_a if res.t_a is not None else sc.horizon - 1
             self.t_a_ms[i] = float((t_a + 1) * MMPC_PERIOD_MS)
             self.p_b_plan[i] = res.p_b[0]
@@ -423,12 +429,14 @@ class GridModel(mesa.Model):
 
     # ------------------------------------------------------------------ tracking
 
-    def me_ref_now(self) -> FloatArray:
-        """(n,) kWh, ME_ref interpolated linearly between the plan's 15-min points."""
+    def me_ref_now(self, points: np.ndarray | None = None) -> FloatArray:
+        """(n,) kWh, ME_ref (or other plan points) interpolated linearly between the plan's
+        15-min points; beyond the horizon the last point holds."""
+        pts = self.me_points if points is None else points
         tau = (self.kernel.now_ms - self.plan_t0) / MMPC_PERIOD_MS
-        k = min(int(tau), self.me_points.shape[1] - 2)
-        frac = min(tau - k, 1.0)  # beyond the horizon: hold the last point
-        return np.asarray(self.me_points[:, k] * (1 - frac) + self.me_points[:, k + 1] * frac)
+        k = min(int(tau), pts.shape[1] - 2)
+        frac = min(tau - k, 1.0)
+        return np.asarray(pts[:, k] * (1 - frac) + pts[:, k + 1] * frac)
 
     def run_tracking(self) -> None:
         """(16)-(18) for all agents, then the FCS rounds start."""
@@ -461,6 +469,7 @@ class GridModel(mesa.Model):
             "p_c_kw": p_c,
             "edge_sched_kw": self.fleet.port_sched.copy(),
             "me_ref_kwh": me_ref,
+            "e_ref_kwh": self.me_ref_now(self.e_points),
         }
         for a in self.ger_agents:
             a.protocol.start(self.period, float(p_c[a.index]))
@@ -626,6 +635,7 @@ class GridModel(mesa.Model):
             names=tuple(g.name for g in self.scenario.gers),
             edges=self.edge_list,
             me_ref_kwh=stack["me_ref_kwh"],
+            e_ref_kwh=stack["e_ref_kwh"],
             ext_kw=stack["ext_kw"],
             e_min_kwh=self.fleet.e_min.copy(),
             e_max_kwh=self.fleet.e_max.copy(),

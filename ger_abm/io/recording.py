@@ -7,6 +7,7 @@ path                               what                                         
 =================================  =================================================  =====
 ``ger/<name>/soc``                 state of charge ``(E_B - E_min)/(E_max - E_min)``   1
 ``ger/<name>/e_b``                 buffer energy at the end of each 3-min interval     kWh
+``ger/<name>/e_ref``               the plan's reference E_ref at the interval's start  kWh
 ``ger/<name>/me_ref``              shifted reference ME_ref at the interval's start    kWh
 ``ger/<name>/p_b``                 mean buffer power (> 0 discharging)                 kW
 ``ger/<name>/r/<port>/p``          mean power of R-port ``<port>`` into the GER        kW
@@ -43,7 +44,7 @@ if TYPE_CHECKING:
 TIMELINE = "sim_time"
 PANELS = (
     ("SOC", "soc"),
-    ("E_B and ME_ref (kWh)", ("e_b", "me_ref")),
+    ("E_B, E_ref and ME_ref (kWh)", ("e_b", "e_ref", "me_ref")),
     ("P_B (kW)", "p_b"),
     ("MP_c (kW)", "mp_c"),
     ("ΔE_ref (kWh)", "de_ref"),
@@ -137,6 +138,8 @@ def write_recording(
         _series(rec, f"{base}/e_b", t_end, res.e_b_kwh[:, i])
         if res.me_ref_kwh is not None:
             _series(rec, f"{base}/me_ref", t0, res.me_ref_kwh[:, i])
+        if res.e_ref_kwh is not None:
+            _series(rec, f"{base}/e_ref", t0, res.e_ref_kwh[:, i])
         _series(rec, f"{base}/p_b", t_end, res.p_b_kw[:, i])
         _series(rec, f"{base}/mp_c", t_end, res.mp_c_kw[:, i])
         _series(rec, f"{base}/p_c", t0, res.p_c_kw[:, i])
