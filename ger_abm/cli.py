@@ -42,8 +42,8 @@ def parse_duration(text: str) -> int:
 
 def scenario_kind(raw: dict[str, Any], source: str) -> str:
     kind = raw.get("case", {}).get("kind")
-    if kind not in ("mmpc", "network"):
-        raise ConfigError([f"case.kind = {kind!r} must be 'mmpc' or 'network'"], source)
+    if kind not in ("mmpc", "network", "device"):
+        raise ConfigError([f"case.kind = {kind!r} must be 'mmpc', 'network' or 'device'"], source)
     return str(kind)
 
 
@@ -79,12 +79,19 @@ def _load(path: str) -> tuple[str, Any]:
         from ger_abm.studies.mmpc_case import load_mmpc_case
 
         return kind, load_mmpc_case(path)
+    if kind == "device":
+        from ger_abm.studies.device_case import load_device_case
+
+        return kind, load_device_case(path)
     return kind, network_from_dict(raw, path)
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
     kind, sc = _load(args.scenario)
-    if kind == "mmpc":
+    if kind == "device":
+        print(f"ok: {args.scenario}: device case {sc.name!r}, {len(sc.spec.converters)} "
+              f"converters, {len(sc.subcases)} sub-cases")  # fmt: skip
+    elif kind == "mmpc":
         print(f"ok: {args.scenario}: MMPC case {sc.name!r}, {len(sc.ports)} R-ports, "
               f"{np.asarray(sc.base['p_ref']).shape[1]} intervals, methods {list(sc.methods)}")  # fmt: skip
     else:
@@ -150,6 +157,35 @@ def _print_mmpc(config: Any, data: dict[str, Any]) -> None:
               f"{r['delta_e_sh_kwh']:>7.3f} {f(r.get('t_a')):>4} {f(r.get('t_b')):>4}")  # fmt: skip
 
 
+def _run_device(case: Any, tmp: Path) -> dict[str, Any]:
+    import csv
+
+    from ger_abm.studies.device_case import case_summary, run_subcase
+    from viz.device import plot_fig14, plot_powers_and_bus
+
+    runs = [run_subcase(case, s) for s in case.subcases]
+    data = case_summary(case, runs)
+    (tmp / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
+    for r in runs:
+        with (tmp / f"{r.sub.name}_1ms.csv").open("w", newline="") as fh:
+            w = csv.writer(fh)
+            names = list(r.p_conv_kw)
+            w.writerow(["t_ms", "u_bus_v", "p_b_kw", "p_u_kw", *[f"p_{c}_kw" for c in names],
+                        *[f"u_{n}_v" for n in r.port_v]])  # fmt: skip
+            for k in range(r.t_ms.size):
+                w.writerow([int(r.t_ms[k]), r.u_bus_v[k], r.p_b_kw[k], r.p_u_kw[k],
+                            *[r.p_conv_kw[c][k] for c in names], *[v[k] for v in r.port_v.values()]])  # fmt: skip
+        if r.sub.name == "sub1":
+            plot_fig14(r, tmp / "fig14_subcase1.png")
+        plot_powers_and_bus(r, tmp / f"fig_{r.sub.name}.png")
+    print(f"{case.title}")
+    for s in data["subcases"]:
+        print(f"  {s['name']:>9}: max |u_bus - 600 V| {s['u_bus_max_deviation_pct']:.2f} % "
+              f"[<= 5 %], back within 1 % in {s['u_bus_settling_ms']} ms [<= 100 ms]; energy "
+              f"residual {s['energy_kwh']['residual']:.1e} kWh" + (f"; {'; '.join(s['log'])}" if s['log'] else ""))  # fmt: skip
+    return data
+
+
 def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespace,
                  seed: int) -> dict[str, Any]:  # fmt: skip
     import dataclasses
@@ -204,15 +240,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     kind, sc = _load(args.scenario)
     if args.until is not None:
         parse_duration(args.until)  # bad input before any work
-    seed = sc.seed if args.seed is None else args.seed
+    seed = getattr(sc, "seed", 0) if args.seed is None else args.seed
     if seed < 0:
         raise ConfigError([f"--seed = {seed} must be >= 0"])
     out = Path(args.out or f"runs/{sc.name}")
+    if kind == "device" and (args.until or args.rrd):
+        raise ConfigError(
+            ["--until/--rrd are for network scenarios; case 4.3 runs its sub-cases whole"]
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial.", dir=out.parent))
     try:
         if kind == "mmpc":
             _run_mmpc(sc, tmp, seed)
+        elif kind == "device":
+            _run_device(sc, tmp)
         else:
             _run_network(sc, raw, tmp, args, seed)
         if out.exists():

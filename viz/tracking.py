@@ -91,7 +91,10 @@ def plot_topology(res: SimulationResult, path: str | Path, masters: tuple[int, .
     mean = res.edge_kw.mean(axis=0)
     nx.draw_networkx_edge_labels(g, pos, ax=ax, font_size=7,
                                  edge_labels={e: f"{mean[k]:+.0f}" for k, e in enumerate(res.edges)})  # fmt: skip
-    ax.set_title("Topology (ours; paper Fig. 12)\nred: master GER; edge label: mean kW into its first GER", fontsize=9)
+    ax.set_title(
+        "Topology (ours; paper Fig. 12)\nred: master GER; edge label: mean kW into its first GER",
+        fontsize=9,
+    )
     ax.axis("off")
     fig.tight_layout()
     out = Path(path)
