@@ -96,7 +96,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
               f"{np.asarray(sc.base['p_ref']).shape[1]} intervals, methods {list(sc.methods)}")  # fmt: skip
     else:
         print(f"ok: {args.scenario}: network {sc.name!r}, {len(sc.gers)} GERs, {len(sc.edges)} "
-              f"edges, {sc.duration_ms / 3.6e6:g} h")  # fmt: skip
+              f"edges, {sc.duration_ms / 3.6e6:g} h"
+              + (", device model on" if sc.device is not None else ""))  # fmt: skip
     return 0
 
 
@@ -157,9 +158,10 @@ def _print_mmpc(config: Any, data: dict[str, Any]) -> None:
               f"{r['delta_e_sh_kwh']:>7.3f} {f(r.get('t_a')):>4} {f(r.get('t_b')):>4}")  # fmt: skip
 
 
-def _run_device(case: Any, tmp: Path) -> dict[str, Any]:
+def _run_device(case: Any, tmp: Path, rrd: bool = False) -> dict[str, Any]:
     import csv
 
+    from ger_abm.io.recording import write_device_recording
     from ger_abm.studies.device_case import case_summary, run_subcase
     from viz.device import plot_fig14, plot_powers_and_bus
 
@@ -178,6 +180,8 @@ def _run_device(case: Any, tmp: Path) -> dict[str, Any]:
         if r.sub.name == "sub1":
             plot_fig14(r, tmp / "fig14_subcase1.png")
         plot_powers_and_bus(r, tmp / f"fig_{r.sub.name}.png")
+    if rrd:
+        write_device_recording(runs, tmp / "recording.rrd")
     print(f"{case.title}")
     for s in data["subcases"]:
         print(f"  {s['name']:>9}: max |u_bus - 600 V| {s['u_bus_max_deviation_pct']:.2f} % "
@@ -198,7 +202,7 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
         without_sharing,
         write_timeseries_csv,
     )
-    from viz.tracking import plot_day, plot_fig13, plot_topology
+    from viz.tracking import plot_day, plot_fig13, plot_topology, plot_u_bus
 
     if args.until is not None:
         sc = dataclasses.replace(sc, duration_ms=parse_duration(args.until))
@@ -209,6 +213,9 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     write_timeseries_csv(res, tmp / "timeseries.csv")
     np.savez_compressed(tmp / "arrays.npz", **res.arrays())  # type: ignore[arg-type]
     plot_day(res, tmp / "fig_overview.png")
+    if res.u_bus is not None:
+        plot_u_bus(res, tmp / "fig_u_bus.png")
+        np.savez_compressed(tmp / "u_bus.npz", **res.u_bus)  # type: ignore[arg-type]
     masters = tuple(i for i, g in enumerate(sc.gers) if g.role == "master")
     plot_topology(res, tmp / "fig12_topology.png", masters)
     if raw.get("case", {}).get("compare_without", False):
@@ -228,6 +235,11 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     print(f"{sc.name}: {res.t_ms.size} intervals of 3 min, {len(res.names)} GERs, seed {seed}; "
           f"{res.events:,} events in {res.wall_s:.2f} s; energy residual "
           f"{data['energy_residual_kwh']:.2e} kWh")  # fmt: skip
+    if "u_bus_max_deviation_pct" in data:
+        print(f"device model: max |u_bus - rated| {data['u_bus_max_deviation_pct']:.2f} % "
+              f"({data['u_bus_worst_ger']} at {data['u_bus_worst_at_ms'] / 1000:g} s) [<= 5 %]; "
+              f"{100 * data['u_bus_share_of_seconds_outside_1pct']:.3f} % of GER-seconds "
+              "outside 1 %")  # fmt: skip
     if "rms_delta_e_with_kwh" in data:
         print(f"RMS dE_ref with sharing {data['rms_delta_e_with_kwh']:.3f} kWh, without "
               f"{data['rms_delta_e_without_kwh']:.3f} kWh (ratio "
@@ -244,17 +256,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     if seed < 0:
         raise ConfigError([f"--seed = {seed} must be >= 0"])
     out = Path(args.out or f"runs/{sc.name}")
-    if kind == "device" and (args.until or args.rrd):
+    if kind == "device" and (args.until or args.spawn or args.connect):
         raise ConfigError(
-            ["--until/--rrd are for network scenarios; case 4.3 runs its sub-cases whole"]
-        )
+            ["--until/--spawn/--connect are for network scenarios; a device case runs its "
+             "sub-cases whole and writes its recording with --rrd"]
+        )  # fmt: skip
+    if kind == "mmpc" and (args.rrd or args.spawn or args.connect):
+        raise ConfigError(["--rrd/--spawn/--connect: an MMPC case has no time series to record"])
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial.", dir=out.parent))
     try:
         if kind == "mmpc":
             _run_mmpc(sc, tmp, seed)
         elif kind == "device":
-            _run_device(sc, tmp)
+            _run_device(sc, tmp, bool(args.rrd))
         else:
             _run_network(sc, raw, tmp, args, seed)
         if out.exists():
@@ -263,7 +278,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if args.rrd and kind == "network":
+    if args.rrd and kind in ("network", "device"):
         rrd = Path(args.rrd)
         rrd.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(out / "recording.rrd", rrd)

@@ -33,6 +33,10 @@ EXPECTED = {
     "13_edge_index_out_of_range": "topology.edges[11] = [2, 17]",
     "14_negative_seed": "run.seed = -3",
     "15_mmpc_e_min_above_e_max": "ger.e_min_kwh = 45.0",
+    "16_device_unknown_field": "device.j_per_kv = 10.0 is not a known device field",
+    "17_device_capture_reversed": "device.capture_s[0] = [900, 898]",
+    "18_device_dc_link_zero": "device.j_per_kw = 0.0",
+    "19_extends_missing_file": "case.extends = 'no_such_base.toml'",
 }
 
 

@@ -101,3 +101,44 @@ def plot_topology(res: SimulationResult, path: str | Path, masters: tuple[int, .
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_u_bus(res: SimulationResult, path: str | Path) -> Path:
+    """The device model in a network run: every GER's u_bus envelope per second (top) and
+    the first 1 ms capture window (bottom), with the +-1 % and +-5 % bands."""
+    u = res.u_bus
+    if u is None or u["t_ms"].size == 0:
+        raise ValueError("res.u_bus is None: the run had no device model")
+    rated = float(u["u_rated_v"])
+    has_trace = u["trace_t_ms"].size > 0
+    fig, axes = plt.subplots(2 if has_trace else 1, 1, figsize=(11, 7 if has_trace else 4),
+                             squeeze=False)  # fmt: skip
+    ax = axes[0, 0]
+    t_h = u["t_ms"] / 3.6e6
+    dev = np.maximum(rated - u["min_v"], u["max_v"] - rated) / rated * 100.0
+    for i, name in enumerate(res.names):
+        ax.plot(t_h, dev[:, i], lw=0.5, label=name)
+    ax.axhline(1.0, color="0.5", ls="--", lw=0.8)
+    ax.axhline(5.0, color="r", ls="--", lw=0.8)
+    ax.set_ylabel("max |u_bus - rated| per second (%)")
+    ax.set_xlabel("time (h)")
+    ax.legend(fontsize=7, ncol=5)
+    ax.grid(alpha=0.3)
+    if has_trace:
+        ax = axes[1, 0]
+        tt = u["trace_t_ms"]
+        first = np.flatnonzero(np.diff(tt) != 1)
+        end = first[0] + 1 if first.size else tt.size
+        for i, name in enumerate(res.names):
+            ax.plot(tt[:end] / 1000.0, u["trace_v"][:end, i], lw=0.8, label=name)
+        for k in (0.01, 0.05):
+            ax.axhspan(rated * (1 - k), rated * (1 + k), color="0.9" if k == 0.05 else "0.8",
+                       zorder=0)  # fmt: skip
+        ax.set_ylabel("u_bus (V), every ms")
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

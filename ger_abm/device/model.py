@@ -29,8 +29,8 @@ import heapq
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
+from ger_abm.device.linear import discretise, window_powers
 from ger_abm.device.spec import GerDeviceSpec
 from ger_abm.errors import ConfigError
 
@@ -124,22 +124,13 @@ class DeviceModel:
     def _step(self, saturated: bool, h_ms: int) -> tuple[np.ndarray, np.ndarray]:
         key = (saturated, h_ms)
         if key not in self._disc:
-            e = expm(self.a_mat[saturated] * (h_ms / 1000.0))
-            self._disc[key] = (e[: self.n, : self.n], e[: self.n, self.n :])
+            self._disc[key] = discretise(self.a_mat[saturated], self.n, h_ms)
         return self._disc[key]
 
     def _window_ops(self) -> tuple[np.ndarray, np.ndarray]:
         """Phi(1 ms)^k and sum_{j<k} Phi^j Gamma for k = 1.._WINDOW."""
         if self._powers is None:
-            phi, gam = self._step(False, 1)
-            pw = np.empty((_WINDOW, self.n, self.n))
-            acc = np.empty((_WINDOW, self.n, self.m))
-            p, g = np.eye(self.n), np.zeros((self.n, self.m))
-            for k in range(_WINDOW):
-                g = phi @ g + gam
-                p = phi @ p
-                pw[k], acc[k] = p, g
-            self._powers = (pw, acc)
+            self._powers = window_powers(*self._step(False, 1), _WINDOW)
         return self._powers
 
     def inputs(self, p_b_sat_w: float = 0.0) -> np.ndarray:

@@ -124,18 +124,9 @@ class Fleet:
 
     def advance(self, t_ms: int) -> None:
         """Integrate from the last time to ``t_ms`` with the powers in force, exactly."""
-        t0 = self.t_last
-        if t_ms <= t0:
-            if t_ms < t0:
-                raise RuntimeError(f"advance to {t_ms} ms but the fleet is at {t0} ms")
+        if not self._moves_to(t_ms):
             return
-        dt = self.sample_ms
-        rel0, rel1 = t0 - self.block_t0, t_ms - self.block_t0
-        s0, s1 = rel0 // dt, -(-rel1 // dt)  # samples touched: [s0, s1)
-        starts = np.arange(s0, s1) * dt
-        w = (np.minimum(starts + dt, rel1) - np.maximum(starts, rel0)).astype(float)  # ms
-        idx = np.minimum(np.arange(s0, s1), self.block_dp.shape[0] - 1)
-        dp = self.block_dp[idx]  # (S, n)
+        _, _, w, dp = self._pieces(t_ms)
         demand = self.buffer_demand(dp)  # (S, n)
         p_b = self._deliverable(demand, w)
         wcol = w[:, None]
@@ -154,6 +145,24 @@ class Fleet:
         self.acc_dp += (wcol * dp).sum(axis=0)
         self.acc_ms += int(span)
         self.t_last = t_ms
+
+    def _moves_to(self, t_ms: int) -> bool:
+        """Whether ``t_ms`` lies ahead (an error if it lies behind)."""
+        if t_ms < self.t_last:
+            raise RuntimeError(f"advance to {t_ms} ms but the fleet is at {self.t_last} ms")
+        return t_ms > self.t_last
+
+    def _pieces(self, t_ms: int) -> tuple[np.ndarray, np.ndarray, FloatArray, FloatArray]:
+        """The variation samples between now and ``t_ms``: their start and end relative to
+        the block (ms), the part of each inside the span (ms, float) and the samples (S, n)."""
+        dt = self.sample_ms
+        rel0, rel1 = self.t_last - self.block_t0, t_ms - self.block_t0
+        s0, s1 = rel0 // dt, -(-rel1 // dt)  # samples touched: [s0, s1)
+        starts = np.arange(s0, s1) * dt
+        ends = np.minimum(starts + dt, rel1)
+        w = (ends - np.maximum(starts, rel0)).astype(float)
+        idx = np.minimum(np.arange(s0, s1), self.block_dp.shape[0] - 1)
+        return starts, ends, w, np.asarray(self.block_dp[idx])
 
     def _deliverable(self, demand: FloatArray, w: FloatArray) -> FloatArray:
         """The buffer power each sample can really deliver: rating, then energy bounds.
@@ -182,6 +191,10 @@ class Fleet:
                 p_b[s, i] = p
                 e -= d
         return p_b
+
+    def bus_stored_kwh(self) -> FloatArray:
+        """(n,) kWh stored in the DC links since the start (none at the energy level)."""
+        return np.zeros(self.n)
 
     def take_averages(self) -> tuple[FloatArray, FloatArray]:
         """(P_B, dP) averaged since the last call, kW; resets the accumulators."""

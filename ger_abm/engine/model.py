@@ -31,6 +31,7 @@ from scipy.signal import lfilter
 
 from ger_abm.control import FuzzyTracker, MmpcProblem, MmpcResult, emergency_factor, solve_mmpc
 from ger_abm.control._checks import FloatArray
+from ger_abm.engine.devices import DeviceLevelFleet
 from ger_abm.engine.fleet import Fleet
 from ger_abm.engine.kernel import (
     MMPC_PERIOD_MS,
@@ -100,6 +101,11 @@ class SimulationResult:
         ext_kw: (K, n) mean power of each GER's grid port (0 without one).
         message_log: every message: ``kind``, ``src``, ``dst``, ``sent_ms``, ``delay_ms``
             (-1: lost or dropped).
+        u_bus: with the device model on: ``t_ms`` (S,) the end of each variation sample,
+            ``min_v`` / ``max_v`` / ``end_v`` (S, n) the bus voltage's extremes over the
+            sample and its value at the sample's end, ``u_rated_v``, and the
+            1 ms capture windows, ``trace_t_ms`` (N,), ``trace_v`` and ``trace_p_b_kw``
+            (N, n); None at the energy level.
         ledger: per-GER energy terms, kWh (``u_in``, ``port_in``, ``ext_in``, ``stored``,
             ``losses``, ``curtailed``, ``residual``).
         energy_residual_kwh: the network's ledger residual (0 up to rounding).
@@ -141,6 +147,7 @@ class SimulationResult:
     e_min_kwh: FloatArray | None = None
     e_max_kwh: FloatArray | None = None
     message_log: dict[str, np.ndarray] | None = None
+    u_bus: dict[str, np.ndarray] | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-interval arrays by name (for saving and comparing)."""
@@ -222,7 +229,11 @@ class GridModel(mesa.Model):
         for k, (a, b) in enumerate(self.edge_list):
             incidence[a, k], incidence[b, k] = 1.0, -1.0
         arr = lambda f: np.array([getattr(g, f) for g in gers], dtype=float)  # noqa: E731
-        self.fleet = Fleet(
+        fleet_kwargs: dict[str, Any] = {}
+        fleet_cls: type[Fleet] = Fleet
+        if scenario.device is not None:
+            fleet_cls, fleet_kwargs = DeviceLevelFleet, {"params": scenario.device}
+        self.fleet = fleet_cls(
             e_b=arr("e_init_kwh"),
             e_min=arr("e_min_kwh"),
             e_max=arr("e_max_kwh"),
@@ -231,6 +242,7 @@ class GridModel(mesa.Model):
             eta_dis=arr("eta_dis"),
             incidence=incidence,
             sample_ms=scenario.sample_ms,
+            **fleet_kwargs,
         )
         flc_groups: dict[tuple[float, float], FlcTracking] = {}
         factory = protocol or (lambda i: SharingProtocol(scenario.timings))
@@ -586,12 +598,14 @@ class GridModel(mesa.Model):
         stack: dict[str, np.ndarray] = {k: np.array([r[k] for r in recs]) for k in recs[0]}
         led = self.fleet.ledger
         stored = self.fleet.e_b - led.e_start
-        residual = led.residual(self.fleet.e_b)
+        bus = self.fleet.bus_stored_kwh()
+        residual = led.residual(self.fleet.e_b) - bus
         ledger = {
             "u_in": led.u_in.copy(),
             "port_in": led.port_in.copy(),
             "ext_in": led.ext_in.copy(),
             "stored": stored,
+            "bus_stored": bus,
             "losses": led.losses.copy(),
             "curtailed": led.curtailed.copy(),
             "residual": residual,
@@ -602,6 +616,7 @@ class GridModel(mesa.Model):
             + led.ext_in.sum()
             + led.port_in.sum()
             - stored.sum()
+            - bus.sum()
             - led.losses.sum()
             - led.curtailed.sum()
         )
@@ -610,6 +625,20 @@ class GridModel(mesa.Model):
             f"{len(recs)} intervals; {self.mmpc_calls} MMPC solves "
             f"({self.mmpc_failures} not successful)"
         )
+        u_bus = None
+        if isinstance(self.fleet, DeviceLevelFleet):
+            dev = self.fleet.device
+            t_s, lo, hi, end = self.fleet.u_bus_series()
+            tt, tv, tp = dev.trace.arrays()
+            u_bus = {"t_ms": t_s, "min_v": lo, "max_v": hi, "end_v": end, "trace_t_ms": tt,
+                     "trace_v": tv, "trace_p_b_kw": tp,
+                     "u_rated_v": np.array(dev.p.u_bus_v)}  # fmt: skip
+            clip = float(self.fleet.bound_clip_kwh.sum())
+            self.timings["device (within the processes above)"] = self.fleet.wall_s
+            msg += (
+                f"; device model: {dev.stepped_ms} ms stepped ({dev.saturated_ms} ms with a "
+                f"B-layer at its rating), {clip:.2e} kWh clipped onto E bounds"
+            )
         return SimulationResult(
             t_ms=stack["t_ms"].astype(np.int64),
             e_b_kwh=stack["e_b_kwh"],
@@ -646,6 +675,7 @@ class GridModel(mesa.Model):
                     for k in ("src", "dst", "sent_ms", "delay_ms")
                 },
             },
+            u_bus=u_bus,
         )
 
 

@@ -11,10 +11,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ger_abm.control._checks import FloatArray
+from ger_abm.device.fleet import DeviceParams
 from ger_abm.engine.kernel import MMPC_PERIOD_MS, TRACKING_PERIOD_MS
 from ger_abm.engine.network import LinkSpec
 from ger_abm.engine.protocol import FcsTimings
-from ger_abm.errors import Problems
+from ger_abm.errors import ConfigError, Problems
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,7 @@ class NetworkScenario:
         mmpc_options: passed to :func:`ger_abm.control.solve_mmpc` (e.g. ``max_nodes``).
         timings: FCS round deadlines.
         seed: the run's one seed.
+        device: the device model's parameters, or None for the energy-level integrator.
     """
 
     name: str
@@ -119,6 +121,7 @@ class NetworkScenario:
     mmpc_options: dict[str, object] = field(default_factory=lambda: {"max_nodes": 2})
     timings: FcsTimings = field(default_factory=FcsTimings)
     seed: int = 0
+    device: DeviceParams | None = None
 
     def validate(self, known_tracking: tuple[str, ...] = ("flc", "none")) -> None:
         """Check the whole scenario; raise one ConfigError listing every problem."""
@@ -202,6 +205,11 @@ class NetworkScenario:
             if not np.all(np.isfinite(e.p_ref_kw)) or np.size(e.p_ref_kw) < 1:
                 p.add(f"{w}.p_ref_kw", "<array>", "must be a non-empty array of finite numbers")
             e.link.validate(p, f"{w}.link")
+        if self.device is not None:
+            try:
+                self.device.validate()
+            except ConfigError as exc:
+                p.items.extend(exc.problems)
         p.raise_if_any()
 
     @property

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ger_abm.device.fleet import DeviceParams
 from ger_abm.engine.kernel import MS_PER_MIN
 from ger_abm.engine.network import LinkSpec
 from ger_abm.engine.protocol import FcsTimings
@@ -49,15 +50,38 @@ _GER_KEYS = {
 _EDGE_KEYS = {"p_rn_kw", "alpha", "latency_ms", "jitter", "jitter_ms", "loss"}
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; a syntax error becomes a ConfigError naming the file."""
+def read_toml(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Parse a TOML file; a syntax error becomes a ConfigError naming the file.
+
+    A file may start from another: ``[case] extends = "other.toml"`` (relative to the file)
+    takes the other file's tables and overrides them table by table, key by key; an array
+    of tables (``[[ger]]``) given here replaces the other's whole.
+    """
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError([f"{path}: no such file"]) from None
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError([f"{path}: {exc}"]) from exc
+    base = raw.get("case", {}).get("extends") if isinstance(raw.get("case"), dict) else None
+    if base is None:
+        return raw
+    if not isinstance(base, str):
+        raise ConfigError([f"case.extends = {base!r} must be a file name"], str(path))
+    parent = (path.parent / base).resolve()
+    if parent in _chain or parent == path.resolve():
+        raise ConfigError([f"case.extends = {base!r} makes a cycle"], str(path))
+    if not parent.is_file():
+        raise ConfigError([f"case.extends = {base!r}: {parent}: no such file"], str(path))
+    merged = read_toml(parent, (*_chain, path.resolve()))
+    for key, value in raw.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    merged["case"].pop("extends", None)
+    return merged
 
 
 def _num(
@@ -189,6 +213,7 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         accept_deadline_ms=int(fcs.get("accept_deadline_ms", 4_000)),
         exchange_ms=int(fcs.get("exchange_ms", 6_000)),
     )
+    device = _device_params(p, raw.get("device", {}))
     p.raise_if_any()
     sc = NetworkScenario(
         name=str(case.get("name", "network")),
@@ -202,6 +227,7 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         mmpc_options=dict(raw.get("mmpc", {"max_nodes": 2})),
         timings=timings,
         seed=seed,
+        device=device,
     )
     try:
         sc.validate(known_tracking=("flc", "none"))
@@ -210,6 +236,54 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
             _in_file_terms(exc.problems, ger_tables, defaults, edge_def), source
         ) from exc
     return sc
+
+
+_DEVICE_KEYS = {"enabled", "u_bus_v", "j_per_kw", "tau_r_ms", "tau_b_ms", "bandwidth_rad_s",
+                "window_ms", "capture_s"}  # fmt: skip
+
+
+def _device_params(p: Problems, table: dict[str, Any]) -> DeviceParams | None:
+    """``[device]``: the device model on (``enabled = true``) and its parameters."""
+    if not isinstance(table, dict):
+        p.add("device", table, "must be a table")
+        return None
+    for key in sorted(set(table) - _DEVICE_KEYS):
+        p.add(f"device.{key}", table[key], f"is not a known device field {sorted(_DEVICE_KEYS)}")
+    enabled = table.get("enabled", bool(table))
+    if not isinstance(enabled, bool):
+        p.add("device.enabled", enabled, "must be true or false")
+        return None
+    if not enabled:
+        return None
+    kw: dict[str, Any] = {}
+    for key in ("u_bus_v", "j_per_kw", "tau_r_ms", "tau_b_ms", "bandwidth_rad_s"):
+        if key in table:
+            kw[key] = _num(p, table, key, "device")
+    if "window_ms" in table:
+        win = table["window_ms"]
+        if isinstance(win, bool) or not isinstance(win, int):
+            p.add("device.window_ms", win, "must be an integer")
+        else:
+            kw["window_ms"] = win
+    cap = table.get("capture_s", [])
+    windows: list[tuple[int, int]] = []
+    if not isinstance(cap, list):
+        p.add("device.capture_s", cap, "must be a list of [start, end] pairs, s")
+        cap = []
+    for j, w in enumerate(cap):
+        ok = isinstance(w, list) and len(w) == 2
+        ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for x in w)
+        if not ok or not 0 <= w[0] < w[1]:
+            p.add(f"device.capture_s[{j}]", w, "must be [start, end] with 0 <= start < end, s")
+            continue
+        windows.append((round(w[0] * 1000), round(w[1] * 1000)))
+    params = DeviceParams(capture_ms=tuple(windows), **kw)
+    try:
+        params.validate("device")
+    except ConfigError as exc:
+        p.items.extend(exc.problems)
+        return None
+    return params
 
 
 _GER_FIELD = re.compile(r"^gers\[(\d+)\]\.(\w+) = (.*)$")

@@ -17,11 +17,22 @@ path                               what                                         
 ``ger/<name>/de_ref``              dE_ref at the interval's end (16)                   kWh
 ``ger/<name>/m_a``                 emergency factor (17)                               1
 ``ger/<name>/dp``                  mean real-time variation                            kW
+``ger/<name>/u_bus``               DC-bus voltage (device model on): at the end of     V
+                                   every variation sample, and every ms in the
+                                   scenario's capture windows
+``ger/<name>/u_bus_min``, ``_max``  the bus voltage's extremes over each sample         V
+``ger/<name>/p_b_ms``              B-layer power, every ms in the capture windows      kW
 ``network/graph``                  the GERs and their links (GraphNodes/GraphEdges)    -
 ``network/edge/<a>-<b>/p``         mean power on the link, into ``<a>``                kW
 ``network/messages``               one TextLog line per message: kind, sender,         -
                                    receiver, delay (or "lost")
 =================================  =================================================  =====
+
+A device case (case 4.3) records, per sub-case ``<sub>``, at every millisecond:
+``ger/<sub>/u_bus`` (V), ``ger/<sub>/p_b`` and ``ger/<sub>/p_u`` (kW),
+``ger/<sub>/conv/<C>/p`` (each converter's power from its node a to its node b, kW),
+``ger/<sub>/port/<node>/u`` (each port's voltage, V) and the fault/fallback log as
+``ger/<sub>/log`` (TextLog); see :func:`write_device_recording`.
 
 Dense data goes through ``send_columns`` (one call per series), so a day of ten GERs
 writes in well under a second.  ``set_log_time_enabled(False)`` keeps wall-clock times out
@@ -32,7 +43,7 @@ the GERs as series, the graph, and the message log.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
@@ -50,6 +61,7 @@ PANELS = (
     ("ΔE_ref (kWh)", "de_ref"),
     ("dP (kW)", "dp"),
     ("m_a", "m_a"),
+    ("u_bus (V)", ("u_bus", "u_bus_min", "u_bus_max")),
 )
 
 
@@ -146,6 +158,8 @@ def write_recording(
         _series(rec, f"{base}/de_ref", t_end, res.delta_e_ref_kwh[:, i])
         _series(rec, f"{base}/m_a", t0, res.m_a[:, i])
         _series(rec, f"{base}/dp", t_end, res.dp_kw[:, i])
+        if res.u_bus is not None and res.u_bus["t_ms"].size:
+            _u_bus_series(rec, base, res.u_bus, i)
         if res.ext_kw is not None and np.any(res.ext_kw[:, i] != 0):
             _series(rec, f"{base}/r/grid/p", t_end, res.ext_kw[:, i])
     for k, (a, b) in enumerate(res.edges):
@@ -170,6 +184,69 @@ def write_recording(
             columns=rr.TextLog.columns(text=text),
             recording=rec,
         )
+    rec.flush()
+    rec.disconnect()
+    return out
+
+
+def _u_bus_series(rec: rr.RecordingStream, base: str, u: dict[str, np.ndarray], i: int) -> None:
+    """One GER's u_bus: sample ends merged with the 1 ms captures; the per-sample extremes."""
+    t_ms = np.concatenate([u["t_ms"], u["trace_t_ms"]])
+    vals = np.concatenate([u["end_v"][:, i], u["trace_v"][:, i] if u["trace_v"].size else []])
+    order = np.argsort(t_ms, kind="stable")
+    t_ms, vals = t_ms[order], vals[order]
+    keep = np.concatenate([[True], np.diff(t_ms) > 0])  # a sample end inside a capture
+    dense_series(rec, f"{base}/u_bus", t_ms[keep], vals[keep])
+    dense_series(rec, f"{base}/u_bus_min", u["t_ms"], u["min_v"][:, i])
+    dense_series(rec, f"{base}/u_bus_max", u["t_ms"], u["max_v"][:, i])
+    if u["trace_t_ms"].size:
+        dense_series(rec, f"{base}/p_b_ms", u["trace_t_ms"], u["trace_p_b_kw"][:, i])
+
+
+def write_device_recording(
+    runs: list[Any],
+    path: str | Path,
+    *,
+    application_id: str = "ger-abm",
+    recording_id: str = "ger-abm-device",
+) -> Path:
+    """Write a device case's sub-cases (``SubcaseRun``s of :mod:`ger_abm.studies.device_case`)
+    at 1 ms, columnar, with a panel per quantity and the sub-cases as series."""
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    rec.set_log_time_enabled(False)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    rec.save(out)
+    subs = [r.sub.name for r in runs]
+    views = [
+        rrb.TimeSeriesView(name="u_bus (V)", origin="/ger", contents=[f"/ger/{s}/u_bus" for s in subs]),
+        rrb.TimeSeriesView(name="P_B and P_U (kW)", origin="/ger",
+                           contents=[f"/ger/{s}/{q}" for s in subs for q in ("p_b", "p_u")]),
+        rrb.TimeSeriesView(name="Converter powers (kW)", origin="/ger",
+                           contents=[f"/ger/{s}/conv/**" for s in subs]),
+        rrb.TimeSeriesView(name="Port voltages (V)", origin="/ger",
+                           contents=[f"/ger/{s}/port/**" for s in subs]),
+        rrb.TextLogView(name="Faults and fallbacks", origin="/ger"),
+    ]  # fmt: skip
+    rr.send_blueprint(rrb.Blueprint(rrb.Grid(*views), collapse_panels=True), recording=rec)
+    for r in runs:
+        base = f"ger/{r.sub.name}"
+        dense_series(rec, f"{base}/u_bus", r.t_ms, r.u_bus_v)
+        dense_series(rec, f"{base}/p_b", r.t_ms, r.p_b_kw)
+        dense_series(rec, f"{base}/p_u", r.t_ms, r.p_u_kw)
+        for name, p in r.p_conv_kw.items():
+            dense_series(rec, f"{base}/conv/{name}/p", r.t_ms, p)
+        for node, v in r.port_v.items():
+            dense_series(rec, f"{base}/port/{node}/u", r.t_ms, v)
+        if r.log:
+            rr.send_columns(
+                f"{base}/log",
+                indexes=[
+                    rr.TimeColumn(TIMELINE, duration=np.array([t for t, _ in r.log]) / 1000.0)
+                ],
+                columns=rr.TextLog.columns(text=[m for _, m in r.log]),
+                recording=rec,
+            )
     rec.flush()
     rec.disconnect()
     return out

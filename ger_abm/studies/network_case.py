@@ -33,9 +33,30 @@ def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def run_summary(res: SimulationResult) -> dict[str, Any]:
-    """The keys every run's summary holds."""
+def u_bus_summary(res: SimulationResult) -> dict[str, Any]:
+    """With the device model on: u_bus's worst deviation (over every GER and second), where,
+    and how much of the time it is outside +-1 %."""
+    u = res.u_bus
+    if u is None or u["t_ms"].size == 0:
+        return {}
+    u_rated_v = float(u["u_rated_v"])
+    dev = np.maximum(u_rated_v - u["min_v"], u["max_v"] - u_rated_v) / u_rated_v * 100.0
+    k, i = np.unravel_index(int(np.argmax(dev)), dev.shape)
     return {
+        "u_bus_max_deviation_pct": float(dev[k, i]),
+        "u_bus_worst_at_ms": int(u["t_ms"][k]),
+        "u_bus_worst_ger": res.names[i] if res.names else int(i),
+        "u_bus_max_deviation_pct_per_ger": [float(x) for x in dev.max(axis=0)],
+        "u_bus_share_of_seconds_outside_1pct": float(np.mean(dev > 1.0)),
+        "u_bus_share_of_seconds_outside_5pct": float(np.mean(dev > 5.0)),
+        "bus_stored_kwh": float(res.ledger["bus_stored"].sum()),
+    }
+
+
+def run_summary(res: SimulationResult) -> dict[str, Any]:
+    """The keys every run's summary holds (and u_bus's, with the device model on)."""
+    return {
+        **u_bus_summary(res),
         "energy_residual_kwh": res.energy_residual_kwh,
         "events": res.events,
         "wall_s": res.wall_s,
