@@ -11,7 +11,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from ger_abm.device.model import DeviceModel
-from ger_abm.device.spec import ConverterSpec, GerDeviceSpec, NodeSpec, paper_ger
+from ger_abm.device.spec import BufferSpec, ConverterSpec, GerDeviceSpec, NodeSpec, paper_ger
 from ger_abm.errors import ConfigError
 from ger_abm.studies.device_case import case_summary, load_device_case, run_subcase
 
@@ -152,3 +152,35 @@ def test_fault_on_unknown_converter() -> None:
     dev = DeviceModel(paper_ger())
     with pytest.raises(ConfigError, match="converter = 'C7'"):
         dev.fail("C7")
+
+
+def test_parallel_buffers_share_by_rating() -> None:
+    """Two buffers of 50 and 30 kW in parallel act on the bus as one of 80 kW; each takes
+    its rating's share of the energy, and the ledger still closes."""
+    one = paper_ger()
+    two = dataclasses.replace(one, buffers=(BufferSpec("B1", 50.0, e_init_kwh=20.0),
+                                            BufferSpec("B2", 30.0, e_init_kwh=30.0)))  # fmt: skip
+    runs = []
+    for spec in (one, two):
+        dev = DeviceModel(spec)
+        x0, e0 = dev.x.copy(), dev.e_b_kwh
+        dev.set_u_layer(-40.0)
+        dev.advance(1_500)
+        dev.set_u_layer(25.0)
+        dev.advance(3_000)
+        runs.append((dev, dev.ledger_kwh(x0, e0), e0))
+    (d1, l1, e1), (d2, l2, e2) = runs
+    np.testing.assert_allclose(d2.x, d1.x, rtol=1e-12, atol=1e-9)  # the same bus and loops
+    assert abs(l2["residual"]) < 1e-9 and abs(l1["residual"]) < 1e-9
+    drawn = np.array([20.0, 30.0]) - d2.e_buf_kwh
+    np.testing.assert_allclose(drawn[0] / drawn[1], 50 / 30, rtol=1e-9)
+    np.testing.assert_allclose(e2 - d2.e_b_kwh, e1 - d1.e_b_kwh, rtol=1e-9)
+
+
+def test_bad_parallel_buffer_names_it() -> None:
+    spec = dataclasses.replace(paper_ger(), buffers=(BufferSpec("B1", 50.0),
+                                                     BufferSpec("B2", -30.0, eta_ch=1.5)))  # fmt: skip
+    with pytest.raises(ConfigError) as info:
+        DeviceModel(spec)
+    msg = str(info.value)
+    assert "buffers[B2].p_bn_kw = -30.0" in msg and "buffers[B2].eta_ch = 1.5" in msg

@@ -88,7 +88,11 @@ class DeviceModel:
         self.failed: set[str] = set()
         self.routes: dict[str, Route] = {}
         self.log: list[tuple[int, str]] = []
-        self.e_b_kwh = spec.e_init_kwh
+        bufs = spec.buffer_list
+        self.e_buf_kwh = np.array([b.e_init_kwh for b in bufs])
+        self.share = np.array([b.p_bn_kw for b in bufs]) / spec.p_b_rating_kw
+        self.eta_ch = np.array([b.eta_ch for b in bufs])
+        self.eta_dis = np.array([b.eta_dis for b in bufs])
         self.pb_pos_j = 0.0
         self.pb_neg_j = 0.0
         self.record = record
@@ -151,7 +155,7 @@ class DeviceModel:
         if t_ms < self.t_ms:
             raise ValueError(f"advance to {t_ms} ms but the device is at {self.t_ms} ms")
         u = self.inputs()
-        p_bn = self.spec.p_bn_kw * 1000.0
+        p_bn = self.spec.p_b_rating_kw * 1000.0
         while self.t_ms < t_ms:
             left = t_ms - self.t_ms
             pw, acc = self._window_ops()
@@ -188,7 +192,7 @@ class DeviceModel:
 
     def _saturated_ms(self, t_ms: int) -> None:
         """Millisecond steps in the saturated mode while the PI asks more than P_BN."""
-        p_bn = self.spec.p_bn_kw * 1000.0
+        p_bn = self.spec.p_b_rating_kw * 1000.0
         while self.t_ms < t_ms:
             ref = float(self.pi_output(self.x))
             sat = abs(ref) > p_bn
@@ -226,12 +230,17 @@ class DeviceModel:
         neg = dq - pos
         self.pb_pos_j += pos
         self.pb_neg_j += neg
-        s = self.spec
-        self.e_b_kwh -= (pos / s.eta_dis + neg * s.eta_ch) / J_PER_KWH
+        # Parallel buffers share the B-layer power in proportion to their ratings.
+        self.e_buf_kwh -= self.share * (pos / self.eta_dis + neg * self.eta_ch) / J_PER_KWH
+
+    @property
+    def e_b_kwh(self) -> float:
+        """The B-layer's stored energy, all buffers, kWh."""
+        return float(self.e_buf_kwh.sum())
 
     def advance_naive(self, t_ms: int) -> None:
         """The reference: every millisecond in Python, saturation checked each step."""
-        p_bn = self.spec.p_bn_kw * 1000.0
+        p_bn = self.spec.p_b_rating_kw * 1000.0
         while self.t_ms < t_ms:
             ref = float(self.pi_output(self.x))
             sat = abs(ref) > p_bn

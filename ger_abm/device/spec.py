@@ -70,6 +70,26 @@ class ConverterSpec:
 
 
 @dataclass(frozen=True)
+class BufferSpec:
+    """One B-layer buffer (storage and its DC/DC converter to the bus).
+
+    Attributes:
+        name: e.g. ``"B1"``.
+        p_bn_kw: the converter's rating, kW.
+        e_init_kwh, e_min_kwh, e_max_kwh: energy now and its bounds, kWh.
+        eta_ch, eta_dis: charge and discharge efficiencies, (0, 1].
+    """
+
+    name: str
+    p_bn_kw: float
+    e_init_kwh: float = 25.0
+    e_min_kwh: float = 10.0
+    e_max_kwh: float = 40.0
+    eta_ch: float = 0.9
+    eta_dis: float = 0.9
+
+
+@dataclass(frozen=True)
 class GerDeviceSpec:
     """One GER's device model.
 
@@ -82,6 +102,10 @@ class GerDeviceSpec:
         bandwidth_rad_s: natural frequency of the bus voltage loop (PI on the stored energy,
             critically damped), rad/s.
         e_init_kwh, e_min_kwh, e_max_kwh, eta_ch, eta_dis: the buffer.
+        buffers: B-layer buffers in parallel (the paper's expansibility); when given, they
+            replace the single buffer above (``p_bn_kw`` and the energy fields).  They share
+            the bus-voltage loop's power in proportion to their ratings (current sharing),
+            so the B-layer's rating is their sum.
     """
 
     nodes: tuple[NodeSpec, ...]
@@ -97,10 +121,24 @@ class GerDeviceSpec:
     eta_dis: float = 0.9
     name: str = "GER"
     extra: dict[str, object] = field(default_factory=dict)
+    buffers: tuple[BufferSpec, ...] = ()
 
     @property
     def bus(self) -> NodeSpec:
         return next(n for n in self.nodes if n.kind == "bus")
+
+    @property
+    def buffer_list(self) -> tuple[BufferSpec, ...]:
+        """The B-layer's buffers: ``buffers``, or the one of the scalar fields."""
+        if self.buffers:
+            return self.buffers
+        return (BufferSpec("B", self.p_bn_kw, self.e_init_kwh, self.e_min_kwh, self.e_max_kwh,
+                           self.eta_ch, self.eta_dis),)  # fmt: skip
+
+    @property
+    def p_b_rating_kw(self) -> float:
+        """The B-layer's total rating, kW."""
+        return float(sum(b.p_bn_kw for b in self.buffer_list))
 
     def validate(self) -> None:
         """Every problem at once, naming the culprit."""
@@ -142,23 +180,23 @@ class GerDeviceSpec:
                 p.add(f"nodes[{n.name}]", "unconnected", "no converter connects this port")
         if not self.c_dc_f > 0:
             p.add("c_dc_f", self.c_dc_f, "must be > 0")
-        if not self.p_bn_kw > 0:
-            p.add("p_bn_kw", self.p_bn_kw, "must be > 0")
+        bnames = [b.name for b in self.buffer_list]
+        if len(set(bnames)) != len(bnames):
+            p.add("buffers", bnames, "must have distinct names")
+        for b in self.buffer_list:
+            w = f"buffers[{b.name}]." if self.buffers else ""
+            if not b.p_bn_kw > 0:
+                p.add(f"{w}p_bn_kw", b.p_bn_kw, "must be > 0")
+            if not b.e_min_kwh <= b.e_init_kwh <= b.e_max_kwh or b.e_min_kwh >= b.e_max_kwh:
+                p.add(f"{w}e_init_kwh", b.e_init_kwh, f"must lie in [{b.e_min_kwh}, {b.e_max_kwh}]")
+            for f in ("eta_ch", "eta_dis"):
+                if not 0 < getattr(b, f) <= 1:
+                    p.add(f"{w}{f}", getattr(b, f), "must lie in (0, 1]")
         if not (self.tau_b_ms > 0 and self.bandwidth_rad_s > 0):
             p.add("tau_b_ms/bandwidth_rad_s", (self.tau_b_ms, self.bandwidth_rad_s), "must be > 0")
         elif self.bandwidth_rad_s * self.tau_b_ms / 1000 > 0.5:
             p.add("bandwidth_rad_s", self.bandwidth_rad_s,
                   f"is too fast for tau_b_ms = {self.tau_b_ms} (needs bandwidth * tau_b < 0.5)")  # fmt: skip
-        if (
-            not self.e_min_kwh <= self.e_init_kwh <= self.e_max_kwh
-            or self.e_min_kwh >= self.e_max_kwh
-        ):
-            p.add(
-                "e_init_kwh", self.e_init_kwh, f"must lie in [{self.e_min_kwh}, {self.e_max_kwh}]"
-            )
-        for f in ("eta_ch", "eta_dis"):
-            if not 0 < getattr(self, f) <= 1:
-                p.add(f, getattr(self, f), "must lie in (0, 1]")
         p.raise_if_any()
 
 
