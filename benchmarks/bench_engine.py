@@ -97,13 +97,10 @@ def main() -> None:
     print(f"kernel call_at callbacks (message delivery): {c:,.0f} events/s, ratio {c / b:.2f}")
 
     sc = load_network(ROOT / "scenarios" / "ten_ger_day.toml")
-    walls, res = [], None
-    for _ in range(max(1, args.repeat // 2)):
-        t0 = time.perf_counter()
-        res = simulate(sc)
-        walls.append(time.perf_counter() - t0)
-    assert res is not None
-    wall = statistics.median(walls)
+    runs = sorted((simulate(sc) for _ in range(max(1, args.repeat // 2))), key=lambda r: r.wall_s)
+    walls = [r.wall_s for r in runs]  # the runs, without building the model
+    res = runs[(len(runs) - 1) // 2]  # the median run: its wall and its parts together
+    wall = res.wall_s
     model_s = sum(res.timings_s.values())
     rate = res.events / wall
     net_rate = res.events / max(wall - model_s, 1e-9)
@@ -114,11 +111,12 @@ def main() -> None:
     )
     parts = ", ".join(f"{k2} {v:.2f} s" for k2, v in res.timings_s.items())
     print(
-        f"  wall by part: {parts}; the rest (kernel, messages, protocol, integration) "
+        f"  wall by part: {parts}; the rest (the kernel and the processes' plumbing) "
         f"{wall - model_s:.2f} s"
     )
     print(
-        f"  event rate net of the model's numerical work: {net_rate:,.0f} events/s, ratio "
+        f"  event rate net of the model's own work (solves, FLC, draws, integration, message "
+        f"handlers): {net_rate:,.0f} events/s, ratio "
         f"to bare SimPy {net_rate / b:.2f}"
     )
     print(f"  energy residual {res.energy_residual_kwh:.2e} kWh; {res.message}")

@@ -258,7 +258,7 @@ class GridModel(mesa.Model):
             agent = GerAgent(self, i, g.role, pol, factory(i))
             self.ger_agents.append(agent)
         for i in range(n):
-            self.net.handlers[i] = self.ger_agents[i].protocol.on_message
+            self.net.handlers[i] = self._timed(self.ger_agents[i].protocol.on_message)
         # Plan arrays, vectorised across agents for the tracker.
         t = scenario.horizon
         self.plan_t0 = 0
@@ -281,6 +281,16 @@ class GridModel(mesa.Model):
         self.transfers = np.zeros((n, n))
         self.mmpc_calls = 0
         self.mmpc_failures = 0
+
+    def _timed(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        """A message handler whose wall time counts under ``timings["messages"]``."""
+
+        def run(msg: Any) -> None:
+            t0 = time.perf_counter()
+            handler(msg)
+            self.timings["messages"] += time.perf_counter() - t0
+
+        return run
 
     # ------------------------------------------------------------------ profiles
 
