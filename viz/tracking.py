@@ -131,10 +131,11 @@ def plot_u_bus(res: SimulationResult, path: str | Path) -> Path:
         end = first[0] + 1 if first.size else tt.size
         for i, name in enumerate(res.names):
             ax.plot(tt[:end] / 1000.0, u["trace_v"][:end, i], lw=0.8, label=name)
-        for k in (0.01, 0.05):
-            ax.axhspan(rated * (1 - k), rated * (1 + k), color="0.9" if k == 0.05 else "0.8",
-                       zorder=0)  # fmt: skip
-        ax.set_ylabel("u_bus (V), every ms")
+        for k, shade in ((0.05, "0.93"), (0.01, "0.82")):  # the wider band first
+            ax.axhspan(rated * (1 - k), rated * (1 + k), color=shade, zorder=0)
+        span = max(1.5 * float(np.abs(u["trace_v"][:end] - rated).max()), 0.01 * rated)
+        ax.set_ylim(rated - span, rated + span)
+        ax.set_ylabel("u_bus (V), every ms\n(bands: +-1 %, +-5 %)")
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
     fig.tight_layout()

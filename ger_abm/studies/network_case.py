@@ -94,6 +94,7 @@ def pair_summary(
         "events": with_.events,
         "wall_s": with_.wall_s + without.wall_s,
         "sim_ms": with_.sim_ms,
+        **u_bus_summary(with_),
         "with": run_summary(with_),
         "without": run_summary(without),
     }

@@ -44,7 +44,13 @@ def test_outputs(out: Path) -> None:
         "timeseries_without.csv",
         "arrays.npz",
         "fig13_tracking.png",
+        "fig_u_bus.png",
+        "u_bus.npz",
     } <= names
+    s = json.loads((out / "summary.json").read_text())
+    assert 0 < s["u_bus_max_deviation_pct"] <= 5.0  # the device model is on in the file
+    u = np.load(out / "u_bus.npz")
+    assert u["max_v"].shape == (100 * 180, 10) and u["trace_v"].shape == (11_000, 10)
     arr = np.load(out / "arrays.npz")
     assert arr["delta_e_ref_kwh"].shape == (100, 10)
     header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
