@@ -131,3 +131,17 @@ def test_bad_capture_and_ratings() -> None:
         DeviceParams(capture_ms=((5, 2),)).validate()
     with pytest.raises(ConfigError, match="p_bn_kw"):
         DeviceFleet(DeviceParams(), np.array([80.0, -1.0]), np.zeros(2), np.zeros(2), np.zeros(2))
+
+
+def test_discharge_part_by_sign() -> None:
+    """One definition for the single GER and the fleet: a step that starts or ends at zero
+    has one sign; a crossing splits the exact total by the triangles' areas."""
+    from ger_abm.device.linear import discharge_part
+
+    p0 = np.array([0.0, 0.0, 5.0, -5.0, 3.0, -1.0, 2.0])
+    p1 = np.array([-4.0, 4.0, 0.0, 0.0, 1.0, -2.0, -2.0])
+    dq = np.array([-2.0, 2.0, 2.5, -2.5, 2.0, -1.5, 0.0])
+    pos = discharge_part(p0, p1, dq)
+    np.testing.assert_allclose(pos, [0.0, 2.0, 2.5, 0.0, 2.0, 0.0, 0.0])
+    # A crossing from +3 to -1 with dq = 1: triangles 9:1, total 1 -> discharge 9/8.
+    np.testing.assert_allclose(discharge_part(3.0, -1.0, 1.0), 9 / 8)

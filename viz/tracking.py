@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ger_abm.engine import SimulationResult
+from ger_abm.studies.network_case import u_bus_deviation_pct
 
 
 def plot_fig13(with_: SimulationResult, without: SimulationResult, path: str | Path) -> Path:
@@ -115,7 +116,7 @@ def plot_u_bus(res: SimulationResult, path: str | Path) -> Path:
                              squeeze=False)  # fmt: skip
     ax = axes[0, 0]
     t_h = u["t_ms"] / 3.6e6
-    dev = np.maximum(rated - u["min_v"], u["max_v"] - rated) / rated * 100.0
+    dev = u_bus_deviation_pct(u)
     for i, name in enumerate(res.names):
         ax.plot(t_h, dev[:, i], lw=0.5, label=name)
     ax.axhline(1.0, color="0.5", ls="--", lw=0.8)

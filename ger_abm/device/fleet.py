@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ger_abm.device.linear import discretise, window_powers
+from ger_abm.device.linear import check_loop_speed, discharge_part, discretise, window_powers
 from ger_abm.errors import ConfigError, Problems
 
 J_PER_KWH = 3.6e6
@@ -67,9 +67,7 @@ class DeviceParams:
                 p.add(f"{where}.{f}", v, "must be a finite number > 0")
         if not (isinstance(self.window_ms, int) and self.window_ms >= 10):
             p.add(f"{where}.window_ms", self.window_ms, "must be an integer >= 10")
-        if self.bandwidth_rad_s * self.tau_b_ms / 1000 > 0.5:
-            p.add(f"{where}.bandwidth_rad_s", self.bandwidth_rad_s,
-                  f"is too fast for tau_b_ms = {self.tau_b_ms} (needs bandwidth * tau_b < 0.5)")  # fmt: skip
+        check_loop_speed(p, f"{where}.bandwidth_rad_s", self.bandwidth_rad_s, self.tau_b_ms)
         for k, w in enumerate(self.capture_ms):
             if len(w) != 2 or not (0 <= w[0] < w[1]):
                 p.add(f"{where}.capture_ms[{k}]", w, "must be [start, end] with 0 <= start < end")
@@ -269,13 +267,7 @@ class DeviceFleet:
         prev = np.concatenate([self.x[:, None, :], xs[:, :-1, :]], axis=1)
         p0, p1 = prev[..., 2], xs[..., 2]
         dq = xs[..., 5] - prev[..., 5]
-        # Split each step's B-layer energy by the sign of p_b (linear within the step).
-        same = (p0 >= 0) == (p1 >= 0)
-        a0, a1 = p0 * p0, p1 * p1
-        denom = np.where(a0 != a1, a0 - a1, 1.0)
-        part0 = np.where(a0 != a1, dq * a0 / denom, 0.5 * dq)  # before the zero crossing
-        pos_cross = np.where(p0 > 0, part0, dq - part0)
-        pos = np.where(same, np.where(p0 + p1 > 0, dq, 0.0), pos_cross)
+        pos = discharge_part(p0, p1, dq)
         self.pos_j += pos.sum(axis=1)
         self.neg_j += (dq - pos).sum(axis=1)
         last = xs[:, -1, :]

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ger_abm.device.linear import discretise, window_powers
+from ger_abm.device.linear import discharge_part, discretise, window_powers
 from ger_abm.device.spec import GerDeviceSpec
 from ger_abm.errors import ConfigError
 
@@ -184,7 +184,8 @@ class DeviceModel:
         h = t_ms - self.t_ms
         phi, gam = self._step(False, h)
         x1 = phi @ self.x + gam @ u
-        self._split_buffer(self.x[2], x1[2], x1[3 + self.K] - self.x[3 + self.K])
+        iqb = 3 + self.K
+        self._book_buffer(self.x[2], x1[2], x1[iqb] - self.x[iqb])
         self.x = x1
         self.t_ms = t_ms
         if self.record:
@@ -206,28 +207,17 @@ class DeviceModel:
         """Take the states of the next len(xs) milliseconds."""
         iqb = 3 + self.K
         prev = np.concatenate([self.x[None, :], xs[:-1]])
-        for p0, p1, dq in zip(prev[:, 2], xs[:, 2], xs[:, iqb] - prev[:, iqb], strict=True):
-            self._split_buffer(p0, p1, dq)
+        self._book_buffer(prev[:, 2], xs[:, 2], xs[:, iqb] - prev[:, iqb])
         t = self.t_ms + np.arange(1, xs.shape[0] + 1)
         self.x = xs[-1].copy()
         self.t_ms = int(t[-1])
         if self.record:
             self._trace(t, xs)
 
-    def _split_buffer(self, p0: float, p1: float, dq: float) -> None:
-        """Book one step's buffer energy ``dq`` (J, exact) into discharge and charge.
-
-        Without a sign change the split is exact.  With one (rare: a single step around a
-        reversal), the zero crossing is placed by linear interpolation of the end powers and
-        the two triangles are scaled to the exact total.
-        """
-        if (p0 >= 0 and p1 >= 0) or (p0 <= 0 and p1 <= 0):
-            pos = dq if (p0 + p1) > 0 else 0.0
-        else:
-            a0, a1 = p0 * p0, p1 * p1  # triangle areas are proportional to p^2
-            part0 = dq * a0 / (a0 - a1) if a0 != a1 else 0.5 * dq
-            pos = part0 if p0 > 0 else dq - part0
-        neg = dq - pos
+    def _book_buffer(self, p0: np.ndarray, p1: np.ndarray, dq: np.ndarray) -> None:
+        """Book steps' buffer energies ``dq`` (J, exact) into discharge and charge."""
+        pos = float(discharge_part(p0, p1, dq).sum())
+        neg = float(np.sum(dq)) - pos
         self.pb_pos_j += pos
         self.pb_neg_j += neg
         # Parallel buffers share the B-layer power in proportion to their ratings.

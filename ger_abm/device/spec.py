@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ger_abm.device.linear import check_loop_speed
 from ger_abm.errors import Problems
 
 LAYERS = ("R", "F", "B", "U", "M")
@@ -194,9 +195,8 @@ class GerDeviceSpec:
                     p.add(f"{w}{f}", getattr(b, f), "must lie in (0, 1]")
         if not (self.tau_b_ms > 0 and self.bandwidth_rad_s > 0):
             p.add("tau_b_ms/bandwidth_rad_s", (self.tau_b_ms, self.bandwidth_rad_s), "must be > 0")
-        elif self.bandwidth_rad_s * self.tau_b_ms / 1000 > 0.5:
-            p.add("bandwidth_rad_s", self.bandwidth_rad_s,
-                  f"is too fast for tau_b_ms = {self.tau_b_ms} (needs bandwidth * tau_b < 0.5)")  # fmt: skip
+        else:
+            check_loop_speed(p, "bandwidth_rad_s", self.bandwidth_rad_s, self.tau_b_ms)
         p.raise_if_any()
 
 

@@ -41,7 +41,7 @@ class DeviceLevelFleet(Fleet):
 
     Attributes:
         params: the device parameters.
-        device: the batched converters and buses (built on first use).
+        device: the batched converters and buses.
         u_t_ms: end of each variation sample, ms.
         u_lo_v, u_hi_v: per sample, every GER's lowest and highest u_bus, V.
         u_end_v: every GER's u_bus at the end of each sample, V.
@@ -61,13 +61,12 @@ class DeviceLevelFleet(Fleet):
         z = np.zeros(self.n)
         self.device = DeviceFleet(self.params, self.p_bn, z, z, z)
         self.bound_clip_kwh = np.zeros(self.n)
-        self._w0 = self.device.bus_energy_j()
         self._started = False
         self.wall_s = 0.0  # wall time spent in the device model, s
 
     def bus_stored_kwh(self) -> FloatArray:
-        """(n,) kWh, energy stored in the DC links since the start."""
-        return np.asarray((self.device.bus_energy_j() - self._w0) / J_PER_KWH)
+        """(n,) kWh, energy stored in the DC links since the start (at the rated voltage)."""
+        return np.asarray((self.device.bus_energy_j() - self.device.w_ref) / J_PER_KWH)
 
     def advance(self, t_ms: int) -> None:
         """Integrate the device model sample by sample from the last time to ``t_ms``."""
@@ -83,7 +82,6 @@ class DeviceLevelFleet(Fleet):
         dev = self.device
         if not self._started:  # the run starts in the steady state of its first dispatch
             dev.set_steady(ports, ext, self.p_u_plan + dp[0] - curtail[0])
-            self._w0 = dev.bus_energy_j()
             self._started = True
         for s in range(w.size):
             dev.segment(int(w[s]), ports, ext, self.p_u_plan + dp[s] - curtail[s])
@@ -100,17 +98,14 @@ class DeviceLevelFleet(Fleet):
         e_clip = np.clip(e_new, self.e_min, self.e_max)
         led = self.ledger
         wcol = w[:, None]
-        led.u_in += (wcol * (self.p_u_plan + dp)).sum(axis=0) / KWMS_PER_KWH
+        u_plan_kwh = (wcol * (self.p_u_plan + dp)).sum(axis=0) / KWMS_PER_KWH
+        led.u_in += u_plan_kwh
         led.port_in += e["r"] / J_PER_KWH
         led.ext_in += e["x"] / J_PER_KWH
         led.losses += (pos * (1.0 / self.eta_dis - 1.0) - neg * (1.0 - self.eta_ch)) / J_PER_KWH
         # What the U-layer really exchanged with the bus, against its plan: the curtailment;
         # a clip onto a bound is booked there too.
-        led.curtailed += (
-            (wcol * (self.p_u_plan + dp)).sum(axis=0) / KWMS_PER_KWH
-            - e["u"] / J_PER_KWH
-            - (e_clip - e_new)
-        )
+        led.curtailed += u_plan_kwh - e["u"] / J_PER_KWH - (e_clip - e_new)
         self.bound_clip_kwh += np.abs(e_clip - e_new)
         self.e_b = e_clip
         self.acc_p_b += pos + neg  # 1 J = 1 kW ms

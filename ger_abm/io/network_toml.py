@@ -277,13 +277,7 @@ def _device_params(p: Problems, table: dict[str, Any]) -> DeviceParams | None:
             p.add(f"device.capture_s[{j}]", w, "must be [start, end] with 0 <= start < end, s")
             continue
         windows.append((round(w[0] * 1000), round(w[1] * 1000)))
-    params = DeviceParams(capture_ms=tuple(windows), **kw)
-    try:
-        params.validate("device")
-    except ConfigError as exc:
-        p.items.extend(exc.problems)
-        return None
-    return params
+    return DeviceParams(capture_ms=tuple(windows), **kw)  # checked with the whole scenario
 
 
 _GER_FIELD = re.compile(r"^gers\[(\d+)\]\.(\w+) = (.*)$")

@@ -33,14 +33,19 @@ def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
+def u_bus_deviation_pct(u: dict[str, np.ndarray]) -> np.ndarray:
+    """(S, n) %: the largest |u_bus - rated| over each sample, from ``SimulationResult.u_bus``."""
+    rated = float(u["u_rated_v"])
+    return np.asarray(np.maximum(rated - u["min_v"], u["max_v"] - rated) / rated * 100.0)
+
+
 def u_bus_summary(res: SimulationResult) -> dict[str, Any]:
     """With the device model on: u_bus's worst deviation (over every GER and second), where,
     and how much of the time it is outside +-1 %."""
     u = res.u_bus
     if u is None or u["t_ms"].size == 0:
         return {}
-    u_rated_v = float(u["u_rated_v"])
-    dev = np.maximum(u_rated_v - u["min_v"], u["max_v"] - u_rated_v) / u_rated_v * 100.0
+    dev = u_bus_deviation_pct(u)
     k, i = np.unravel_index(int(np.argmax(dev)), dev.shape)
     return {
         "u_bus_max_deviation_pct": float(dev[k, i]),
