@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+
 import numpy as np
 import pytest
 
 from ger_abm.control import MmpcProblem, solve_mmpc
+from ger_abm.control.mmpc import objective_terms
 from tests.conftest import TABLE3, random_master
 
 
@@ -24,12 +28,13 @@ def test_exact_not_above_ga(seed: int) -> None:
     ex = solve_mmpc(prob, "exact")
     ga = solve_mmpc(prob, "ga", seed=seed, pop_size=40, n_gen=60)
     assert ga.success and ex.success
-    # Branch and bound proves optimality within 1e-4 relative / 1e-3 absolute.
+    # Branch and bound proves (2) optimal within 1e-4 relative / 1e-3 absolute.  The
+    # tie-break is the exact solve's second stage, so (2) is what compares with the GA.
     assert ex.extras["proven_optimal"]
-    tol = max(1e-4 * ex.total_objective, 1e-3)
-    assert ex.total_objective <= ga.total_objective + tol
+    tol = max(1e-4 * ex.objective, 1e-3)
+    assert ex.objective <= ga.objective + tol
     # (the QP solver's own accuracy is about 3e-6 kW^2 absolute at this scale)
-    assert ex.extras["lower_bound"] <= ga.total_objective + 1e-5
+    assert ex.extras["lower_bound"] <= ga.objective + 1e-5
 
 
 def test_tight_relaxation_is_optimal_against_perturbations() -> None:
@@ -93,3 +98,109 @@ def test_slave_mismatch_when_buffer_is_full() -> None:
     assert res.e_ref.max() <= 40.0 + 1e-6
     ga = solve_mmpc(slave(4), "ga", seed=0, pop_size=30, n_gen=60)
     assert res.objective <= ga.objective + 1e-6 * ga.objective
+
+
+def _enumerated_optimum(prob: MmpcProblem) -> float:
+    """(2) minimised over every charge/discharge pattern: 2^T convex QPs (small T only)."""
+    from ger_abm.control.exact import _MU, _capped, _master_model, _Qp, _slave_model
+
+    model = _master_model(prob) if prob.role == "master" else _slave_model(prob)
+    base = max(float(prob.p_rn.max()), prob.p_bn)
+    qp = _Qp(model, 200)
+    best = np.inf
+    for bits in itertools.product((0, 1), repeat=prob.horizon):
+        x, ok, _, _ = qp.solve(_capped(model, np.array(bits), prob.p_bn / base))
+        if ok:
+            mu = _MU * float(np.sum(x[model.d] + x[model.c]))
+            best = min(best, (qp.value(x) - mu + model.const) * base**2)
+    return best
+
+
+def _surplus_master(seed: int, t: int = 6) -> MmpcProblem:
+    """A master near E_max with U-layer surpluses: the split relaxation burns energy."""
+    rng = np.random.default_rng(100 + seed)
+    return random_master(
+        seed, t=t, p_u_var=np.abs(rng.normal(0.0, 60.0, t)), e_init=float(rng.uniform(33, 39))
+    )
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_branch_and_bound_matches_enumeration(seed: int) -> None:
+    """Differential test of the proof against all 2^T direction patterns."""
+    prob = _surplus_master(seed)
+    best = _enumerated_optimum(prob)
+    res = solve_mmpc(prob, "exact")
+    assert res.success and res.extras["proven_optimal"], res.message
+    tol = max(1e-4 * best, 1e-3)
+    assert abs(res.objective - best) <= tol
+    assert res.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)
+
+
+def test_enumeration_instances_need_the_tree() -> None:
+    """The instances above are not solved by the split relaxation alone."""
+    messages = [solve_mmpc(_surplus_master(seed), "exact").message for seed in range(6)]
+    assert sum("not tight" in m for m in messages) >= 3
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_slave_branch_and_bound_matches_enumeration(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    t = 6
+    p_ref = np.vstack([rng.uniform(-60, 60, t)])
+    prob = MmpcProblem(
+        p_ref=p_ref,
+        alpha=[0.1],
+        p_rn=[160.0],
+        p_u_var=np.abs(rng.normal(0.0, 60.0, t)),
+        e_init=float(rng.uniform(33, 39)),
+        e_min=10.0,
+        e_max=40.0,
+        p_bn=80.0,
+        role="slave",
+        p_r_given=p_ref,
+    )
+    best = _enumerated_optimum(prob)
+    res = solve_mmpc(prob, "exact")
+    assert res.success and res.extras["proven_optimal"], res.message
+    assert abs(res.objective - best) <= max(1e-4 * best, 1e-3)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_hull_bound_is_valid_and_tighter(seed: int) -> None:
+    """The hull relaxation lies between the split relaxation and the true optimum."""
+    from ger_abm.control.exact import _MU, _hull_model, _master_model, _Qp
+
+    prob = _surplus_master(seed)
+    base = max(float(prob.p_rn.max()), prob.p_bn)
+    best = _enumerated_optimum(prob)
+    split = _master_model(prob)
+    qs = _Qp(split, 200)
+    xs, ok_s, _, _ = qs.solve()
+    split_bound = (qs.value(xs) - _MU * float(np.sum(xs[split.d] + xs[split.c]))) * base**2
+    hull = _hull_model(prob)
+    qh = _Qp(hull, 200)
+    xh, ok_h, msg, _ = qh.solve()
+    assert ok_s and ok_h, msg
+    hull_bound = (float(hull.q @ xh) - _MU * float(np.sum(xh[hull.d] + xh[hull.c]))) * base**2
+    scale = max(best, 1.0)
+    assert split_bound - 1e-6 * scale <= hull_bound <= best + 1e-6 * scale
+
+
+def test_tie_break_stage_keeps_the_proven_objective() -> None:
+    """Stage 2 changes the ports only where (2) does not see it, and moves them to P_ref."""
+    for seed in range(4):
+        prob = random_master(seed)
+        with_tie = solve_mmpc(prob, "exact")
+        without = solve_mmpc(dataclasses.replace(prob, tie_break=0.0), "exact")
+        assert with_tie.objective == pytest.approx(without.objective, rel=1e-6, abs=1e-5)
+        assert with_tie.objective_tie_break <= (
+            objective_terms(prob, without.p_r, without.p_b)[1] + 1e-6
+        )
+
+
+def test_fast_path_is_feasible_without_proof() -> None:
+    prob = _surplus_master(0, t=24)
+    fast = solve_mmpc(prob, "exact", max_nodes=2)
+    full = solve_mmpc(prob, "exact")
+    assert fast.success and fast.max_violation < 1e-5
+    assert fast.objective >= full.objective - max(1e-4 * full.objective, 1e-3)

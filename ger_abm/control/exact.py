@@ -1,32 +1,57 @@
-"""The exact MMPC solve: the convex QP of SPEC-NOTES, solved by Clarabel.
+"""The exact MMPC solve: the convex QP of SPEC-NOTES, solved by Clarabel, made exact.
 
-Why Clarabel: it is an interior-point solver for convex QPs (and cones) with a plain
-``min 1/2 x'Px + q'x  s.t.  Ax + s = b, s in K`` interface over scipy sparse matrices, a
-wheel on PyPI with no system dependencies, and iterates to 1e-8 relative accuracy in a few
-milliseconds at the paper's size -- the same yardstick accuracy at network size.  HiGHS's QP
-interface would need a hand-built Hessian model per call and OSQP (first-order) converges
-to lower accuracy, which would blur the GA's gap measurement.
+Why Clarabel: it is an interior-point solver for convex QPs and second-order cones with a
+plain ``min 1/2 x'Px + q'x  s.t.  Ax + s = b, s in K`` interface over scipy sparse
+matrices, a wheel on PyPI with no system dependencies, and iterates to 1e-8 relative
+accuracy in about a millisecond at the paper's size -- the same yardstick accuracy at
+network size.  Its right-hand side ``b`` can be updated in place, which the branch and
+bound below uses for every node.  HiGHS's QP interface has no cones (the hull relaxation
+needs them) and OSQP (first-order) converges to lower accuracy, which would blur the GA's
+gap measurement.
 
-Formulation (all powers in per-unit of ``base = max(P_RN, P_BN)``, energy in base-hours):
+The split QP (powers in per-unit of ``base = max(P_RN, P_BN)``, energy in base-hours):
 
-* master, variables ``[P_R (Ns*T), u (Ns*T), l (Ns*T), d (T), c (T)]``:
-  ``min sum_i omega_i sum_k (u^2 + l^2 + eps (P_R - P_ref)^2) + mu sum (d + c)``
-  with ``P_R - u <= hi``, ``P_R + l >= lo``, ``u, l >= 0`` (so ``J = u - l`` at the optimum),
-  the balance (4) ``d - c + sum_i P_R = -P_U`` as an equality, ``|P_R| <= P_RN`` (9),
-  ``0 <= d, c <= P_BN`` and ``E_min <= E(k) <= E_max`` (8) with
-  ``E(k) = E_init - dt sum_{m<=k} (d/eta_dis - eta_ch c)`` (6)-(7) split into discharge d
-  and charge c.
-* slave: variables ``[d, c]``, ``min sum (sum_i P_R + d - c + P_U)^2 + mu sum (d + c)``.
+* master, variables ``[P_R (Ns*T), y (Ns*T), d (T), c (T), E (T)]``: ``y`` is the nearest
+  point of the band (3), so ``J = P_R - y`` at the optimum and (2) is
+  ``sum_i omega_i sum_k (P_R - y)^2``, with ``lo <= y <= hi``; the balance (4)
+  ``sum_i P_R + d - c = -P_U`` as an equality; ``|P_R| <= P_RN`` (9); the buffer split
+  into discharge ``d`` and charge ``c``, ``0 <= d, c <= P_BN``; the energy (6)-(7) as the
+  sparse recursion ``E(k) = E(k-1) - dt (d/eta_dis - eta_ch c)``, ``E(-1) = E_init``; and
+  ``E_min <= E <= E_max`` (8).
+* slave, variables ``[d, c, E]``: ``min sum (sum_i P_R + d - c + P_U)^2``, the same buffer.
 
-The split is exact whenever charge and discharge are not both needed in one interval; the
-tiny ``mu`` makes simultaneous charge and discharge costly so the solver does not use it
-to burn energy.  The plan's ``P_B = d - c`` is re-checked through the true recursion (6)-(7)
-in :func:`ger_abm.control.mmpc.finish_plan`.
+The split is exact whenever charge and discharge are not both needed in one interval (a
+tiny throughput cost ``mu (d + c)`` keeps the solver from using them idly).  When E_max
+binds, the relaxation may charge and discharge at once to burn energy, which the real
+buffer cannot do.  Then the split QP with every interval's direction fixed (a zero cap in
+``b``) gives a feasible incumbent, and branch and bound on the directions proves it, with
+the bounds of a second relaxation, the convex hull of each interval's two modes
+(:func:`_hull_model`, one rotated second-order cone per interval and mode): it cannot
+burn energy for free and is tight, or within 0.1 %, on the instances of
+``benchmarks/bench_control.py``, so the tree stays at a handful of nodes.
+
+The master's optimum is lexicographic, in two stages:
+
+1. (2) alone is minimised and proven optimal (relative gap ``gap_rel``, absolute
+   ``gap_abs`` kW^2).  (2) is flat inside the bands, so this stage leaves the in-band
+   ports undetermined.
+2. The tie-break ``sum_i omega_i (P_R - P_ref)^2`` is minimised with every J held at
+   stage 1's values (so (2) keeps its proven value exactly): a QP of the same shape, its
+   directions from its own relaxation or from stage 1, whichever is better (at most three
+   QPs, no tree).  A port stays on its reference unless the buffer cannot follow.
+
+Weighting both terms into one objective instead (``(2) + eps x tie-break``, as the GA does)
+makes the proof chase the tie-break: the relaxation then burns energy to keep the ports on
+their references even when every band is met, and the branch and bound spent hundreds of
+QPs (0.1-1 s) proving a term that is not (2).  The plan's ``P_B = d - c`` is re-checked
+through the true recursion (6)-(7) in :func:`ger_abm.control.mmpc.finish_plan`.
 """
 
 from __future__ import annotations
 
 import heapq
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import clarabel
@@ -39,9 +64,11 @@ if TYPE_CHECKING:
 
 _MU = 1e-7
 _OVERLAP_KW = 1e-5
+#: kW: stage 1's band violations J below this count as 0 (inside the band) in stage 2.
+_J_ZERO_KW = 1e-6
 
 
-def _settings(max_iter: int) -> clarabel.DefaultSettings:
+def _settings(max_iter: int, *, cones: bool) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
     s.max_iter = max_iter
@@ -49,242 +76,553 @@ def _settings(max_iter: int) -> clarabel.DefaultSettings:
     s.tol_gap_rel = 1e-10
     s.tol_feas = 1e-10
     s.presolve_enable = False  # keeps the solver's data updatable between B&B nodes
+    # Measured at the paper's size: 0.6 instead of 1.0 ms a QP, the same optima to 1e-9
+    # relative.  Problems with second-order cones keep it: without it, Clarabel stalls
+    # ("InsufficientProgress") on the thin feasible sets of stage 2.
+    s.iterative_refinement_enable = cones
     return s
 
 
-def _energy_rows(problem: MmpcProblem, base: float) -> tuple[sparse.csc_matrix, np.ndarray]:
-    """Rows ``G @ [d, c] <= h`` for E_min <= E(k) <= E_max, in base units."""
+class _Rows:
+    """Constraint rows ``A x + s = b`` gathered as COO triplets (fast to assemble)."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.rhs: list[np.ndarray] = []
+        self.m = 0
+
+    def add(self, rhs: np.ndarray, *terms: tuple[np.ndarray, float | np.ndarray]) -> np.ndarray:
+        """Rows ``sum_terms coef * x[cols] (+ s) = rhs``, one row per entry of ``rhs``.
+
+        Each term is (cols, coef): ``cols`` has one column per row; ``coef`` a scalar or
+        one value per row.  Returns the rows' indices.
+        """
+        rhs = np.asarray(rhs, dtype=float)
+        idx = self.m + np.arange(rhs.size)
+        for cols, coef in terms:
+            self.rows.append(idx)
+            self.cols.append(np.asarray(cols))
+            self.vals.append(np.broadcast_to(np.asarray(coef, dtype=float), rhs.shape))
+        self.rhs.append(rhs)
+        self.m += rhs.size
+        return idx
+
+    def matrix(self, n_vars: int) -> tuple[sparse.csc_matrix, np.ndarray]:
+        a = sparse.csc_matrix(
+            (np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+            shape=(self.m, n_vars),
+        )
+        return a, np.concatenate(self.rhs)
+
+
+@dataclass
+class _Model:
+    """One QP (or QP with cones) in Clarabel's form, with the rows of the buffer caps."""
+
+    p_mat: sparse.csc_matrix
+    q: np.ndarray
+    a: sparse.csc_matrix
+    b: np.ndarray
+    cones: list[object]
+    const: float  # objective constant, base units
+    cap_d: np.ndarray  # rows of d <= P_BN
+    cap_c: np.ndarray  # rows of c <= P_BN
+    d: np.ndarray  # columns of d
+    c: np.ndarray  # columns of c
+    lam_lo: np.ndarray | None = None  # hull only: rows of -lam <= -lb
+    lam_hi: np.ndarray | None = None  # hull only: rows of lam <= ub
+
+
+def _buffer_rows(
+    problem: MmpcProblem, eq: _Rows, ineq: _Rows, d: np.ndarray, c: np.ndarray, e: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Energy recursion (6)-(7), bounds (8) and the buffer's rating; returns the cap rows."""
     t = problem.horizon
-    lower = sparse.csc_matrix(np.tril(np.ones((t, t))))
-    drain = sparse.hstack(
-        [lower * (problem.dt_h / problem.eta_dis), lower * (-problem.dt_h * problem.eta_ch)]
+    base = max(float(problem.p_rn.max()), problem.p_bn)
+    start = np.zeros(t)
+    start[0] = problem.e_init / base
+    eq.add(  # E(k) - E(k-1) + dt (d / eta_dis - eta_ch c) = 0, E(-1) = E_init
+        start,
+        (e, 1.0),
+        (d, problem.dt_h / problem.eta_dis),
+        (c, -problem.dt_h * problem.eta_ch),
     )
-    g = sparse.vstack([drain, -drain]).tocsc()
-    h = np.concatenate(
-        [
-            np.full(t, (problem.e_init - problem.e_min) / base),
-            np.full(t, (problem.e_max - problem.e_init) / base),
-        ]
+    eq.rows.append(eq.m - t + np.arange(1, t))
+    eq.cols.append(e[:-1])
+    eq.vals.append(np.full(t - 1, -1.0))
+    ineq.add(np.full(t, problem.e_max / base), (e, 1.0))
+    ineq.add(np.full(t, -problem.e_min / base), (e, -1.0))
+    ineq.add(np.zeros(2 * t), (np.concatenate([d, c]), -1.0))
+    bn = np.full(t, problem.p_bn / base)
+    return ineq.add(bn, (d, 1.0)), ineq.add(bn, (c, 1.0))
+
+
+def _qp_model(
+    problem: MmpcProblem,
+    p_mat: sparse.csc_matrix,
+    q: np.ndarray,
+    const: float,
+    eq: _Rows,
+    ineq: _Rows,
+    d: np.ndarray,
+    c: np.ndarray,
+    e: np.ndarray,
+) -> _Model:
+    """A split QP: the role's rows ``eq``/``ineq`` plus the buffer's, caps last."""
+    n_vars = q.size
+    cap_d, cap_c = _buffer_rows(problem, eq, ineq, d, c, e)
+    a_eq, b_eq = eq.matrix(n_vars)
+    a_in, b_in = ineq.matrix(n_vars)
+    return _Model(
+        p_mat,
+        q,
+        sparse.vstack([a_eq, a_in], format="csc"),
+        np.concatenate([b_eq, b_in]),
+        [clarabel.ZeroConeT(eq.m), clarabel.NonnegativeConeT(ineq.m)],
+        const,
+        cap_d + eq.m,
+        cap_c + eq.m,
+        d,
+        c,
     )
-    return g, h
 
 
-def solve_exact(
-    problem: MmpcProblem, *, max_iter: int = 200, max_nodes: int = 400
-) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]]:
-    """Solve the problem's QP.
+def _master_model(problem: MmpcProblem, *, j_fixed: np.ndarray | None = None) -> _Model:
+    """The master's split QP.
 
-    Args:
-        problem: a master or slave problem.
-        max_iter: Clarabel's iteration limit.
-        max_nodes: QPs allowed to the branch and bound on charge/discharge directions when
-            the relaxation is not tight.
-
-    Returns:
-        (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras
-        ``lower_bound`` (of the objective (2) plus tie-break), ``proven_optimal`` and
-        ``qp_solves``.
+    Stage 1 (``j_fixed`` None): (2), ``sum omega (P_R - y)^2``.  Stage 2: the tie-break
+    ``sum omega (P_R - P_ref)^2`` (without its weight eps: it is the only objective there)
+    with ``J = P_R - y`` held at ``j_fixed`` (Ns, T) kW, so (2) keeps stage 1's value.
     """
     from ger_abm.control.mmpc import port_band, u_layer_power
 
     ns, t = problem.n_ports, problem.horizon
-    base = max(float(problem.p_rn.max()), problem.p_bn)
-    p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
-    g_e, h_e = _energy_rows(problem, base)
-    eye_t = sparse.identity(t, format="csc")
-    bn = problem.p_bn / base
-    # Buffer bounds 0 <= d, c <= P_BN, shared by both roles.
-    g_b = sparse.vstack([-sparse.identity(2 * t), sparse.identity(2 * t)]).tocsc()
-    h_b = np.concatenate([np.zeros(2 * t), np.full(2 * t, bn)])
-
-    if problem.role == "slave":
-        assert problem.p_r_given is not None
-        r = problem.p_r_given.sum(axis=0) / base + p_u
-        p_mat = sparse.bmat([[2 * eye_t, -2 * eye_t], [-2 * eye_t, 2 * eye_t]], format="csc")
-        q = np.concatenate([2 * r + _MU, -2 * r + _MU])
-        a = sparse.vstack([g_e, g_b]).tocsc()
-        b = np.concatenate([h_e, h_b])
-        cones = [clarabel.NonnegativeConeT(a.shape[0])]
-        const = float(np.sum(r**2))
-        x, ok, msg, n_it, info = _solve_fixing_directions(
-            p_mat, q, a, b, cones, const, base, bn, t, 0, max_iter, max_nodes
-        )
-        d, c = x[:t], x[t:]
-        return problem.p_r_given.copy(), (d - c) * base, ok, msg, n_it, info
-
     n = ns * t
+    base = max(float(problem.p_rn.max()), problem.p_bn)
     w = np.repeat(problem.omega, t)
-    eps = problem.tie_break
     ref = problem.p_ref.ravel() / base
     lo, hi = (v.ravel() / base for v in port_band(problem.p_ref, problem.alpha))
     rn = np.repeat(problem.p_rn / base, t)
-    diag = np.concatenate([2 * w * eps, 2 * w, 2 * w, np.zeros(2 * t)])
-    p_mat = sparse.diags(diag, format="csc")
-    q = np.concatenate([-2 * w * eps * ref, np.zeros(2 * n), np.full(2 * t, _MU)])
-    eye_n = sparse.identity(n, format="csc")
-    zn = sparse.csc_matrix((n, n))
-    ztn = sparse.csc_matrix((2 * t, n))
-    z4tn = sparse.csc_matrix((4 * t, n))
-    sum_ports = sparse.hstack([eye_t] * ns).tocsc()
-    # Equality (4): sum_i P_R + d - c = -P_U.
-    a_eq = sparse.hstack([sum_ports, sparse.csc_matrix((t, 2 * n)), eye_t, -eye_t])
-    b_eq = -p_u
-    # Inequalities.
-    a_in = sparse.bmat(
-        [
-            [eye_n, -eye_n, zn, None],  # P_R - u <= hi
-            [-eye_n, zn, -eye_n, None],  # -P_R - l <= -lo
-            [zn, -eye_n, zn, None],  # u >= 0
-            [zn, zn, -eye_n, None],  # l >= 0
-            [eye_n, zn, zn, None],  # P_R <= P_RN
-            [-eye_n, zn, zn, None],  # -P_R <= P_RN
-            [ztn, ztn, ztn, g_e],  # energy bounds (8)
-            [z4tn, z4tn, z4tn, g_b],  # buffer power bounds (8)
-        ],
-        format="csc",
-    )
-    b_in = np.concatenate([hi, -lo, np.zeros(n), np.zeros(n), rn, rn, h_e, h_b])
-    a = sparse.vstack([a_eq, a_in]).tocsc()
-    b = np.concatenate([b_eq, b_in])
-    cones = [clarabel.ZeroConeT(t), clarabel.NonnegativeConeT(a_in.shape[0])]
-    const = float(np.sum(w * eps * ref**2))
-    x, ok, msg, n_it, info = _solve_fixing_directions(
-        p_mat, q, a, b, cones, const, base, bn, t, 3 * n, max_iter, max_nodes
-    )
-    d, c = x[3 * n : 3 * n + t], x[3 * n + t :]
-    p_r = x[:n].reshape(ns, t) * base
-    return p_r, (d - c) * base, ok, msg, n_it, info
+    p_r, y = np.arange(n), np.arange(n, 2 * n)
+    d, c, e = (np.arange(2 * n + i * t, 2 * n + (i + 1) * t) for i in range(3))
+    n_vars = 2 * n + 3 * t
+
+    q = np.zeros(n_vars)
+    q[d] = q[c] = _MU
+    if j_fixed is None:  # 1/2 x'Px = omega (P_R - y)^2, upper triangle only
+        rows, cols = np.concatenate([p_r, y, p_r]), np.concatenate([p_r, y, y])
+        vals = np.concatenate([2 * w, 2 * w, -2 * w])
+        const = 0.0
+    else:  # omega (P_R - ref)^2
+        rows, cols, vals = p_r, p_r, 2 * w
+        q[p_r] = -2 * w * ref
+        const = float(np.sum(w * ref**2))
+    p_mat = sparse.csc_matrix((vals, (rows, cols)), shape=(n_vars, n_vars))
+
+    eq, ineq = _Rows(), _Rows()
+    p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
+    port_terms = [(p_r[i * t : (i + 1) * t], 1.0) for i in range(ns)]
+    eq.add(-p_u, *port_terms, (d, 1.0), (c, -1.0))  # balance (4)
+    if j_fixed is not None:
+        eq.add(np.asarray(j_fixed, dtype=float).ravel() / base, (p_r, 1.0), (y, -1.0))
+    ineq.add(hi, (y, 1.0))
+    ineq.add(-lo, (y, -1.0))
+    ineq.add(rn, (p_r, 1.0))
+    ineq.add(rn, (p_r, -1.0))
+    return _qp_model(problem, p_mat, q, const, eq, ineq, d, c, e)
 
 
-def _solve_fixing_directions(
-    p_mat: sparse.csc_matrix,
-    q: np.ndarray,
-    a: sparse.csc_matrix,
-    b: np.ndarray,
-    cones: list[object],
-    const: float,
-    base: float,
-    bn: float,
-    t: int,
-    dc_start: int,
-    max_iter: int,
-    max_nodes: int,
+def _slave_model(problem: MmpcProblem) -> _Model:
+    """The slave's split QP: the mismatch of its given ports, (2) with omega = 0, gamma = 1."""
+    from ger_abm.control.mmpc import u_layer_power
+
+    assert problem.p_r_given is not None
+    t = problem.horizon
+    base = max(float(problem.p_rn.max()), problem.p_bn)
+    r = problem.p_r_given.sum(axis=0) / base + u_layer_power(problem.p_u_var, problem.p_ref) / base
+    d, c, e = (np.arange(i * t, (i + 1) * t) for i in range(3))
+    n_vars = 3 * t
+    two = np.full(t, 2.0)
+    p_mat = sparse.csc_matrix(
+        (np.concatenate([two, two, -two]), (np.concatenate([d, c, d]), np.concatenate([d, c, c]))),
+        shape=(n_vars, n_vars),
+    )
+    q = np.zeros(n_vars)
+    q[d] = 2 * r + _MU
+    q[c] = -2 * r + _MU
+    eq, ineq = _Rows(), _Rows()
+    return _qp_model(problem, p_mat, q, float(np.sum(r**2)), eq, ineq, d, c, e)
+
+
+def _capped(model: _Model, fixed: np.ndarray, bn: float) -> np.ndarray:
+    """``b`` with the caps of the fixed intervals set to zero."""
+    b = model.b.copy()
+    b[model.cap_d] = np.where(fixed == 0, 0.0, bn)  # charge only: d = 0
+    b[model.cap_c] = np.where(fixed == 1, 0.0, bn)  # discharge only: c = 0
+    return b
+
+
+#: One entry of a cone's vector z per row: (terms (cols (T,), coef (T,)), const (T,)).
+_ZEntry = tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]
+
+
+def _hull_model(problem: MmpcProblem) -> _Model:
+    """The convex hull of each interval's disjunction "discharge only or charge only".
+
+    Every interval's variables are split into a discharge copy, scaled by ``lam`` in
+    [0, 1], and a charge copy, scaled by ``1 - lam`` (disjunctive programming; Ceria and
+    Soares 1999).  Each copy meets the interval's constraints scaled by its weight and pays
+    the perspective of its cost, ``|z|^2 / lam``: a rotated second-order cone
+    ``(t + lam, t - lam, 2 z)`` with epigraph ``t``.  Summed, the copies are a point of the
+    convex hull of the two modes and their costs a lower bound of the true cost there, so
+    this relaxation cannot burn energy for free; at the paper's size it is tight or within
+    0.1 % where the split relaxation is not.
+
+    It bounds stage 1, (2).  Fixing an interval's direction sets ``lam`` to 1 (discharge)
+    or 0 (charge) through the rows ``lam_lo`` / ``lam_hi``.
+    """
+    from ger_abm.control.mmpc import port_band, u_layer_power
+
+    ns, t = problem.n_ports, problem.horizon
+    master = problem.role == "master"
+    n = ns * t if master else 0
+    base = max(float(problem.p_rn.max()), problem.p_bn)
+    bn = problem.p_bn / base
+    p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
+    p_d, y_d, p_c, y_c = (np.arange(i * n, (i + 1) * n) for i in range(4))
+    lam, d, c, e, j_d, j_c = (np.arange(4 * n + i * t, 4 * n + (i + 1) * t) for i in range(6))
+    n_vars = 4 * n + 6 * t
+    q = np.zeros(n_vars)
+    q[d] = q[c] = _MU
+    q[j_d] = q[j_c] = 1.0  # the copies' epigraphs of (2)
+    eq, ineq = _Rows(), _Rows()
+    if master:
+        lo, hi = (v.ravel() / base for v in port_band(problem.p_ref, problem.alpha))
+        rn = np.repeat(problem.p_rn / base, t)
+        lam_n = np.tile(lam, ns)  # the interval's weight for each port-interval
+        ports_d = [(p_d[i * t : (i + 1) * t], 1.0) for i in range(ns)]
+        ports_c = [(p_c[i * t : (i + 1) * t], 1.0) for i in range(ns)]
+        eq.add(np.zeros(t), *ports_d, (d, 1.0), (lam, p_u))  # balance (4), discharge copy
+        eq.add(-p_u, *ports_c, (c, -1.0), (lam, -p_u))  # balance (4), charge copy
+        ineq.add(np.zeros(n), (y_d, 1.0), (lam_n, -hi))  # y_d <= hi lam
+        ineq.add(np.zeros(n), (y_d, -1.0), (lam_n, lo))  # y_d >= lo lam
+        ineq.add(np.zeros(n), (p_d, 1.0), (lam_n, -rn))  # |P_d| <= P_RN lam
+        ineq.add(np.zeros(n), (p_d, -1.0), (lam_n, -rn))
+        ineq.add(hi, (y_c, 1.0), (lam_n, hi))  # y_c <= hi (1 - lam)
+        ineq.add(-lo, (y_c, -1.0), (lam_n, -lo))  # y_c >= lo (1 - lam)
+        ineq.add(rn, (p_c, 1.0), (lam_n, rn))  # |P_c| <= P_RN (1 - lam)
+        ineq.add(rn, (p_c, -1.0), (lam_n, rn))
+    _buffer_rows(problem, eq, ineq, d, c, e)
+    ineq.add(np.zeros(t), (d, 1.0), (lam, -bn))  # d <= P_BN lam
+    ineq.add(np.full(t, bn), (c, 1.0), (lam, bn))  # c <= P_BN (1 - lam)
+    lam_lo = ineq.add(np.zeros(t), (lam, -1.0))
+    lam_hi = ineq.add(np.ones(t), (lam, 1.0))
+
+    zeros = np.zeros(t)
+
+    def j_entries(discharge: bool) -> list[_ZEntry]:
+        """z of (2): sqrt(omega) (P_m - y_m) per port, or a slave's mismatch."""
+        if master:
+            sw = np.sqrt(problem.omega)
+            p_m, y_m = (p_d, y_d) if discharge else (p_c, y_c)
+            return [
+                (
+                    [
+                        (p_m[i * t : (i + 1) * t], np.full(t, sw[i])),
+                        (y_m[i * t : (i + 1) * t], np.full(t, -sw[i])),
+                    ],
+                    zeros,
+                )
+                for i in range(ns)
+            ]
+        assert problem.p_r_given is not None
+        r = problem.p_r_given.sum(axis=0) / base + p_u
+        if discharge:  # r lam + d
+            return [([(lam, r), (d, np.ones(t))], zeros)]
+        return [([(lam, -r), (c, -np.ones(t))], r)]  # r (1 - lam) - c
+
+    rows, cols, vals, rhs_parts, cones_soc = [], [], [], [], []
+    m_soc = 0
+    for (epi_d, epi_c), entries in [((j_d, j_c), j_entries)]:
+        width = 2 + len(entries(True))
+        rhs = np.zeros(2 * t * width)
+        k = np.arange(t)
+        for copy, (epi, discharge) in enumerate(((epi_d, True), (epi_c, False))):
+            sign, one = (1.0, 0.0) if discharge else (-1.0, 1.0)  # lam_m = one + sign lam
+            r0 = (2 * k + copy) * width
+            # s = b - A x: s0 = t + lam_m, s1 = t - lam_m, s_(2+j) = 2 z_j.
+            for r, (tc, lc, bc) in ((r0, (1.0, sign, one)), (r0 + 1, (1.0, -sign, -one))):
+                rows += [r + m_soc, r + m_soc]
+                cols += [epi, lam]
+                vals += [np.full(t, -tc), np.full(t, -lc)]
+                rhs[r] = bc
+            for j, (terms, const) in enumerate(entries(discharge)):
+                for col, coef in terms:
+                    rows.append(r0 + 2 + j + m_soc)
+                    cols.append(col)
+                    vals.append(-2.0 * coef)
+                rhs[r0 + 2 + j] = 2.0 * const
+        rhs_parts.append(rhs)
+        cones_soc += [clarabel.SecondOrderConeT(width)] * (2 * t)
+        m_soc += rhs.size
+    a_soc = sparse.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(m_soc, n_vars),
+    )
+    a_eq, b_eq = eq.matrix(n_vars)
+    a_in, b_in = ineq.matrix(n_vars)
+    cones: list[object] = [clarabel.ZeroConeT(eq.m), clarabel.NonnegativeConeT(ineq.m)]
+    return _Model(
+        sparse.csc_matrix((n_vars, n_vars)),
+        q,
+        sparse.vstack([a_eq, a_in, a_soc], format="csc"),
+        np.concatenate([b_eq, b_in, *rhs_parts]),
+        cones + cones_soc,
+        0.0,
+        np.zeros(0, dtype=int),
+        np.zeros(0, dtype=int),
+        d,
+        c,
+        lam_lo + eq.m,
+        lam_hi + eq.m,
+    )
+
+
+def solve_exact(
+    problem: MmpcProblem,
+    *,
+    max_iter: int = 200,
+    max_nodes: int = 400,
     gap_rel: float = 1e-4,
     gap_abs: float = 1e-3,
-) -> tuple[np.ndarray, bool, str, int, dict[str, object]]:
-    """Solve the QP; where the relaxation charges and discharges at once, branch and bound.
+) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]]:
+    """Solve the problem to its proven optimum (see the module's docstring).
 
-    The last ``2T`` rows of ``b`` are the caps ``d <= P_BN``, ``c <= P_BN``; ``x`` holds d
-    and c at ``dc_start``.  The split relaxation may burn energy by charging and discharging
-    in one interval (only useful to it when E_max binds); then it is only a lower bound.
-    Branch on the interval with the largest overlap (discharge only / charge only: a zero
-    cap), best bound first, until every open node's bound is within ``gap_rel`` (relative) or
-    ``gap_abs`` (kW^2, absolute) of the incumbent -- "optimal" means optimal within these --
-    or ``max_nodes`` QPs have been solved.  A node whose solution has no overlap
-    is feasible for the true recursion (6)-(7).  The first incumbent fixes every interval to
-    the sign of the relaxed net power.
+    Args:
+        problem: a master or slave problem.
+        max_iter: Clarabel's iteration limit per solve.
+        max_nodes: solves (QPs and cone programs) allowed to each stage.  ``max_nodes=2``
+            is the fast path: the split relaxation and one re-solve with every direction
+            fixed to the sign of its net power, with no proof.
+        gap_rel: relative optimality gap of the proofs.
+        gap_abs: kW^2, absolute optimality gap of the proofs.
+
+    Returns:
+        (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras
+        ``lower_bound`` (kW^2, of the objective (2)), ``proven_optimal`` (of (2)),
+        ``tie_break_proven`` (a master's stage 2) and ``qp_solves`` (both stages).
     """
-    n_it = 0
-    qp = _Qp(p_mat, q, a, b, cones, max_iter)
+    ns, t = problem.n_ports, problem.horizon
+    n = ns * t
+    base = max(float(problem.p_rn.max()), problem.p_bn)
+    if problem.role == "slave":
+        model = _slave_model(problem)
+        x, ok, msg, n_it, info = _branch_and_bound(
+            problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs
+        )
+        assert problem.p_r_given is not None
+        return problem.p_r_given.copy(), (x[model.d] - x[model.c]) * base, ok, msg, n_it, info
 
-    def solve(fixed: np.ndarray) -> tuple[np.ndarray, float, bool, str, float, int]:
+    model = _master_model(problem)
+    x, ok, msg, n_it, info = _branch_and_bound(
+        problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs
+    )
+    p_r = x[:n].reshape(ns, t) * base
+    p_b = (x[model.d] - x[model.c]) * base
+    if not ok or problem.tie_break == 0.0:
+        return p_r, p_b, ok, msg, n_it, info
+    # Stage 2: the tie-break, with J (so (2)) held at stage 1's values.
+    from ger_abm.control.mmpc import band_violation
+
+    j_star = band_violation(p_r, problem.p_ref, problem.alpha)
+    j_star[np.abs(j_star) <= _J_ZERO_KW] = 0.0
+    tie = _master_model(problem, j_fixed=j_star)
+    x2, ok2, msg2, it2, info2 = _branch_and_bound(
+        problem, tie, None, max_iter, max_nodes, gap_rel, gap_abs, start=(p_b >= 0.0).astype(int)
+    )
+    n_it += it2
+    info["qp_solves"] = int(info["qp_solves"]) + int(info2["qp_solves"])  # type: ignore[call-overload]
+    info["tie_break_proven"] = bool(ok2 and info2["proven_optimal"])
+    d2, c2 = x2[tie.d], x2[tie.c]
+    if not ok2 or np.minimum(d2, c2).max() * base > _OVERLAP_KW:
+        return p_r, p_b, ok, f"{msg}; tie-break stage: {msg2}; stage 1's plan kept", n_it, info
+    return (
+        x2[:n].reshape(ns, t) * base,
+        (d2 - c2) * base,
+        ok,
+        f"{msg}; tie-break: {msg2}",
+        n_it,
+        info,
+    )
+
+
+def _branch_and_bound(
+    problem: MmpcProblem,
+    split: _Model,
+    make_hull: Callable[[], _Model] | None,
+    max_iter: int,
+    max_nodes: int,
+    gap_rel: float,
+    gap_abs: float,
+    start: np.ndarray | None = None,
+) -> tuple[np.ndarray, bool, str, int, dict[str, object]]:
+    """One stage: the split relaxation, then, where it is not tight, branch and bound.
+
+    ``start`` (T,) of 0/1: directions known to give a feasible plan (stage 1's, for stage
+    2), tried as the first incumbent.
+
+    The split relaxation may burn energy by charging and discharging in one interval (only
+    useful to it when E_max binds); then it is only a lower bound.  The incumbent is the
+    split QP with every interval's direction fixed to the sign of a relaxed net power (a
+    zero cap in ``b``): it cannot overlap, so it is feasible for the true recursion (6)-(7).
+    If the split bound does not prove it, the proof switches to the hull relaxation
+    (:func:`_hull_model`), whose bound is tight or nearly so: best bound first, branching on
+    the interval whose copies overlap most (``lam`` fixed to 1 or 0), each node rounded to a
+    new incumbent, until every open node's bound is within ``gap_rel`` (relative) or
+    ``gap_abs`` (kW^2, absolute) of the incumbent -- "optimal" means optimal within these --
+    or ``max_nodes`` QPs and cone programs have been solved.  A hull node that the solver
+    does not finish falls back to the split bound of the same node, which is also valid.
+    """
+    t = problem.horizon
+    base = max(float(problem.p_rn.max()), problem.p_bn)
+    bn = problem.p_bn / base
+    n_it = 0
+    qp = _Qp(split, max_iter)
+    tried: set[bytes] = set()
+
+    def solve_split(fixed: np.ndarray) -> tuple[np.ndarray, float, bool, str, np.ndarray]:
         nonlocal n_it
-        bb = b.copy()
-        bb[-2 * t : -t] = np.where(fixed == 0, 0.0, bn)  # fixed to charge: d = 0
-        bb[-t:] = np.where(fixed == 1, 0.0, bn)  # fixed to discharge: c = 0
-        xx, okk, mm, it = qp.solve(bb)
+        xx, okk, mm, it = qp.solve(_capped(split, fixed, bn))
         n_it += it
-        d, c = xx[dc_start : dc_start + t], xx[dc_start + t : dc_start + 2 * t]
-        # The objective (2) plus tie-break, without the tiny throughput term mu (d + c).
-        value = (qp.value(xx) - _MU * float(np.sum(d + c)) + const) * base**2
-        overlap = np.minimum(d, c) * base
-        worst = int(np.argmax(overlap))
-        return xx, value, okk, mm, float(overlap[worst]), worst
+        d, c = xx[split.d], xx[split.c]
+        # The objective without the tiny throughput term mu (d + c).
+        value = (qp.value(xx) - _MU * float(np.sum(d + c)) + split.const) * base**2
+        return xx, value, okk, mm, np.minimum(d, c) * base
+
+    def tol(value: float) -> float:
+        return max(gap_rel * abs(value), gap_abs) if np.isfinite(value) else 0.0
 
     free = np.full(t, -1)
-    x, value, ok, msg, overlap, worst = solve(free)
-    if not ok or overlap <= _OVERLAP_KW:
+    x, value, ok, msg, overlap = solve_split(free)
+    if not ok or overlap.max() <= _OVERLAP_KW:
         return x, ok, msg, n_it, {"lower_bound": value, "proven_optimal": ok, "qp_solves": 1}
-    lower_root = value
-    d, c = x[dc_start : dc_start + t], x[dc_start + t : dc_start + 2 * t]
-    signs = ((d - c) >= 0.0).astype(int)
-    best_x, best, ok_b, _, _, _ = solve(signs)
-    if not ok_b:
-        best = np.inf
-    heap: list[tuple[float, int, np.ndarray, int]] = [(value, 0, free, worst)]
-    counter, nodes = 1, 2
-    proved = False
+    lower_root, worst_overlap = value, float(overlap.max())
+    nodes = 1
+    best_x, best = x, np.inf
 
-    floor = np.inf  # the least bound of the nodes pruned by bound
+    def round_to_incumbent(fixed: np.ndarray, net_kw: np.ndarray) -> None:
+        nonlocal best_x, best, nodes
+        rounded = np.where(fixed >= 0, fixed, (net_kw >= 0.0).astype(int))
+        key = rounded.astype(np.int8).tobytes()
+        if key in tried or nodes >= max_nodes:
+            return
+        tried.add(key)
+        xr, vr, okr, _, ovr = solve_split(rounded)
+        nodes += 1
+        if okr and ovr.max() <= _OVERLAP_KW and vr < best:
+            best_x, best = xr, vr
 
-    def pruned(bound: float) -> bool:
-        nonlocal floor
-        if bound >= best - max(gap_rel * abs(best), gap_abs):
-            floor = min(floor, bound)
-            return True
-        return False
+    if start is not None:
+        round_to_incumbent(start, np.zeros(t))
+    round_to_incumbent(free, x[split.d] - x[split.c])
+    proved = value >= best - tol(best)
+    bound_floor = value if proved else np.inf
+    heap: list[tuple[float, int, np.ndarray, int]] = []
+    unresolved: list[float] = []  # parent bounds of nodes that no relaxation solved
+    if not proved and nodes < max_nodes and make_hull is not None:
+        hull = make_hull()
+        hqp = _Qp(hull, max_iter)
 
-    while heap and nodes < max_nodes:
-        bound, _, fixed, k = heapq.heappop(heap)
-        if pruned(bound):
-            proved = True
-            break
-        for direction in (1, 0):
-            child = fixed.copy()
-            child[k] = direction
-            xc, vc, okc, _, ovc, wc = solve(child)
+        def solve_hull(fixed: np.ndarray) -> tuple[float, bool, np.ndarray, np.ndarray]:
+            """(bound kW^2, solved, overlap kW, net power kW) of a node."""
+            nonlocal n_it
+            b = hull.b.copy()
+            b[hull.lam_lo] = -(fixed == 1).astype(float)
+            b[hull.lam_hi] = (fixed != 0).astype(float)
+            xx, okk, _, it = hqp.solve(b)
+            n_it += it
+            d, c = xx[hull.d], xx[hull.c]
+            bound = (float(hull.q @ xx) - _MU * float(np.sum(d + c))) * base**2
+            return bound, okk, np.minimum(d, c) * base, (d - c) * base
+
+        counter = 0
+
+        def visit(fixed: np.ndarray, parent_bound: float) -> None:
+            """Bound a node, round it, and keep it open if it may still hold a better plan."""
+            nonlocal nodes, bound_floor, counter
+            bound, okh, ov, net_kw = solve_hull(fixed)
             nodes += 1
-            if not okc or pruned(vc):
-                continue
-            if ovc <= _OVERLAP_KW:
-                best_x, best = xc, vc
-                continue
-            heapq.heappush(heap, (vc, counter, child, wc))
+            if not okh:  # fall back to the split relaxation's bound, valid but weaker
+                xs, bound, oks, _, ov = solve_split(fixed)
+                nodes += 1
+                if not oks:  # neither relaxation solved: the node stays unproven
+                    unresolved.append(parent_bound)
+                    return
+                net_kw = (xs[split.d] - xs[split.c]) * base
+            round_to_incumbent(fixed, net_kw)
+            if bound >= best - tol(best) or ov.max() <= _OVERLAP_KW:
+                # Pruned, or its relaxed plan is a feasible one that rounding has just taken.
+                bound_floor = min(bound_floor, bound)
+                return
+            k = int(np.argmax(np.where(fixed < 0, ov, -1.0)))
+            heapq.heappush(heap, (bound, counter, fixed, k))
             counter += 1
-            # Rounding: fix the child's free intervals to the sign of its net power.  A good
-            # incumbent early prunes most of the tree.
-            dc = xc[dc_start : dc_start + t] - xc[dc_start + t : dc_start + 2 * t]
-            rounded = np.where(child >= 0, child, (dc >= 0.0).astype(int))
-            xr, vr, okr, _, ovr, _ = solve(rounded)
-            nodes += 1
-            if okr and ovr <= _OVERLAP_KW and vr < best:
-                best_x, best = xr, vr
-    else:
-        proved = not heap
-    info: dict[str, object] = {"lower_bound": lower_root, "qp_solves": nodes}
+
+        visit(free, value)
+        while heap and nodes < max_nodes:
+            bound, _, fixed, k = heapq.heappop(heap)
+            if bound >= best - tol(best):
+                bound_floor = min(bound_floor, bound)
+                heap.clear()
+                break
+            for direction in (1, 0):
+                child = fixed.copy()
+                child[k] = direction
+                if nodes < max_nodes:
+                    visit(child, bound)
+                else:
+                    heapq.heappush(heap, (bound, counter, child, k))
+                    counter += 1
+        proved = not heap and not unresolved
     if not np.isfinite(best):
-        info["proven_optimal"] = False
-        return x, False, f"{msg}; no plan without simultaneous charge and discharge", n_it, info
+        failed: dict[str, object] = {"proven_optimal": False, "qp_solves": nodes}
+        failed["lower_bound"] = lower_root
+        return x, False, f"{msg}; no plan without simultaneous charge and discharge", n_it, failed
+    info: dict[str, object] = {"qp_solves": nodes, "proven_optimal": bool(proved)}
+    # A valid lower bound: the least bound among the leaves of the tree (closed or open);
+    # before the tree, the split relaxation's.
+    if bound_floor < np.inf or heap or unresolved:
+        info["lower_bound"] = float(min([bound_floor, *unresolved] + [nd[0] for nd in heap]))
+    else:
+        info["lower_bound"] = lower_root
     gap = (
         f"optimal within {gap_rel:g} rel / {gap_abs:g} abs"
         if proved
-        else f"node limit {max_nodes}: within [{lower_root:.6g}, {best:.6g}]"
+        else (f"solve limit {max_nodes}" if make_hull is not None else "best rounding, no tree")
+        + f": within [{info['lower_bound']:.6g}, {best:.6g}]"
     )
     msg = (
-        f"{msg}; relaxation not tight (charge and discharge overlapped by {overlap:.3g} kW, "
-        f"bound {lower_root:.6g}): branch and bound on directions, {nodes} QPs, {gap}"
+        f"{msg}; relaxation not tight (charge and discharge overlapped by "
+        f"{worst_overlap:.3g} kW, bound {lower_root:.6g}): branch and bound on directions, "
+        f"{nodes} solves, {gap}"
     )
-    # A valid lower bound: the least relaxation among open and pruned nodes.
-    info["lower_bound"] = float(min(best, floor, *(node[0] for node in heap)))
-    info["proven_optimal"] = proved
     return best_x, True, msg, n_it, info
 
 
 class _Qp:
     """One Clarabel solver, set up once, re-solved for new right-hand sides ``b``."""
 
-    def __init__(
-        self,
-        p_mat: sparse.csc_matrix,
-        q: np.ndarray,
-        a: sparse.csc_matrix,
-        b: np.ndarray,
-        cones: list[object],
-        max_iter: int,
-    ) -> None:
-        self.p_mat, self.q = p_mat, q
+    def __init__(self, model: _Model, max_iter: int) -> None:
+        self.p_mat, self.q = model.p_mat, model.q
         self.solver = clarabel.DefaultSolver(
-            sparse.triu(p_mat, format="csc"), q, a, b, cones, _settings(max_iter)
+            sparse.triu(model.p_mat, format="csc"),
+            model.q,
+            model.a,
+            model.b,
+            model.cones,
+            _settings(max_iter, cones=len(model.cones) > 2),
         )
 
     def solve(self, b: np.ndarray | None = None) -> tuple[np.ndarray, bool, str, int]:
@@ -297,4 +635,6 @@ class _Qp:
         return x, bool(ok), f"clarabel: {status}", int(sol.iterations)
 
     def value(self, x: np.ndarray) -> float:
-        return 0.5 * float(x @ (self.p_mat @ x)) + float(self.q @ x)
+        """1/2 x'Px + q'x, with P held as its upper triangle (as Clarabel takes it)."""
+        px = self.p_mat @ x + self.p_mat.T @ x - self.p_mat.diagonal() * x
+        return 0.5 * float(x @ px) + float(self.q @ x)

@@ -49,10 +49,12 @@ class MmpcProblem:
         role: ``"master"`` (decides its port powers) or ``"slave"`` (ports given).
         p_r_given: (Ns, T) kW, a slave's port powers as set by its masters.
         tie_break: dimensionless weight ``eps`` of the tie-break term
-            ``sum_i omega_i * eps * (P_Ri - P_Ri^ref)^2`` added to (2) for a master.  The
-            printed objective is flat inside the bands, so without it the optimum is not
-            unique; with it, a port stays on its reference unless the buffer cannot follow.
-            1e-4 distorts J by about 1e-4 of the in-band deviation (negligible).
+            ``sum_i omega_i * eps * (P_Ri - P_Ri^ref)^2`` of a master.  The printed
+            objective is flat inside the bands, so without it the optimum is not unique;
+            with it, a port stays on its reference unless the buffer cannot follow.  The GA
+            adds it to (2) (1e-4 distorts J by about 1e-4 of the in-band deviation); the
+            exact solve minimises it in a second stage with (2) held at its proven optimum,
+            where only ``eps > 0`` (on) or ``0`` (off) matters.
         bound_tol_frac: tolerance of "reaches E_min / E_max" in (14), as a fraction of
             ``e_max - e_min`` (SPEC-NOTES: 0.5 %).
     """
@@ -185,7 +187,8 @@ class MmpcResult:
     Attributes:
         p_r: (Ns, T) kW, R-port powers (for a slave, the given ones).
         p_b: (T,) kW, buffer power, > 0 discharging.
-        e_ref: (T,) kWh, buffer energy at the end of each interval, by (6)-(7).
+        e_ref: (T,) kWh, buffer energy at the end of each interval, by (6)-(7); for a
+            feasible plan snapped into [e_min, e_max] (solver round-off, about 1e-8 kWh).
         j: (Ns, T) kW, band violations (3).
         objective: value of (2) as printed (master: sum omega J^2; slave: sum mismatch^2).
         objective_tie_break: value of the tie-break term (0 for a slave).
@@ -351,6 +354,10 @@ def finish_plan(
     max_violation = max(violations)
     feas_tol = 1e-6 * max(problem.p_bn, float(problem.p_rn.max()), problem.e_max)
     feasible = max_violation <= feas_tol
+    if feasible:
+        # Solver round-off (about 1e-8 kWh) can leave E_ref a hair outside (8); snap it, so
+        # that E_ref(0) is always a valid next period's E_init.
+        e_ref = np.clip(e_ref, problem.e_min, problem.e_max)
     message = solver_message
     if not feasible:
         message += f"; plan infeasible: worst violation {max_violation:.3g}"

@@ -59,8 +59,10 @@ def test_pattern_of_the_paper(summary: dict[str, object], method: str) -> None:
 def test_ga_close_to_exact(summary: dict[str, object]) -> None:
     for sub in (1, 2, 3):
         ex, ga = _row(summary, sub, "exact"), _row(summary, sub, "ga")
-        assert ex["total_objective"] <= ga["total_objective"] * (1 + 1e-6) + 1e-6
-        assert ga["total_objective"] <= 1.02 * ex["total_objective"] + 1e-3
+        # The exact solve proves (2) optimal within 1e-4 rel / 1e-3 kW^2; the tie-break is
+        # its second stage, so only (2) is comparable with the GA's weighted sum.
+        assert ex["objective"] <= ga["objective"] * (1 + 1e-4) + 1e-3
+        assert ga["objective"] <= 1.02 * ex["objective"] + 1e-3
 
 
 def test_summary_schema(summary: dict[str, object]) -> None:
