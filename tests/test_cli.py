@@ -37,6 +37,7 @@ EXPECTED = {
     "17_device_capture_reversed": "device.capture_s[0] = [900, 898]",
     "18_device_dc_link_zero": "device.j_per_kw = 0.0",
     "19_extends_missing_file": "case.extends = 'no_such_base.toml'",
+    "20_mmpc_unknown_option": "mmpc.max_node = 2 is not an option of mmpc_method = 'exact'",
 }
 
 

@@ -132,11 +132,13 @@ def plot_u_bus(res: SimulationResult, path: str | Path) -> Path:
         end = first[0] + 1 if first.size else tt.size
         for i, name in enumerate(res.names):
             ax.plot(tt[:end] / 1000.0, u["trace_v"][:end, i], lw=0.8, label=name)
-        for k, shade in ((0.05, "0.93"), (0.01, "0.82")):  # the wider band first
-            ax.axhspan(rated * (1 - k), rated * (1 + k), color=shade, zorder=0)
-        span = max(1.5 * float(np.abs(u["trace_v"][:end] - rated).max()), 0.01 * rated)
+        for k, colour in ((0.01, "0.5"), (0.05, "r")):
+            for sign in (-1.0, 1.0):
+                ax.axhline(rated * (1 + sign * k), color=colour, ls="--", lw=0.8)
+        # Always show the +-1 % lines; the +-5 % ones once the trace comes near them.
+        span = max(1.3 * float(np.abs(u["trace_v"][:end] - rated).max()), 0.012 * rated)
         ax.set_ylim(rated - span, rated + span)
-        ax.set_ylabel("u_bus (V), every ms\n(bands: +-1 %, +-5 %)")
+        ax.set_ylabel("u_bus (V), every ms\n(dashed: +-1 %, +-5 %)")
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -419,8 +419,7 @@ class GridModel(mesa.Model):
                 kwargs.update(p_r_given=given, alpha=np.maximum(alpha, 0.0))
             problem = MmpcProblem(**kwargs)
             seed = int(self.mmpc_seeds.spawn(1)[0].generate_state(1)[0])
-            opts = dict(sc.mmpc_options) if sc.mmpc_method == "exact" else {}
-            res = solve_mmpc(problem, sc.mmpc_method, seed=seed, **opts)  # type: ignore[arg-type]
+            res = solve_mmpc(problem, sc.mmpc_method, seed=seed, **sc.mmpc_options)  # type: ignore[arg-type]
             self.mmpc_calls += 1
             if not res.success:
                 self.mmpc_failures += 1

@@ -6,6 +6,7 @@ field and the value (as mosaik's ``World.connect`` checks a whole scenario first
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,6 +17,13 @@ from ger_abm.engine.kernel import MMPC_PERIOD_MS, TRACKING_PERIOD_MS
 from ger_abm.engine.network import LinkSpec
 from ger_abm.engine.protocol import FcsTimings
 from ger_abm.errors import ConfigError, Problems
+
+#: The options of :func:`ger_abm.control.solve_mmpc` a scenario may set, per method, with
+#: their type (int: >= 1; float: finite, >= 0).
+MMPC_OPTIONS: dict[str, dict[str, type]] = {
+    "exact": {"max_iter": int, "max_nodes": int, "gap_rel": float, "gap_abs": float},
+    "ga": {"pop_size": int, "n_gen": int, "polish_iter": int, "warm_sigma": float},
+}
 
 
 @dataclass(frozen=True)
@@ -104,7 +112,9 @@ class NetworkScenario:
         mmpc_period_ms: time between two MMPC solves, ms (15 min; a multiple of it).  A
             tracking study against one fixed plan (as the paper's case 4.2) sets the run's
             length.
-        mmpc_options: passed to :func:`ger_abm.control.solve_mmpc` (e.g. ``max_nodes``).
+        mmpc_options: passed to :func:`ger_abm.control.solve_mmpc`; the keys of
+            :data:`MMPC_OPTIONS` for the method (none: the exact solve proves (2) optimal;
+            ``max_nodes = 2``: its fast path, no proof).
         timings: FCS round deadlines.
         seed: the run's one seed.
         device: the device model's parameters, or None for the energy-level integrator.
@@ -118,7 +128,7 @@ class NetworkScenario:
     horizon: int = 24
     mmpc_method: str = "exact"
     mmpc_period_ms: int = MMPC_PERIOD_MS
-    mmpc_options: dict[str, object] = field(default_factory=lambda: {"max_nodes": 2})
+    mmpc_options: dict[str, object] = field(default_factory=dict)
     timings: FcsTimings = field(default_factory=FcsTimings)
     seed: int = 0
     device: DeviceParams | None = None
@@ -151,6 +161,27 @@ class NetworkScenario:
             p.add("mmpc_period_ms", self.mmpc_period_ms, f"must be a multiple of {MMPC_PERIOD_MS}")
         if self.mmpc_method not in ("exact", "ga"):
             p.add("mmpc_method", self.mmpc_method, "must be 'exact' or 'ga'")
+        else:
+            known = MMPC_OPTIONS[self.mmpc_method]
+            for opt, value in self.mmpc_options.items():
+                if opt not in known:
+                    p.add(
+                        f"mmpc_options.{opt}",
+                        value,
+                        f"is not an option of mmpc_method = {self.mmpc_method!r} "
+                        f"(known: {', '.join(sorted(known))})",
+                    )
+                elif known[opt] is int and not (
+                    isinstance(value, int) and not isinstance(value, bool) and value >= 1
+                ):
+                    p.add(f"mmpc_options.{opt}", value, "must be an int >= 1")
+                elif known[opt] is float and not (
+                    isinstance(value, (int, float))
+                    and not isinstance(value, bool)
+                    and math.isfinite(value)
+                    and value >= 0
+                ):
+                    p.add(f"mmpc_options.{opt}", value, "must be a finite number >= 0")
         t = self.timings
         if not (
             0 < t.offer_deadline_ms < t.accept_deadline_ms < t.exchange_ms < TRACKING_PERIOD_MS

@@ -224,7 +224,7 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         horizon=horizon,
         mmpc_method=method,
         mmpc_period_ms=round(mmpc_period * MS_PER_MIN),
-        mmpc_options=dict(raw.get("mmpc", {"max_nodes": 2})),
+        mmpc_options=dict(raw.get("mmpc", {})),
         timings=timings,
         seed=seed,
         device=device,
@@ -304,6 +304,8 @@ def _in_file_terms(
             prob = f"edge_defaults.{n.group(2)} = {n.group(3)}"
         elif prob.startswith("edges["):
             prob = "topology." + prob.replace(".(a, b) = (", " = [", 1).replace(")", "]", 1)
+        elif prob.startswith("mmpc_options."):
+            prob = "mmpc." + prob[len("mmpc_options.") :]
         elif prob.startswith("duration_ms = "):
             value, _, why = prob[len("duration_ms = ") :].partition(" ")
             prob = f"run.duration_min = {int(value) / 60_000:g} {why.replace('180000', '3 min (180000 ms)')}"
