@@ -102,7 +102,7 @@ def test_slave_mismatch_when_buffer_is_full() -> None:
 
 def _enumerated_optimum(prob: MmpcProblem) -> float:
     """(2) minimised over every charge/discharge pattern: 2^T convex QPs (small T only)."""
-    from ger_abm.control.exact import _MU, _capped, _master_model, _Qp, _slave_model
+    from ger_abm.control.exact import _capped, _master_model, _Qp, _slave_model
 
     model = _master_model(prob) if prob.role == "master" else _slave_model(prob)
     base = max(float(prob.p_rn.max()), prob.p_bn)
@@ -111,7 +111,7 @@ def _enumerated_optimum(prob: MmpcProblem) -> float:
     for bits in itertools.product((0, 1), repeat=prob.horizon):
         x, ok, _, _ = qp.solve(_capped(model, np.array(bits), prob.p_bn / base))
         if ok:
-            mu = _MU * float(np.sum(x[model.d] + x[model.c]))
+            mu = model.mu * float(np.sum(x[model.d] + x[model.c]))
             best = min(best, (qp.value(x) - mu + model.const) * base**2)
     return best
 
@@ -168,7 +168,7 @@ def test_slave_branch_and_bound_matches_enumeration(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(4))
 def test_hull_bound_is_valid_and_tighter(seed: int) -> None:
     """The hull relaxation lies between the split relaxation and the true optimum."""
-    from ger_abm.control.exact import _MU, _hull_model, _master_model, _Qp
+    from ger_abm.control.exact import _hull_model, _master_model, _Qp
 
     prob = _surplus_master(seed)
     base = max(float(prob.p_rn.max()), prob.p_bn)
@@ -176,12 +176,12 @@ def test_hull_bound_is_valid_and_tighter(seed: int) -> None:
     split = _master_model(prob)
     qs = _Qp(split, 200)
     xs, ok_s, _, _ = qs.solve()
-    split_bound = (qs.value(xs) - _MU * float(np.sum(xs[split.d] + xs[split.c]))) * base**2
+    split_bound = (qs.value(xs) - split.mu * float(np.sum(xs[split.d] + xs[split.c]))) * base**2
     hull = _hull_model(prob)
     qh = _Qp(hull, 200)
     xh, ok_h, msg, _ = qh.solve()
     assert ok_s and ok_h, msg
-    hull_bound = (float(hull.q @ xh) - _MU * float(np.sum(xh[hull.d] + xh[hull.c]))) * base**2
+    hull_bound = (float(hull.q @ xh) - hull.mu * float(np.sum(xh[hull.d] + xh[hull.c]))) * base**2
     scale = max(best, 1.0)
     assert split_bound - 1e-6 * scale <= hull_bound <= best + 1e-6 * scale
 
@@ -204,3 +204,64 @@ def test_fast_path_is_feasible_without_proof() -> None:
     full = solve_mmpc(prob, "exact")
     assert fast.success and fast.max_violation < 1e-5
     assert fast.objective >= full.objective - max(1e-4 * full.objective, 1e-3)
+
+
+def _wide_instance(seed: int) -> MmpcProblem:
+    """Random small problems over wide ranges: 1-3 ports, T 4-6, eta in [0.7, 1], E_init on
+    either bound a quarter of the time each, tight port ratings, masters and slaves."""
+    rng = np.random.default_rng(seed)
+    t, ns = int(rng.integers(4, 7)), int(rng.integers(1, 4))
+    role = "master" if rng.random() < 0.6 else "slave"
+    p_ref = rng.uniform(-100, 120, (ns, t))
+    p_rn = rng.uniform(40, 200, ns) if rng.random() < 0.3 else np.full(ns, 160.0)
+    if rng.random() < 0.7:
+        p_rn = np.maximum(p_rn, np.abs(p_ref).max(axis=1) * 1.01)
+    sign = rng.choice([-1.0, 1.0, 0.0])
+    p_u = rng.normal(0, rng.uniform(20, 120), t)
+    p_u = sign * np.abs(p_u) if sign else p_u
+    e_min = float(rng.uniform(0, 20))
+    e_max = e_min + float(rng.uniform(2, 40))
+    r = rng.random()
+    e_init = e_max if r < 0.25 else e_min if r < 0.45 else float(rng.uniform(e_min, e_max))
+    kw: dict[str, object] = dict(
+        p_ref=p_ref,
+        alpha=rng.uniform(0.02, 0.5, ns),
+        p_rn=p_rn,
+        p_u_var=p_u,
+        e_init=e_init,
+        e_min=e_min,
+        e_max=e_max,
+        p_bn=float(rng.uniform(10, 120)),
+        eta_ch=float(rng.uniform(0.7, 1.0)),
+        eta_dis=float(rng.uniform(0.7, 1.0)),
+        dt_h=float(rng.choice([0.25, 0.5, 1.0])),
+        role=role,
+    )
+    if role == "slave":
+        kw["p_r_given"] = p_ref + rng.normal(0, 20, (ns, t))
+    return MmpcProblem(**kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", range(0, 60, 3))
+def test_exact_matches_enumeration_over_wide_ranges(seed: int) -> None:
+    """Every feasible instance is solved, proven and within the gap; bounds are valid."""
+    prob = _wide_instance(seed)
+    best = _enumerated_optimum(prob)
+    res = solve_mmpc(prob, "exact")
+    assert res.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)  # type: ignore[operator]
+    if not np.isfinite(best):
+        assert not res.success
+        return
+    assert res.success and res.extras["proven_optimal"], res.message
+    assert res.objective <= best + max(1e-4 * best, 1e-3)
+
+
+@pytest.mark.parametrize("seed", range(1, 60, 3))
+def test_solve_limit_never_claims_a_proof(seed: int) -> None:
+    """With 3 solves allowed, a proof is claimed only where it holds; the bound stays valid."""
+    prob = _wide_instance(seed)
+    best = _enumerated_optimum(prob)
+    res = solve_mmpc(prob, "exact", max_nodes=3)
+    assert res.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)  # type: ignore[operator]
+    if res.success and res.extras["proven_optimal"]:
+        assert res.objective <= best + max(1e-4 * best, 1e-3)

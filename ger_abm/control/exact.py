@@ -20,15 +20,17 @@ The split QP (powers in per-unit of ``base = max(P_RN, P_BN)``, energy in base-h
   ``E_min <= E <= E_max`` (8).
 * slave, variables ``[d, c, E]``: ``min sum (sum_i P_R + d - c + P_U)^2``, the same buffer.
 
-The split is exact whenever charge and discharge are not both needed in one interval (a
-tiny throughput cost ``mu (d + c)`` keeps the solver from using them idly).  When E_max
-binds, the relaxation may charge and discharge at once to burn energy, which the real
-buffer cannot do.  Then the split QP with every interval's direction fixed (a zero cap in
-``b``) gives a feasible incumbent, and branch and bound on the directions proves it, with
-the bounds of a second relaxation, the convex hull of each interval's two modes
-(:func:`_hull_model`, one rotated second-order cone per interval and mode): it cannot
-burn energy for free and is tight, or within 0.1 %, on the instances of
-``benchmarks/bench_control.py``, so the tree stays at a handful of nodes.
+The split is exact whenever charge and discharge are not both needed in one interval.
+When E_max binds, the relaxation may charge and discharge at once to burn energy, which
+the real buffer cannot do.  Then the split QP with every interval's direction fixed (a
+zero cap in ``b``) gives a feasible incumbent, and branch and bound on the directions
+proves it, with the bounds of a second relaxation, the convex hull of each interval's two
+modes (:func:`_hull_model`, one rotated second-order cone per interval and mode): it
+cannot burn energy for free and is tight, or within 0.1 %, on the instances of
+``benchmarks/bench_control.py``, so the tree stays at a handful of nodes.  A tiny
+throughput cost ``mu (d + c)`` in the hull keeps it from mixing the modes where (2) is
+indifferent, which would mislead the branching; every bound is the solver's dual
+objective less the most that term can add (:data:`_MU_SLACK_KW2`).
 
 The master's optimum is lexicographic, in two stages:
 
@@ -62,13 +64,15 @@ if TYPE_CHECKING:
     from ger_abm.control._checks import FloatArray
     from ger_abm.control.mmpc import MmpcProblem
 
-_MU = 1e-7
+#: kW^2: the most the throughput term mu (d + c) adds to any plan (see :func:`_mu`); it stays
+#: below the default gap_abs, so the bounds can subtract it and still prove a zero optimum.
+_MU_SLACK_KW2 = 2.5e-4
 _OVERLAP_KW = 1e-5
 #: kW: stage 1's band violations J below this count as 0 (inside the band) in stage 2.
 _J_ZERO_KW = 1e-6
 
 
-def _settings(max_iter: int, *, cones: bool) -> clarabel.DefaultSettings:
+def _settings(max_iter: int) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
     s.max_iter = max_iter
@@ -76,10 +80,10 @@ def _settings(max_iter: int, *, cones: bool) -> clarabel.DefaultSettings:
     s.tol_gap_rel = 1e-10
     s.tol_feas = 1e-10
     s.presolve_enable = False  # keeps the solver's data updatable between B&B nodes
-    # Measured at the paper's size: 0.6 instead of 1.0 ms a QP, the same optima to 1e-9
-    # relative.  Problems with second-order cones keep it: without it, Clarabel stalls
-    # ("InsufficientProgress") on the thin feasible sets of stage 2.
-    s.iterative_refinement_enable = cones
+    # Iterative refinement stays on: without it a QP is 40 % faster (0.6 against 1.0 ms),
+    # but a review's differential test found a "Solved" plan 3e-3 kWh outside its bounds
+    # (and a bound 0.5 kW^2 too low), and cone programs stall.
+    s.iterative_refinement_enable = True
     return s
 
 
@@ -133,6 +137,7 @@ class _Model:
     c: np.ndarray  # columns of c
     lam_lo: np.ndarray | None = None  # hull only: rows of -lam <= -lb
     lam_hi: np.ndarray | None = None  # hull only: rows of lam <= ub
+    mu: float = 0.0  # weight of the throughput term mu (d + c) in q (hull only)
 
 
 def _buffer_rows(
@@ -210,7 +215,6 @@ def _master_model(problem: MmpcProblem, *, j_fixed: np.ndarray | None = None) ->
     n_vars = 2 * n + 3 * t
 
     q = np.zeros(n_vars)
-    q[d] = q[c] = _MU
     if j_fixed is None:  # 1/2 x'Px = omega (P_R - y)^2, upper triangle only
         rows, cols = np.concatenate([p_r, y, p_r]), np.concatenate([p_r, y, y])
         vals = np.concatenate([2 * w, 2 * w, -2 * w])
@@ -250,10 +254,19 @@ def _slave_model(problem: MmpcProblem) -> _Model:
         shape=(n_vars, n_vars),
     )
     q = np.zeros(n_vars)
-    q[d] = 2 * r + _MU
-    q[c] = -2 * r + _MU
+    q[d] = 2 * r
+    q[c] = -2 * r
     eq, ineq = _Rows(), _Rows()
     return _qp_model(problem, p_mat, q, float(np.sum(r**2)), eq, ineq, d, c, e)
+
+
+def _mu(problem: MmpcProblem) -> float:
+    """The throughput weight mu (per unit): small enough that ``mu (d + c)`` adds at most
+    ``_MU_SLACK_KW2`` to a plan, large enough to keep the relaxations from charging and
+    discharging at once where (2) is indifferent (with mu = 0, one benchmark instance
+    needed 387 solves instead of 5)."""
+    base = max(float(problem.p_rn.max()), problem.p_bn)
+    return _MU_SLACK_KW2 / (2 * problem.horizon * (problem.p_bn / base) * base**2)
 
 
 def _capped(model: _Model, fixed: np.ndarray, bn: float) -> np.ndarray:
@@ -295,7 +308,7 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     lam, d, c, e, j_d, j_c = (np.arange(4 * n + i * t, 4 * n + (i + 1) * t) for i in range(6))
     n_vars = 4 * n + 6 * t
     q = np.zeros(n_vars)
-    q[d] = q[c] = _MU
+    q[d] = q[c] = _mu(problem)
     q[j_d] = q[j_c] = 1.0  # the copies' epigraphs of (2)
     eq, ineq = _Rows(), _Rows()
     if master:
@@ -387,6 +400,7 @@ def _hull_model(problem: MmpcProblem) -> _Model:
         c,
         lam_lo + eq.m,
         lam_hi + eq.m,
+        _mu(problem),
     )
 
 
@@ -436,14 +450,19 @@ def solve_exact(
     # Stage 2: the tie-break, with J (so (2)) held at stage 1's values.
     from ger_abm.control.mmpc import band_violation
 
-    j_star = band_violation(p_r, problem.p_ref, problem.alpha)
-    j_star[np.abs(j_star) <= _J_ZERO_KW] = 0.0
-    tie = _master_model(problem, j_fixed=j_star)
-    x2, ok2, msg2, it2, info2 = _branch_and_bound(
-        problem, tie, None, max_iter, max_nodes, gap_rel, gap_abs, start=(p_b >= 0.0).astype(int)
-    )
-    n_it += it2
-    info["qp_solves"] = int(info["qp_solves"]) + int(info2["qp_solves"])  # type: ignore[call-overload]
+    j_exact = band_violation(p_r, problem.p_ref, problem.alpha)
+    # Round-off J (about 1e-8 kW) held as J would pin in-band ports to a band's edge: zero
+    # it; if that leaves no plan (a J of 1e-6 kW that was real), hold the exact values.
+    j_clean = np.where(np.abs(j_exact) <= _J_ZERO_KW, 0.0, j_exact)
+    for j_star in (j_clean, j_exact):
+        tie = _master_model(problem, j_fixed=j_star)
+        x2, ok2, msg2, it2, info2 = _branch_and_bound(
+            problem, tie, None, max_iter, max_nodes, gap_rel, gap_abs, start=(p_b >= 0).astype(int)
+        )
+        n_it += it2
+        info["qp_solves"] = int(info["qp_solves"]) + int(info2["qp_solves"])  # type: ignore[call-overload]
+        if ok2:
+            break
     info["tie_break_proven"] = bool(ok2 and info2["proven_optimal"])
     d2, c2 = x2[tie.d], x2[tie.c]
     if not ok2 or np.minimum(d2, c2).max() * base > _OVERLAP_KW:
@@ -482,8 +501,12 @@ def _branch_and_bound(
     the interval whose copies overlap most (``lam`` fixed to 1 or 0), each node rounded to a
     new incumbent, until every open node's bound is within ``gap_rel`` (relative) or
     ``gap_abs`` (kW^2, absolute) of the incumbent -- "optimal" means optimal within these --
-    or ``max_nodes`` QPs and cone programs have been solved.  A hull node that the solver
-    does not finish falls back to the split bound of the same node, which is also valid.
+    or ``max_nodes`` QPs and cone programs have been solved.  Every bound is the solver's
+    dual objective (valid even where it stops short of its tolerance; its primal value is
+    not) less the most the throughput term can add.  A node whose relaxation is infeasible
+    holds no plan and is closed; a hull node that the solver does not finish falls back to
+    the split bound of the same node, and a node that neither solves leaves the stage
+    unproven.
     """
     t = problem.horizon
     base = max(float(problem.p_rn.max()), problem.p_bn)
@@ -492,85 +515,114 @@ def _branch_and_bound(
     qp = _Qp(split, max_iter)
     tried: set[bytes] = set()
 
-    def solve_split(fixed: np.ndarray) -> tuple[np.ndarray, float, bool, str, np.ndarray]:
+    def mu_slack(model: _Model, fixed: np.ndarray) -> float:
+        """kW^2: the most the throughput term mu (d + c) can add within a node."""
+        return model.mu * bn * float(2 * t - np.sum(fixed >= 0)) * base**2
+
+    def solve_split(fixed: np.ndarray) -> tuple[np.ndarray, float, float, str, np.ndarray]:
+        """(x, value kW^2 of its plan, lower bound kW^2 of the node, status, overlap kW).
+
+        The value is (2) of the plan (``sum omega (P_R - y)^2 >= sum omega J^2``); the bound
+        comes from the dual objective, which stays valid when the solver stops short."""
         nonlocal n_it
-        xx, okk, mm, it = qp.solve(_capped(split, fixed, bn))
+        xx, _, _, it = qp.solve(_capped(split, fixed, bn))
         n_it += it
         d, c = xx[split.d], xx[split.c]
-        # The objective without the tiny throughput term mu (d + c).
-        value = (qp.value(xx) - _MU * float(np.sum(d + c)) + split.const) * base**2
-        return xx, value, okk, mm, np.minimum(d, c) * base
+        primal = qp.value(xx) + split.const
+        value = (primal - split.mu * float(np.sum(d + c))) * base**2
+        bound = (min(primal, qp.dual + split.const)) * base**2 - mu_slack(split, fixed)
+        return xx, value, bound, qp.status, np.minimum(d, c) * base
 
     def tol(value: float) -> float:
         return max(gap_rel * abs(value), gap_abs) if np.isfinite(value) else 0.0
 
     free = np.full(t, -1)
-    x, value, ok, msg, overlap = solve_split(free)
-    if not ok or overlap.max() <= _OVERLAP_KW:
-        return x, ok, msg, n_it, {"lower_bound": value, "proven_optimal": ok, "qp_solves": 1}
-    lower_root, worst_overlap = value, float(overlap.max())
+    x, _, lower_root, status, overlap = solve_split(free)
+    if not _solved(status) or overlap.max() <= _OVERLAP_KW:
+        ok = _solved(status)
+        root: dict[str, object] = {"lower_bound": lower_root, "proven_optimal": ok, "qp_solves": 1}
+        return x, ok, f"clarabel: {status}", n_it, root
+    msg = f"clarabel: {status}"
+    worst_overlap = float(overlap.max())
     nodes = 1
     best_x, best = x, np.inf
 
-    def round_to_incumbent(fixed: np.ndarray, net_kw: np.ndarray) -> None:
+    def round_to_incumbent(fixed: np.ndarray, net_kw: np.ndarray) -> bool:
+        """Solve the node's rounding (once); False if the solve limit stopped it."""
         nonlocal best_x, best, nodes
         rounded = np.where(fixed >= 0, fixed, (net_kw >= 0.0).astype(int))
         key = rounded.astype(np.int8).tobytes()
-        if key in tried or nodes >= max_nodes:
-            return
+        if key in tried:
+            return True
+        if nodes >= max_nodes:
+            return False
         tried.add(key)
-        xr, vr, okr, _, ovr = solve_split(rounded)
+        xr, vr, _, str_, ovr = solve_split(rounded)
         nodes += 1
-        if okr and ovr.max() <= _OVERLAP_KW and vr < best:
+        if _solved(str_) and ovr.max() <= _OVERLAP_KW and vr < best:
             best_x, best = xr, vr
+        return True
 
     if start is not None:
         round_to_incumbent(start, np.zeros(t))
     round_to_incumbent(free, x[split.d] - x[split.c])
-    proved = value >= best - tol(best)
-    bound_floor = value if proved else np.inf
+    proved = lower_root >= best - tol(best)
+    bound_floor = lower_root if proved else np.inf
     heap: list[tuple[float, int, np.ndarray, int]] = []
     unresolved: list[float] = []  # parent bounds of nodes that no relaxation solved
     if not proved and nodes < max_nodes and make_hull is not None:
         hull = make_hull()
         hqp = _Qp(hull, max_iter)
 
-        def solve_hull(fixed: np.ndarray) -> tuple[float, bool, np.ndarray, np.ndarray]:
-            """(bound kW^2, solved, overlap kW, net power kW) of a node."""
+        def solve_hull(fixed: np.ndarray) -> tuple[float, str, np.ndarray, np.ndarray]:
+            """(bound kW^2, status, overlap kW, net power kW) of a node."""
             nonlocal n_it
             b = hull.b.copy()
             b[hull.lam_lo] = -(fixed == 1).astype(float)
             b[hull.lam_hi] = (fixed != 0).astype(float)
-            xx, okk, _, it = hqp.solve(b)
+            xx, _, _, it = hqp.solve(b)
             n_it += it
             d, c = xx[hull.d], xx[hull.c]
-            bound = (float(hull.q @ xx) - _MU * float(np.sum(d + c))) * base**2
-            return bound, okk, np.minimum(d, c) * base, (d - c) * base
+            bound = min(float(hull.q @ xx), hqp.dual) * base**2 - mu_slack(hull, fixed)
+            return bound, hqp.status, np.minimum(d, c) * base, (d - c) * base
 
         counter = 0
 
-        def visit(fixed: np.ndarray, parent_bound: float) -> None:
-            """Bound a node, round it, and keep it open if it may still hold a better plan."""
-            nonlocal nodes, bound_floor, counter
-            bound, okh, ov, net_kw = solve_hull(fixed)
-            nodes += 1
-            if not okh:  # fall back to the split relaxation's bound, valid but weaker
-                xs, bound, oks, _, ov = solve_split(fixed)
-                nodes += 1
-                if not oks:  # neither relaxation solved: the node stays unproven
-                    unresolved.append(parent_bound)
-                    return
-                net_kw = (xs[split.d] - xs[split.c]) * base
-            round_to_incumbent(fixed, net_kw)
-            if bound >= best - tol(best) or ov.max() <= _OVERLAP_KW:
-                # Pruned, or its relaxed plan is a feasible one that rounding has just taken.
-                bound_floor = min(bound_floor, bound)
-                return
-            k = int(np.argmax(np.where(fixed < 0, ov, -1.0)))
+        def keep_open(bound: float, fixed: np.ndarray, k: int) -> None:
+            nonlocal counter
             heapq.heappush(heap, (bound, counter, fixed, k))
             counter += 1
 
-        visit(free, value)
+        def visit(fixed: np.ndarray, parent_bound: float) -> None:
+            """Bound a node, round it, and keep it open if it may still hold a better plan."""
+            nonlocal nodes, bound_floor
+            bound, status_h, ov, net_kw = solve_hull(fixed)
+            nodes += 1
+            if status_h in _INFEASIBLE:  # the hull holds every plan of the node: none
+                return
+            if not _solved(status_h):  # fall back to the split relaxation's bound
+                if nodes >= max_nodes:
+                    keep_open(parent_bound, fixed, int(np.argmax(fixed < 0)))
+                    return
+                xs, _, bound, status_s, ov = solve_split(fixed)
+                nodes += 1
+                if status_s in _INFEASIBLE:
+                    return
+                if not _solved(status_s):  # neither relaxation solved: unproven
+                    unresolved.append(parent_bound)
+                    return
+                net_kw = (xs[split.d] - xs[split.c]) * base
+            rounded = round_to_incumbent(fixed, net_kw)
+            if bound >= best - tol(best):
+                bound_floor = min(bound_floor, bound)
+                return
+            if ov.max() <= _OVERLAP_KW and rounded:
+                # Its relaxed plan is a feasible one, no dearer than the rounding just taken.
+                bound_floor = min(bound_floor, bound)
+                return
+            keep_open(bound, fixed, int(np.argmax(np.where(fixed < 0, ov, -1.0))))
+
+        visit(free, lower_root)
         while heap and nodes < max_nodes:
             bound, _, fixed, k = heapq.heappop(heap)
             if bound >= best - tol(best):
@@ -583,8 +635,7 @@ def _branch_and_bound(
                 if nodes < max_nodes:
                     visit(child, bound)
                 else:
-                    heapq.heappush(heap, (bound, counter, child, k))
-                    counter += 1
+                    keep_open(bound, child, k)
         proved = not heap and not unresolved
     if not np.isfinite(best):
         failed: dict[str, object] = {"proven_optimal": False, "qp_solves": nodes}
@@ -597,12 +648,16 @@ def _branch_and_bound(
         info["lower_bound"] = float(min([bound_floor, *unresolved] + [nd[0] for nd in heap]))
     else:
         info["lower_bound"] = lower_root
-    gap = (
-        f"optimal within {gap_rel:g} rel / {gap_abs:g} abs"
-        if proved
-        else (f"solve limit {max_nodes}" if make_hull is not None else "best rounding, no tree")
-        + f": within [{info['lower_bound']:.6g}, {best:.6g}]"
-    )
+    if proved:
+        gap = f"optimal within {gap_rel:g} rel / {gap_abs:g} abs"
+    elif unresolved:
+        gap = f"{len(unresolved)} node(s) that no relaxation solved"
+    elif make_hull is None:
+        gap = "best rounding, no tree"
+    else:
+        gap = f"solve limit {max_nodes}"
+    if not proved:
+        gap += f": within [{info['lower_bound']:.6g}, {best:.6g}]"
     msg = (
         f"{msg}; relaxation not tight (charge and discharge overlapped by "
         f"{worst_overlap:.3g} kW, bound {lower_root:.6g}): branch and bound on directions, "
@@ -611,28 +666,38 @@ def _branch_and_bound(
     return best_x, True, msg, n_it, info
 
 
+_INFEASIBLE = ("PrimalInfeasible",)
+
+
+def _solved(status: str) -> bool:
+    return status in ("Solved", "AlmostSolved")
+
+
 class _Qp:
     """One Clarabel solver, set up once, re-solved for new right-hand sides ``b``."""
 
     def __init__(self, model: _Model, max_iter: int) -> None:
         self.p_mat, self.q = model.p_mat, model.q
+        self.status, self.dual = "", -np.inf
         self.solver = clarabel.DefaultSolver(
             sparse.triu(model.p_mat, format="csc"),
             model.q,
             model.a,
             model.b,
             model.cones,
-            _settings(max_iter, cones=len(model.cones) > 2),
+            _settings(max_iter),
         )
 
     def solve(self, b: np.ndarray | None = None) -> tuple[np.ndarray, bool, str, int]:
+        """(x, solved, message, iterations); ``status`` and ``dual`` (the dual objective,
+        a lower bound even when the solver stops short) are kept on the instance."""
         if b is not None:
             self.solver.update(b=b)
         sol = self.solver.solve()
-        status = sol.status
-        ok = status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+        self.status = str(sol.status)
+        self.dual = float(sol.obj_val_dual) if np.isfinite(sol.obj_val_dual) else -np.inf
         x = np.asarray(sol.x, dtype=float)
-        return x, bool(ok), f"clarabel: {status}", int(sol.iterations)
+        return x, _solved(self.status), f"clarabel: {self.status}", int(sol.iterations)
 
     def value(self, x: np.ndarray) -> float:
         """1/2 x'Px + q'x, with P held as its upper triangle (as Clarabel takes it)."""
