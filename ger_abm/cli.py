@@ -7,7 +7,12 @@
 
 Bad input exits with code 2 and one line naming the field and the value.  A run builds its
 output folder under a temporary name and moves it into place when complete, so a folder
-that exists is never half-written.  This is the top layer: it may import ``viz``.
+that exists is never half-written.
+
+This is ger_abm's top layer, and it draws no figures itself: :mod:`viz` imports ger_abm,
+never the reverse.  The ``ger-abm`` command is :func:`viz.cli.main`, which passes this
+module's :func:`main` a :class:`Figures` that draws them; ``python -m ger_abm.cli`` runs
+the same commands without figures.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -50,6 +55,32 @@ def scenario_kind(raw: dict[str, Any], source: str) -> str:
 def shipped() -> list[Path]:
     """The scenario files that come with ger-abm."""
     return sorted(SCENARIO_DIR.glob("*.toml"))
+
+
+class Figures(Protocol):
+    """Draws a run's figures into its (temporary) output folder."""
+
+    def mmpc(self, config: Any, runs: list[Any], out: Path) -> None:
+        """Case 4.1: Fig. 8-10 per sub-case and the FLC surface (Fig. 11)."""
+
+    def device(self, runs: list[Any], out: Path) -> None:
+        """Case 4.3: Fig. 14 and each sub-case's powers and bus voltage."""
+
+    def network(self, scenario: Any, result: Any, without: Any | None, out: Path) -> None:
+        """A network run: overview, topology (Fig. 12), u_bus, and Fig. 13 with ``without``."""
+
+
+class NoFigures:
+    """The default: a run writes its data and no figures."""
+
+    def mmpc(self, config: Any, runs: list[Any], out: Path) -> None:
+        pass
+
+    def device(self, runs: list[Any], out: Path) -> None:
+        pass
+
+    def network(self, scenario: Any, result: Any, without: Any | None, out: Path) -> None:
+        pass
 
 
 # ------------------------------------------------------------------------------ commands
@@ -121,22 +152,14 @@ class _Progress:
         sys.stderr.flush()
 
 
-def _run_mmpc(config: Any, tmp: Path, seed: int) -> dict[str, Any]:
-    from ger_abm.control import FuzzyTracker
+def _run_mmpc(config: Any, tmp: Path, seed: int, figures: Figures) -> dict[str, Any]:
     from ger_abm.studies.mmpc_case import run_mmpc_case, summary, write_plans_csv, write_summary
-    from viz.mmpc import plot_flc_surface, plot_mmpc_subcase
 
     runs = run_mmpc_case(config, seed)
     data = summary(config, runs, seed)
     write_summary(data, tmp / "summary.json")
     write_plans_csv(runs, config.ports, tmp / "plans.csv")
-    for idx in (1, 2, 3):
-        sub = [r for r in runs if r.index == idx]
-        title = (f"Case 4.1 sub-case {idx}: E_init = {sub[0].problem.e_init:.2f} kWh "
-                 f"(ours; paper Fig. {7 + idx})")  # fmt: skip
-        plot_mmpc_subcase(sub[0].problem, [r.result for r in sub],
-                          tmp / f"fig{7 + idx:02d}_subcase{idx}.png", title, config.ports)  # fmt: skip
-    plot_flc_surface(FuzzyTracker(e_bd_kwh=30.0, p_cn_kw=80.0), tmp / "fig11_flc_surface.png")
+    figures.mmpc(config, runs, tmp)
     _print_mmpc(config, data)
     return data
 
@@ -158,12 +181,11 @@ def _print_mmpc(config: Any, data: dict[str, Any]) -> None:
               f"{r['delta_e_sh_kwh']:>7.3f} {f(r.get('t_a')):>4} {f(r.get('t_b')):>4}")  # fmt: skip
 
 
-def _run_device(case: Any, tmp: Path, rrd: bool = False) -> dict[str, Any]:
+def _run_device(case: Any, tmp: Path, figures: Figures, rrd: bool = False) -> dict[str, Any]:
     import csv
 
     from ger_abm.io.recording import write_device_recording
     from ger_abm.studies.device_case import case_summary, run_subcase
-    from viz.device import plot_fig14, plot_powers_and_bus
 
     runs = [run_subcase(case, s) for s in case.subcases]
     data = case_summary(case, runs)
@@ -177,9 +199,7 @@ def _run_device(case: Any, tmp: Path, rrd: bool = False) -> dict[str, Any]:
             for k in range(r.t_ms.size):
                 w.writerow([int(r.t_ms[k]), r.u_bus_v[k], r.p_b_kw[k], r.p_u_kw[k],
                             *[r.p_conv_kw[c][k] for c in names], *[v[k] for v in r.port_v.values()]])  # fmt: skip
-        if r.sub.name == "sub1":
-            plot_fig14(r, tmp / "fig14_subcase1.png")
-        plot_powers_and_bus(r, tmp / f"fig_{r.sub.name}.png")
+    figures.device(runs, tmp)
     if rrd:
         write_device_recording(runs, tmp / "recording.rrd")
     print(f"{case.title}")
@@ -191,7 +211,7 @@ def _run_device(case: Any, tmp: Path, rrd: bool = False) -> dict[str, Any]:
 
 
 def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespace,
-                 seed: int) -> dict[str, Any]:  # fmt: skip
+                 seed: int, figures: Figures) -> dict[str, Any]:  # fmt: skip
     import dataclasses
 
     from ger_abm.engine import GridModel
@@ -202,7 +222,6 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
         without_sharing,
         write_timeseries_csv,
     )
-    from viz.tracking import plot_day, plot_fig13, plot_topology, plot_u_bus
 
     if args.until is not None:
         sc = dataclasses.replace(sc, duration_ms=parse_duration(args.until))
@@ -212,18 +231,14 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     res = GridModel(sc, seed=seed).run(progress=tick)
     write_timeseries_csv(res, tmp / "timeseries.csv")
     np.savez_compressed(tmp / "arrays.npz", **res.arrays())  # type: ignore[arg-type]
-    plot_day(res, tmp / "fig_overview.png")
     if res.u_bus is not None:
-        plot_u_bus(res, tmp / "fig_u_bus.png")
         np.savez_compressed(tmp / "u_bus.npz", **res.u_bus)  # type: ignore[arg-type]
-    masters = tuple(i for i, g in enumerate(sc.gers) if g.role == "master")
-    plot_topology(res, tmp / "fig12_topology.png", masters)
+    off = None
     if raw.get("case", {}).get("compare_without", False):
         off = GridModel(without_sharing(sc), seed=seed).run(progress=tick)
         data = pair_summary(sc, res, off, seed)
         write_timeseries_csv(off, tmp / "timeseries_without.csv")
         np.savez_compressed(tmp / "arrays_without.npz", **off.arrays())  # type: ignore[arg-type]
-        plot_fig13(res, off, tmp / "fig13_tracking.png")
     else:
         data = {"case": sc.name, "seed": seed, "gers": list(res.names),
                 "edges": [list(e) for e in res.edges], **run_summary(res),
@@ -231,6 +246,7 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     if args.rrd or args.spawn or args.connect:
         write_recording(res, args.rrd and tmp / "recording.rrd", spawn=args.spawn,
                         connect=args.connect)  # fmt: skip
+    figures.network(sc, res, off, tmp)
     (tmp / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
     print(f"{sc.name}: {res.t_ms.size} intervals of 3 min, {len(res.names)} GERs, seed {seed}; "
           f"{res.events:,} events in {res.wall_s:.2f} s; energy residual "
@@ -266,12 +282,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial.", dir=out.parent))
     try:
+        figures: Figures = args.figures
         if kind == "mmpc":
-            _run_mmpc(sc, tmp, seed)
+            _run_mmpc(sc, tmp, seed, figures)
         elif kind == "device":
-            _run_device(sc, tmp, bool(args.rrd))
+            _run_device(sc, tmp, figures, bool(args.rrd))
         else:
-            _run_network(sc, raw, tmp, args, seed)
+            _run_network(sc, raw, tmp, args, seed, figures)
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
@@ -309,8 +326,10 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, figures: Figures | None = None) -> int:
+    """Run the command line; ``figures`` draws each run's figures (none by default)."""
     args = build_parser().parse_args(argv)
+    args.figures = figures if figures is not None else NoFigures()
     try:
         return int(args.func(args))
     except ConfigError as exc:

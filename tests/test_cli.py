@@ -98,3 +98,18 @@ def test_bad_until_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(args) == 2
     assert "duration" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.glob(".*"))
+
+
+def test_figures_come_from_viz(tmp_path: Path) -> None:
+    """ger_abm.cli writes the data only; the ger-abm command (viz.cli) adds the figures."""
+    from viz.cli import main as viz_main
+
+    args = ["run", str(ROOT / "scenarios" / "ten_ger_day.toml"), "--until", "15min",
+            "--no-progress", "--out"]  # fmt: skip
+    assert main([*args, str(tmp_path / "plain")]) == 0
+    assert viz_main([*args, str(tmp_path / "viz")]) == 0
+    plain = {p.name for p in (tmp_path / "plain").iterdir()}
+    drawn = {p.name for p in (tmp_path / "viz").iterdir()}
+    assert "summary.json" in plain and not {n for n in plain if n.endswith(".png")}
+    assert {"fig_overview.png", "fig12_topology.png"} <= drawn
+    assert drawn - plain == {n for n in drawn if n.endswith(".png")}

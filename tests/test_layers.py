@@ -1,4 +1,4 @@
-"""Layers import one way: control <- engine <- io/studies <- cli; viz imports ger_abm only."""
+"""Layers import one way: control <- engine <- io/studies <- cli <- viz (viz.cli is the command)."""
 
 from __future__ import annotations
 
@@ -41,8 +41,7 @@ def test_engine_does_not_import_io_cli_or_viz() -> None:
         assert not bad, f"{path.name} imports {bad}"
 
 
-def test_only_the_cli_imports_viz() -> None:
+def test_nothing_in_ger_abm_imports_viz() -> None:
+    """viz imports ger_abm, never the reverse: the figures reach the CLI from viz.cli."""
     for path in sorted((ROOT / "ger_abm").rglob("*.py")):
-        if path.name == "cli.py":
-            continue
         assert not {m for m in imports(path) if m.split(".")[0] == "viz"}, path

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from ger_abm.cli import main
 from ger_abm.errors import ConfigError
 from ger_abm.studies.mmpc_case import load_mmpc_case
+from viz.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 CASE = str(ROOT / "scenarios" / "case_4_1.toml")

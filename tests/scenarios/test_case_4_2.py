@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ger_abm.cli import main
 from ger_abm.errors import ConfigError
 from ger_abm.io.network_toml import load_network
+from viz.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ger_abm.cli import main
+from viz.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,0 +1,66 @@
+"""The ``ger-abm`` command: :func:`ger_abm.cli.main` with this package's figures.
+
+viz imports ger_abm and never the reverse, so the command line that writes figures into a
+run's folder lives here: :class:`VizFigures` draws them through :mod:`viz.mmpc`,
+:mod:`viz.device` and :mod:`viz.tracking`.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ger_abm import cli
+
+
+class VizFigures:
+    """The figures of a run folder (:class:`ger_abm.cli.Figures`)."""
+
+    def mmpc(self, config: Any, runs: list[Any], out: Path) -> None:
+        from ger_abm.control import FuzzyTracker
+        from viz.mmpc import plot_flc_surface, plot_mmpc_subcase
+
+        for idx in (1, 2, 3):
+            sub = [r for r in runs if r.index == idx]
+            title = (
+                f"Case 4.1 sub-case {idx}: E_init = {sub[0].problem.e_init:.2f} kWh "
+                f"(ours; paper Fig. {7 + idx})"
+            )
+            plot_mmpc_subcase(
+                sub[0].problem,
+                [r.result for r in sub],
+                out / f"fig{7 + idx:02d}_subcase{idx}.png",
+                title,
+                config.ports,
+            )
+        plot_flc_surface(FuzzyTracker(e_bd_kwh=30.0, p_cn_kw=80.0), out / "fig11_flc_surface.png")
+
+    def device(self, runs: list[Any], out: Path) -> None:
+        from viz.device import plot_fig14, plot_powers_and_bus
+
+        for r in runs:
+            if r.sub.name == "sub1":
+                plot_fig14(r, out / "fig14_subcase1.png")
+            plot_powers_and_bus(r, out / f"fig_{r.sub.name}.png")
+
+    def network(self, scenario: Any, result: Any, without: Any | None, out: Path) -> None:
+        from viz.tracking import plot_day, plot_fig13, plot_topology, plot_u_bus
+
+        plot_day(result, out / "fig_overview.png")
+        if result.u_bus is not None:
+            plot_u_bus(result, out / "fig_u_bus.png")
+        masters = tuple(i for i, g in enumerate(scenario.gers) if g.role == "master")
+        plot_topology(result, out / "fig12_topology.png", masters)
+        if without is not None:
+            plot_fig13(result, without, out / "fig13_tracking.png")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``ger-abm``: run, list and validate scenarios, with figures."""
+    return cli.main(argv, figures=VizFigures())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
