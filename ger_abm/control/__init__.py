@@ -6,7 +6,7 @@ No SimPy, Mesa or rerun import lives here.  Find an equation by its number:
 Equation   What                                            Where
 =========  ==============================================  ==========================
 (2)-(10)   MMPC problem, objective, J, energy recursion    :mod:`.mmpc`
-(2)-(10)   exact convex QP (Clarabel)                      :mod:`.exact`
+(2)-(10)   exact: Clarabel QP + branch and bound (proven)  :mod:`.exact`
 (2)-(10)   pymoo GA, feasible by construction              :mod:`.ga`
 (11)-(15)  shift to ME_ref, UC                             :mod:`.shift`
 (16)-(17)  dE_ref, m_a; Tables 1-2; Fig. 11                :mod:`.fuzzy`

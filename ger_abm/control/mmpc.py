@@ -410,7 +410,11 @@ def solve_mmpc(
         problem: the GER's problem.
         method: ``"ga"``: pymoo's genetic algorithm as in the paper, with plans feasible by
             construction (:mod:`ger_abm.control.ga`); ``"exact"``: the convex QP of
-            SPEC-NOTES solved by Clarabel (:mod:`ger_abm.control.exact`).
+            SPEC-NOTES solved by Clarabel, with branch and bound where its split of
+            charge and discharge is not tight, so (2) is proven optimal; then the tie-break
+            (:mod:`ger_abm.control.exact`; its options ``max_nodes``, ``gap_rel``,
+            ``gap_abs``, ``max_iter``; ``extras`` holds ``proven_optimal`` and
+            ``lower_bound``).
         seed: the GA's seed (an int or a numpy Generator to draw one from); ignored by
             ``"exact"``.
         warm_start: a previous result (shifted by one interval, as the horizon rolls) or a
