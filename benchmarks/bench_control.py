@@ -28,15 +28,16 @@ TABLE3 = dict(alpha=[0.2, 0.05], p_rn=[160.0, 160.0], e_min=10.0, e_max=40.0, p_
 T = 24
 
 
-def rolling_instance(seed: int, family: str) -> tuple[np.ndarray, np.ndarray, float]:
-    """48 intervals of profiles: period 1 is [0, 24), period 2 is [1, 25).
+def rolling_instance(
+    seed: int, family: str, n: int = 2 * T
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """``n`` intervals of profiles (48: period 1 is [0, 24), period 2 is [1, 25)).
 
     ``random``: independent draws every interval (as measured while planning): P_ref uniform
     in [-100, 120] kW, variation N(0, 40 kW).  ``smooth``: daily shapes: P_ref a random
     level and sinusoid, variation two slow sinusoids (amplitudes up to 35 kW) plus N(0, 5 kW).
     """
     rng = np.random.default_rng(seed)
-    n = 2 * T
     if family == "random":
         p_ref = np.vstack([rng.uniform(-100, 120, n), rng.uniform(-100, 120, n)])
         p_u_var = rng.normal(0.0, 40.0, n)
@@ -201,6 +202,27 @@ def run_family(family: str, args: argparse.Namespace) -> None:
     print()
 
 
+def long_horizons(args: argparse.Namespace) -> None:
+    """The exact solve beyond the paper's 24 intervals: how the proof scales."""
+    print("-- exact solve at longer horizons (2 ports, Table 3; instances as above, stretched)")
+    for t in (48, 96):
+        for family in ("smooth", "random"):
+            times, solves, proven = [], [], 0
+            for seed in range(args.long_instances):
+                p_ref, p_u_var, e0 = rolling_instance(seed, family, n=t + 1)
+                prob = MmpcProblem(p_ref=p_ref[:, 1:], p_u_var=p_u_var[1:], e_init=e0, **TABLE3)
+                t_ex, ex = timed_exact(prob, 1)
+                times.append(t_ex * 1e3)
+                solves.append(int(ex.extras["qp_solves"]))  # type: ignore[call-overload]
+                proven += bool(ex.extras["proven_optimal"])
+            print(
+                f"T = {t:>3} {family:>6}: median {np.median(times):7.1f} ms, max "
+                f"{np.max(times):7.1f} ms; solves median {np.median(solves):.0f}, max "
+                f"{max(solves)}; proven {proven} of {len(times)}"
+            )
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--instances", type=int, default=10)
@@ -208,12 +230,14 @@ def main() -> None:
     ap.add_argument("--warm-gen", type=int, default=120)
     ap.add_argument("--pop", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=3, help="calls timed per exact solve")
+    ap.add_argument("--long-instances", type=int, default=8, help="per horizon and family")
     args = ap.parse_args()
 
     solve_mmpc(MmpcProblem(p_ref=np.ones((2, T)), p_u_var=np.zeros(T), e_init=20.0, **TABLE3),
                "exact")  # fmt: skip  # warm-up of imports and the solver library
     for family in ("smooth", "random"):
         run_family(family, args)
+    long_horizons(args)
 
     flc = FuzzyTracker(e_bd_kwh=30.0, p_cn_kw=80.0)
     rng = np.random.default_rng(0)

@@ -568,7 +568,7 @@ def _branch_and_bound(
     round_to_incumbent(free, x[split.d] - x[split.c])
     proved = lower_root >= best - tol(best)
     bound_floor = lower_root if proved else np.inf
-    heap: list[tuple[float, int, np.ndarray, int]] = []
+    heap: list[tuple[float, int, np.ndarray, np.ndarray]] = []
     unresolved: list[float] = []  # parent bounds of nodes that no relaxation solved
     if not proved and nodes < max_nodes and make_hull is not None:
         hull = make_hull()
@@ -587,31 +587,47 @@ def _branch_and_bound(
             return bound, hqp.status, np.minimum(d, c) * base, (d - c) * base
 
         counter = 0
+        cache: dict[bytes, tuple[float, str, np.ndarray, np.ndarray]] = {}
 
-        def keep_open(bound: float, fixed: np.ndarray, k: int) -> None:
+        def relax(fixed: np.ndarray) -> tuple[float, str, np.ndarray, np.ndarray] | None:
+            """(bound kW^2, status, overlap kW, net power kW) of a node, solved once: the
+            hull's, or the split relaxation's where the hull does not solve; None at the
+            solve limit."""
+            nonlocal nodes
+            key = fixed.astype(np.int8).tobytes()
+            if key in cache:
+                return cache[key]
+            if nodes >= max_nodes:
+                return None
+            bound, status, ov, net_kw = solve_hull(fixed)
+            nodes += 1
+            if not (_solved(status) or status in _INFEASIBLE):
+                if nodes >= max_nodes:
+                    return None
+                xs, _, bound, status, ov = solve_split(fixed)
+                nodes += 1
+                net_kw = (xs[split.d] - xs[split.c]) * base
+            cache[key] = (bound, status, ov, net_kw)
+            return cache[key]
+
+        def keep_open(bound: float, fixed: np.ndarray, ov: np.ndarray) -> None:
             nonlocal counter
-            heapq.heappush(heap, (bound, counter, fixed, k))
+            heapq.heappush(heap, (bound, counter, fixed, ov))
             counter += 1
 
         def visit(fixed: np.ndarray, parent_bound: float) -> None:
             """Bound a node, round it, and keep it open if it may still hold a better plan."""
-            nonlocal nodes, bound_floor
-            bound, status_h, ov, net_kw = solve_hull(fixed)
-            nodes += 1
-            if status_h in _INFEASIBLE:  # the hull holds every plan of the node: none
+            nonlocal bound_floor
+            rec = relax(fixed)
+            if rec is None:  # the solve limit: the node stays open with its parent's bound
+                keep_open(parent_bound, fixed, np.zeros(t))
                 return
-            if not _solved(status_h):  # fall back to the split relaxation's bound
-                if nodes >= max_nodes:
-                    keep_open(parent_bound, fixed, int(np.argmax(fixed < 0)))
-                    return
-                xs, _, bound, status_s, ov = solve_split(fixed)
-                nodes += 1
-                if status_s in _INFEASIBLE:
-                    return
-                if not _solved(status_s):  # neither relaxation solved: unproven
-                    unresolved.append(parent_bound)
-                    return
-                net_kw = (xs[split.d] - xs[split.c]) * base
+            bound, status, ov, net_kw = rec
+            if status in _INFEASIBLE:  # the relaxation holds every plan of the node: none
+                return
+            if not _solved(status):  # neither relaxation solved: unproven
+                unresolved.append(parent_bound)
+                return
             rounded = round_to_incumbent(fixed, net_kw)
             if bound >= best - tol(best):
                 bound_floor = min(bound_floor, bound)
@@ -620,22 +636,62 @@ def _branch_and_bound(
                 # Its relaxed plan is a feasible one, no dearer than the rounding just taken.
                 bound_floor = min(bound_floor, bound)
                 return
-            keep_open(bound, fixed, int(np.argmax(np.where(fixed < 0, ov, -1.0))))
+            keep_open(bound, fixed, ov)
+
+        def child(fixed: np.ndarray, k: int, direction: int) -> np.ndarray:
+            out = fixed.copy()
+            out[k] = direction
+            return out
+
+        idle: set[int] = set()  # intervals whose children kept their parent's bound
+
+        def choose(fixed: np.ndarray, ov: np.ndarray, bound: float) -> int:
+            """Strong branching: the candidate whose weaker child has the highest bound.
+
+            Candidates are the free intervals that overlap most.  The largest overlap alone
+            can be an interval whose two directions are equally good (both children keep
+            the parent's bound), which makes the tree exponential on such plateaus; those
+            intervals are remembered for the rest of the tree and passed over, up to
+            ``_STRONG`` candidates a node.  The children solved here are reused."""
+            free_ov = np.where(fixed < 0, ov, -1.0)
+            order = [
+                int(k) for k in np.argsort(-free_ov, kind="stable") if free_ov[k] > _OVERLAP_KW
+            ]
+            if not order:
+                return int(np.argmax(fixed < 0))
+            fresh = [k for k in order if k not in idle] or order
+            best_k, best_score = fresh[0], (-np.inf, -np.inf)
+            rise = max(1e-9 * abs(bound), 1e-7)
+            for k in fresh[:_STRONG]:
+                scores = []
+                for direction in (1, 0):
+                    rec = relax(child(fixed, k, direction))
+                    if rec is None:
+                        return best_k
+                    b, status, _, _ = rec
+                    scores.append(
+                        np.inf if status in _INFEASIBLE else b if _solved(status) else -np.inf
+                    )
+                score = (min(scores), max(scores))
+                if score > best_score:
+                    best_k, best_score = k, score
+                if score[0] >= best - tol(best):
+                    break  # both children will be pruned
+                if score[0] > bound + rise:
+                    break  # a candidate that raises the bound: good enough
+                idle.add(k)
+            return best_k
 
         visit(free, lower_root)
         while heap and nodes < max_nodes:
-            bound, _, fixed, k = heapq.heappop(heap)
+            bound, _, fixed, ov = heapq.heappop(heap)
             if bound >= best - tol(best):
                 bound_floor = min(bound_floor, bound)
                 heap.clear()
                 break
+            k = choose(fixed, ov, bound)
             for direction in (1, 0):
-                child = fixed.copy()
-                child[k] = direction
-                if nodes < max_nodes:
-                    visit(child, bound)
-                else:
-                    keep_open(bound, child, k)
+                visit(child(fixed, k, direction), bound)
         proved = not heap and not unresolved
     if not np.isfinite(best):
         failed: dict[str, object] = {"proven_optimal": False, "qp_solves": nodes}
@@ -667,6 +723,8 @@ def _branch_and_bound(
 
 
 _INFEASIBLE = ("PrimalInfeasible",)
+#: Most candidates strong branching tries a node (the free intervals that overlap most).
+_STRONG = 8
 
 
 def _solved(status: str) -> bool:
