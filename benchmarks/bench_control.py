@@ -110,7 +110,7 @@ def run_family(family: str, args: argparse.Namespace) -> None:
         # The fast path: the relaxation and one sign-fixed re-solve, no proof.
         t_f, fast = timed_exact(prob2, args.repeats, max_nodes=2)
         fast_t.append(t_f)
-        fast_gap_abs.append(fast.objective - ex.objective)
+        fast_gap_abs.append((fast.objective - ex.objective, ex.objective))
         if ex.objective >= TINY:
             fast_gap_rel.append(gap(fast.objective, ex.objective))
         t0 = time.perf_counter()
@@ -172,7 +172,7 @@ def run_family(family: str, args: argparse.Namespace) -> None:
         f"exact stage 1 alone (the proof of (2)): median {np.median(stage1_t) * 1e3:.1f} ms, "
         f"max {np.max(stage1_t) * 1e3:.1f} ms"
     )
-    n_opt = sum(abs(g) <= max(1e-3, 1e-4 * abs(g)) for g in fast_gap_abs)
+    n_opt = sum(abs(g) <= max(1e-3, 1e-4 * abs(opt)) for g, opt in fast_gap_abs)
     print(
         f"exact fast path (max_nodes=2 a stage, no proof): median "
         f"{np.median(fast_t) * 1e3:.1f} ms, max {np.max(fast_t) * 1e3:.1f} ms; at the proven "

@@ -31,6 +31,12 @@ class ConfigError(GerAbmError, ValueError):
         else:
             message = head + f"{len(self.problems)} problems: " + "; ".join(self.problems)
         super().__init__(message)
+        self.message = message
+        # args rebuild the error: SimPy re-raises a process's exception as type(e)(*e.args).
+        self.args = (self.problems, self.context)
+
+    def __str__(self) -> str:
+        return self.message
 
 
 class SolverError(GerAbmError, RuntimeError):

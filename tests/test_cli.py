@@ -38,6 +38,7 @@ EXPECTED = {
     "18_device_dc_link_zero": "device.j_per_kw = 0.0",
     "19_extends_missing_file": "case.extends = 'no_such_base.toml'",
     "20_mmpc_unknown_option": "mmpc.max_node = 2 is not an option of mmpc_method = 'exact'",
+    "21_mmpc_not_a_table": "mmpc = 'fast' must be a table of solver options",
 }
 
 

@@ -265,3 +265,10 @@ def test_solve_limit_never_claims_a_proof(seed: int) -> None:
     assert res.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)  # type: ignore[operator]
     if res.success and res.extras["proven_optimal"]:
         assert res.objective <= best + max(1e-4 * best, 1e-3)
+
+
+def test_max_nodes_below_two_is_refused() -> None:
+    from ger_abm.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="max_nodes = 1 must be an int >= 2"):
+        solve_mmpc(random_master(0), "exact", max_nodes=1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import pytest
 
@@ -38,9 +39,9 @@ def test_options_reach_the_solver(monkeypatch: pytest.MonkeyPatch) -> None:
     seen: list[dict[str, object]] = []
     real = model.solve_mmpc
 
-    def spy(problem, method, seed=None, **options):  # type: ignore[no-untyped-def]
+    def spy(problem, method, seed=None, warm_start=None, **options):  # type: ignore[no-untyped-def]
         seen.append(dict(options))
-        return real(problem, method, seed=seed, **options)
+        return real(problem, method, seed=seed, warm_start=warm_start, **options)
 
     monkeypatch.setattr(model, "solve_mmpc", spy)
     sc = dataclasses.replace(
@@ -48,3 +49,57 @@ def test_options_reach_the_solver(monkeypatch: pytest.MonkeyPatch) -> None:
     )
     assert simulate(sc).success
     assert seen and all(o == {"max_nodes": 2} for o in seen)
+
+
+def test_ga_options_and_warm_start_reach_the_solver(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The GA gets its options, and from the second period on the previous plan shifted."""
+    import ger_abm.engine.model as model
+
+    calls: list[tuple[dict[str, object], object]] = []
+    real = model.solve_mmpc
+
+    def spy(problem, method, seed=None, warm_start=None, **options):  # type: ignore[no-untyped-def]
+        calls.append((dict(options), warm_start))
+        return real(problem, method, seed=seed, warm_start=warm_start, **options)
+
+    monkeypatch.setattr(model, "solve_mmpc", spy)
+    sc = dataclasses.replace(
+        random_scenario(2, n=3),
+        duration_ms=1_800_000,
+        mmpc_method="ga",
+        mmpc_options={"pop_size": 8, "n_gen": 3, "polish_iter": 0},
+    )
+    assert simulate(sc).success
+    n = len(sc.gers)
+    assert len(calls) == 2 * n
+    assert all(o == {"pop_size": 8, "n_gen": 3, "polish_iter": 0} for o, _ in calls)
+    assert all(w is None for _, w in calls[:n])
+    assert all(w is not None and len(w) == sc.horizon for _, w in calls[n:])  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("method", "options", "expected"),
+    [
+        ("ga", {"pop_size": 2}, "mmpc_options.pop_size = 2 must be a finite int >= 4"),
+        ("ga", {"encoding": "bits"}, "mmpc_options.encoding = 'bits' must be one of"),
+        ("exact", {"max_nodes": 1}, "mmpc_options.max_nodes = 1 must be a finite int >= 2"),
+        ("exact", {"max_nodes": True}, "mmpc_options.max_nodes = True must be an int >= 2"),
+        ("exact", {"gap_abs": 10**400}, "must be a finite number >= 0"),
+    ],
+)
+def test_bad_option_values(method: str, options: dict[str, object], expected: str) -> None:
+    sc = dataclasses.replace(random_scenario(0), mmpc_method=method, mmpc_options=options)
+    with pytest.raises(ConfigError, match=re.escape(expected)):
+        sc.validate()
+
+
+def test_good_ga_options_pass() -> None:
+    opts = {"polish_iter": 0, "encoding": "power", "warm_sigma": 0.1, "pop_size": 4}
+    dataclasses.replace(random_scenario(0), mmpc_method="ga", mmpc_options=opts).validate()
+
+
+def test_config_error_survives_being_rebuilt_from_its_args() -> None:
+    """SimPy re-raises a process's exception as type(e)(*e.args)."""
+    err = ConfigError(["a = 1 must be > 2", "b = 3 must be < 0"], "scenario 'x'")
+    again = type(err)(*err.args)
+    assert str(again) == str(err) and again.problems == err.problems

@@ -26,8 +26,9 @@ the real buffer cannot do.  Then the split QP with every interval's direction fi
 zero cap in ``b``) gives a feasible incumbent, and branch and bound on the directions
 proves it, with the bounds of a second relaxation, the convex hull of each interval's two
 modes (:func:`_hull_model`, one rotated second-order cone per interval and mode): it
-cannot burn energy for free and is tight, or within 0.1 %, on the instances of
-``benchmarks/bench_control.py``, so the tree stays at a handful of nodes.  A tiny
+cannot burn energy for free and is tight, or within 0.1 %, on most instances of
+``benchmarks/bench_control.py`` (at 24 intervals the tree stays at a handful of nodes;
+at 96, a gap spread over many intervals can take tens of solves).  A tiny
 throughput cost ``mu (d + c)`` in the hull keeps it from mixing the modes where (2) is
 indifferent, which would mislead the branching; every bound is the solver's dual
 objective less the most that term can add (:data:`_MU_SLACK_KW2`).
@@ -59,6 +60,8 @@ from typing import TYPE_CHECKING
 import clarabel
 import numpy as np
 from scipy import sparse
+
+from ger_abm.errors import ConfigError
 
 if TYPE_CHECKING:
     from ger_abm.control._checks import FloatArray
@@ -428,6 +431,8 @@ def solve_exact(
         ``lower_bound`` (kW^2, of the objective (2)), ``proven_optimal`` (of (2)),
         ``tie_break_proven`` (a master's stage 2) and ``qp_solves`` (both stages).
     """
+    if not (isinstance(max_nodes, int) and max_nodes >= 2):
+        raise ConfigError([f"max_nodes = {max_nodes!r} must be an int >= 2"], "solve_exact")
     ns, t = problem.n_ports, problem.horizon
     n = ns * t
     base = max(float(problem.p_rn.max()), problem.p_bn)
@@ -661,7 +666,9 @@ def _branch_and_bound(
                 return int(np.argmax(fixed < 0))
             fresh = [k for k in order if k not in idle] or order
             best_k, best_score = fresh[0], (-np.inf, -np.inf)
-            rise = max(1e-9 * abs(bound), 1e-7)
+            # A rise that counts: 1 % of the gap left, above the solver's noise (~1e-6 kW^2).
+            gap_left = best - bound if np.isfinite(best) else 0.0
+            rise = max(0.01 * gap_left, 1e-6 * abs(bound), 1e-5)
             for k in fresh[:_STRONG]:
                 scores = []
                 for direction in (1, 0):
@@ -724,7 +731,7 @@ def _branch_and_bound(
 
 _INFEASIBLE = ("PrimalInfeasible",)
 #: Most candidates strong branching tries a node (the free intervals that overlap most).
-_STRONG = 8
+_STRONG = 64
 
 
 def _solved(status: str) -> bool:

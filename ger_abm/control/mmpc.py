@@ -53,8 +53,9 @@ class MmpcProblem:
             objective is flat inside the bands, so without it the optimum is not unique;
             with it, a port stays on its reference unless the buffer cannot follow.  The GA
             adds it to (2) (1e-4 distorts J by about 1e-4 of the in-band deviation); the
-            exact solve minimises it in a second stage with (2) held at its proven optimum,
-            where only ``eps > 0`` (on) or ``0`` (off) matters.
+            exact solve minimises it in a second stage with (2) held at stage 1's value
+            (proven optimal unless the solve limit stopped the proof), where only
+            ``eps > 0`` (on) or ``0`` (off) matters.
         bound_tol_frac: tolerance of "reaches E_min / E_max" in (14), as a fraction of
             ``e_max - e_min`` (SPEC-NOTES: 0.5 %).
     """

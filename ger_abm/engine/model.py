@@ -29,7 +29,14 @@ import numpy as np
 from mesa.discrete_space import FixedAgent, Network
 from scipy.signal import lfilter
 
-from ger_abm.control import FuzzyTracker, MmpcProblem, MmpcResult, emergency_factor, solve_mmpc
+from ger_abm.control import (
+    FuzzyTracker,
+    MmpcProblem,
+    MmpcResult,
+    emergency_factor,
+    shifted_plan,
+    solve_mmpc,
+)
 from ger_abm.control._checks import FloatArray
 from ger_abm.engine.devices import DeviceLevelFleet
 from ger_abm.engine.fleet import Fleet
@@ -419,7 +426,19 @@ class GridModel(mesa.Model):
                 kwargs.update(p_r_given=given, alpha=np.maximum(alpha, 0.0))
             problem = MmpcProblem(**kwargs)
             seed = int(self.mmpc_seeds.spawn(1)[0].generate_state(1)[0])
-            res = solve_mmpc(problem, sc.mmpc_method, seed=seed, **sc.mmpc_options)  # type: ignore[arg-type]
+            # The GA starts from the previous plan shifted by the periods since (the horizon
+            # rolls); the exact solve needs no start.
+            prev = self.ger_agents[i].plan
+            warm = None
+            if sc.mmpc_method == "ga" and prev is not None and prev.p_b.size == sc.horizon:
+                warm = shifted_plan(prev, sc.mmpc_period_ms // MMPC_PERIOD_MS)
+            res = solve_mmpc(
+                problem,
+                sc.mmpc_method,  # type: ignore[arg-type]
+                seed=seed,
+                warm_start=warm,
+                **sc.mmpc_options,
+            )
             self.mmpc_calls += 1
             if not res.success:
                 self.mmpc_failures += 1

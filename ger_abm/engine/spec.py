@@ -18,11 +18,22 @@ from ger_abm.engine.network import LinkSpec
 from ger_abm.engine.protocol import FcsTimings
 from ger_abm.errors import ConfigError, Problems
 
-#: The options of :func:`ger_abm.control.solve_mmpc` a scenario may set, per method, with
-#: their type (int: >= 1; float: finite, >= 0).
-MMPC_OPTIONS: dict[str, dict[str, type]] = {
-    "exact": {"max_iter": int, "max_nodes": int, "gap_rel": float, "gap_abs": float},
-    "ga": {"pop_size": int, "n_gen": int, "polish_iter": int, "warm_sigma": float},
+#: The options of :func:`ger_abm.control.solve_mmpc` a scenario may set, per method:
+#: (type, least value) for numbers, or the tuple of allowed strings.
+MMPC_OPTIONS: dict[str, dict[str, tuple[type, float] | tuple[str, ...]]] = {
+    "exact": {
+        "max_iter": (int, 1),
+        "max_nodes": (int, 2),
+        "gap_rel": (float, 0.0),
+        "gap_abs": (float, 0.0),
+    },
+    "ga": {
+        "pop_size": (int, 4),
+        "n_gen": (int, 1),
+        "polish_iter": (int, 0),
+        "warm_sigma": (float, 0.0),
+        "encoding": ("energy", "power"),
+    },
 }
 
 
@@ -113,8 +124,9 @@ class NetworkScenario:
             tracking study against one fixed plan (as the paper's case 4.2) sets the run's
             length.
         mmpc_options: passed to :func:`ger_abm.control.solve_mmpc`; the keys of
-            :data:`MMPC_OPTIONS` for the method (none: the exact solve proves (2) optimal;
-            ``max_nodes = 2``: its fast path, no proof).
+            :data:`MMPC_OPTIONS` for the method (none: the exact solve proves (2) optimal
+            within its 400-solve limit; ``max_nodes = 2``: its fast path, no proof).  The
+            GA starts from the GER's previous plan shifted by the periods since.
         timings: FCS round deadlines.
         seed: the run's one seed.
         device: the device model's parameters, or None for the energy-level integrator.
@@ -164,24 +176,14 @@ class NetworkScenario:
         else:
             known = MMPC_OPTIONS[self.mmpc_method]
             for opt, value in self.mmpc_options.items():
+                why = _option_problem(known.get(opt), value)
                 if opt not in known:
-                    p.add(
-                        f"mmpc_options.{opt}",
-                        value,
+                    why = (
                         f"is not an option of mmpc_method = {self.mmpc_method!r} "
-                        f"(known: {', '.join(sorted(known))})",
+                        f"(known: {', '.join(sorted(known))})"
                     )
-                elif known[opt] is int and not (
-                    isinstance(value, int) and not isinstance(value, bool) and value >= 1
-                ):
-                    p.add(f"mmpc_options.{opt}", value, "must be an int >= 1")
-                elif known[opt] is float and not (
-                    isinstance(value, (int, float))
-                    and not isinstance(value, bool)
-                    and math.isfinite(value)
-                    and value >= 0
-                ):
-                    p.add(f"mmpc_options.{opt}", value, "must be a finite number >= 0")
+                if why:
+                    p.add(f"mmpc_options.{opt}", value, why)
         t = self.timings
         if not (
             0 < t.offer_deadline_ms < t.accept_deadline_ms < t.exchange_ms < TRACKING_PERIOD_MS
@@ -246,3 +248,21 @@ class NetworkScenario:
     @property
     def slots_per_day(self) -> int:
         return 86_400_000 // MMPC_PERIOD_MS
+
+
+def _option_problem(spec: tuple[type, float] | tuple[str, ...] | None, value: object) -> str:
+    """Why ``value`` does not fit an option's spec ("" if it does)."""
+    if spec is None:
+        return ""
+    if isinstance(spec[0], str):  # a tuple of allowed strings
+        return "" if value in spec else f"must be one of {', '.join(map(repr, spec))}"
+    kind, least = spec[0], float(spec[1])
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"must be {'an int' if kind is int else 'a number'} >= {least:g}"
+    if kind is int and not isinstance(value, int):
+        return f"must be an int >= {least:g}"
+    try:
+        ok = math.isfinite(value) and value >= least
+    except OverflowError:  # an int too large for a float
+        ok = False
+    return "" if ok else f"must be a finite {'int' if kind is int else 'number'} >= {least:g}"

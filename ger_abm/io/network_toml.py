@@ -214,6 +214,10 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         exchange_ms=int(fcs.get("exchange_ms", 6_000)),
     )
     device = _device_params(p, raw.get("device", {}))
+    mmpc = raw.get("mmpc", {})
+    if not isinstance(mmpc, dict):
+        p.add("mmpc", mmpc, "must be a table of solver options ([mmpc])")
+        mmpc = {}
     p.raise_if_any()
     sc = NetworkScenario(
         name=str(case.get("name", "network")),
@@ -224,7 +228,7 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         horizon=horizon,
         mmpc_method=method,
         mmpc_period_ms=round(mmpc_period * MS_PER_MIN),
-        mmpc_options=dict(raw.get("mmpc", {})),
+        mmpc_options=dict(mmpc),
         timings=timings,
         seed=seed,
         device=device,
