@@ -75,6 +75,11 @@ _OVERLAP_KW = 1e-5
 _J_ZERO_KW = 1e-6
 
 
+def _base(problem: MmpcProblem) -> float:
+    """kW: the per-unit base of every model, ``max(P_RN, P_BN)``."""
+    return max(float(problem.p_rn.max()), problem.p_bn)
+
+
 def _settings(max_iter: int) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
@@ -140,7 +145,7 @@ class _Model:
     c: np.ndarray  # columns of c
     lam_lo: np.ndarray | None = None  # hull only: rows of -lam <= -lb
     lam_hi: np.ndarray | None = None  # hull only: rows of lam <= ub
-    mu: float = 0.0  # weight of the throughput term mu (d + c) in q (hull only)
+    mu: float = 0.0  # weight of the throughput term mu (d + c) in q (the hull's; 0 split)
 
 
 def _buffer_rows(
@@ -148,7 +153,7 @@ def _buffer_rows(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Energy recursion (6)-(7), bounds (8) and the buffer's rating; returns the cap rows."""
     t = problem.horizon
-    base = max(float(problem.p_rn.max()), problem.p_bn)
+    base = _base(problem)
     start = np.zeros(t)
     start[0] = problem.e_init / base
     eq.add(  # E(k) - E(k-1) + dt (d / eta_dis - eta_ch c) = 0, E(-1) = E_init
@@ -208,7 +213,7 @@ def _master_model(problem: MmpcProblem, *, j_fixed: np.ndarray | None = None) ->
 
     ns, t = problem.n_ports, problem.horizon
     n = ns * t
-    base = max(float(problem.p_rn.max()), problem.p_bn)
+    base = _base(problem)
     w = np.repeat(problem.omega, t)
     ref = problem.p_ref.ravel() / base
     lo, hi = (v.ravel() / base for v in port_band(problem.p_ref, problem.alpha))
@@ -247,7 +252,7 @@ def _slave_model(problem: MmpcProblem) -> _Model:
 
     assert problem.p_r_given is not None
     t = problem.horizon
-    base = max(float(problem.p_rn.max()), problem.p_bn)
+    base = _base(problem)
     r = problem.p_r_given.sum(axis=0) / base + u_layer_power(problem.p_u_var, problem.p_ref) / base
     d, c, e = (np.arange(i * t, (i + 1) * t) for i in range(3))
     n_vars = 3 * t
@@ -268,7 +273,7 @@ def _mu(problem: MmpcProblem) -> float:
     ``_MU_SLACK_KW2`` to a plan, large enough to keep the relaxations from charging and
     discharging at once where (2) is indifferent (with mu = 0, one benchmark instance
     needed 387 solves instead of 5)."""
-    base = max(float(problem.p_rn.max()), problem.p_bn)
+    base = _base(problem)
     return _MU_SLACK_KW2 / (2 * problem.horizon * (problem.p_bn / base) * base**2)
 
 
@@ -304,7 +309,7 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     ns, t = problem.n_ports, problem.horizon
     master = problem.role == "master"
     n = ns * t if master else 0
-    base = max(float(problem.p_rn.max()), problem.p_bn)
+    base = _base(problem)
     bn = problem.p_bn / base
     p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
     p_d, y_d, p_c, y_c = (np.arange(i * n, (i + 1) * n) for i in range(4))
@@ -359,33 +364,28 @@ def _hull_model(problem: MmpcProblem) -> _Model:
             return [([(lam, r), (d, np.ones(t))], zeros)]
         return [([(lam, -r), (c, -np.ones(t))], r)]  # r (1 - lam) - c
 
-    rows, cols, vals, rhs_parts, cones_soc = [], [], [], [], []
-    m_soc = 0
-    for (epi_d, epi_c), entries in [((j_d, j_c), j_entries)]:
-        width = 2 + len(entries(True))
-        rhs = np.zeros(2 * t * width)
-        k = np.arange(t)
-        for copy, (epi, discharge) in enumerate(((epi_d, True), (epi_c, False))):
-            sign, one = (1.0, 0.0) if discharge else (-1.0, 1.0)  # lam_m = one + sign lam
-            r0 = (2 * k + copy) * width
-            # s = b - A x: s0 = t + lam_m, s1 = t - lam_m, s_(2+j) = 2 z_j.
-            for r, (tc, lc, bc) in ((r0, (1.0, sign, one)), (r0 + 1, (1.0, -sign, -one))):
-                rows += [r + m_soc, r + m_soc]
-                cols += [epi, lam]
-                vals += [np.full(t, -tc), np.full(t, -lc)]
-                rhs[r] = bc
-            for j, (terms, const) in enumerate(entries(discharge)):
-                for col, coef in terms:
-                    rows.append(r0 + 2 + j + m_soc)
-                    cols.append(col)
-                    vals.append(-2.0 * coef)
-                rhs[r0 + 2 + j] = 2.0 * const
-        rhs_parts.append(rhs)
-        cones_soc += [clarabel.SecondOrderConeT(width)] * (2 * t)
-        m_soc += rhs.size
+    width = 2 + len(j_entries(True))
+    rows, cols, vals = [], [], []
+    rhs = np.zeros(2 * t * width)
+    k = np.arange(t)
+    for copy, (epi, discharge) in enumerate(((j_d, True), (j_c, False))):
+        sign, one = (1.0, 0.0) if discharge else (-1.0, 1.0)  # lam_m = one + sign lam
+        r0 = (2 * k + copy) * width
+        # s = b - A x: s0 = t + lam_m, s1 = t - lam_m, s_(2+j) = 2 z_j.
+        for r, (tc, lc, bc) in ((r0, (1.0, sign, one)), (r0 + 1, (1.0, -sign, -one))):
+            rows += [r, r]
+            cols += [epi, lam]
+            vals += [np.full(t, -tc), np.full(t, -lc)]
+            rhs[r] = bc
+        for j, (terms, const) in enumerate(j_entries(discharge)):
+            for col, coef in terms:
+                rows.append(r0 + 2 + j)
+                cols.append(col)
+                vals.append(-2.0 * coef)
+            rhs[r0 + 2 + j] = 2.0 * const
     a_soc = sparse.csc_matrix(
         (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(m_soc, n_vars),
+        shape=(rhs.size, n_vars),
     )
     a_eq, b_eq = eq.matrix(n_vars)
     a_in, b_in = ineq.matrix(n_vars)
@@ -394,8 +394,8 @@ def _hull_model(problem: MmpcProblem) -> _Model:
         sparse.csc_matrix((n_vars, n_vars)),
         q,
         sparse.vstack([a_eq, a_in, a_soc], format="csc"),
-        np.concatenate([b_eq, b_in, *rhs_parts]),
-        cones + cones_soc,
+        np.concatenate([b_eq, b_in, rhs]),
+        cones + [clarabel.SecondOrderConeT(width)] * (2 * t),
         0.0,
         np.zeros(0, dtype=int),
         np.zeros(0, dtype=int),
@@ -435,7 +435,7 @@ def solve_exact(
         raise ConfigError([f"max_nodes = {max_nodes!r} must be an int >= 2"], "solve_exact")
     ns, t = problem.n_ports, problem.horizon
     n = ns * t
-    base = max(float(problem.p_rn.max()), problem.p_bn)
+    base = _base(problem)
     if problem.role == "slave":
         model = _slave_model(problem)
         x, ok, msg, n_it, info = _branch_and_bound(
@@ -514,15 +514,16 @@ def _branch_and_bound(
     unproven.
     """
     t = problem.horizon
-    base = max(float(problem.p_rn.max()), problem.p_bn)
+    base = _base(problem)
     bn = problem.p_bn / base
+    assert split.mu == 0.0  # the split's values are (2) as they stand
     n_it = 0
     qp = _Qp(split, max_iter)
     tried: set[bytes] = set()
 
-    def mu_slack(model: _Model, fixed: np.ndarray) -> float:
-        """kW^2: the most the throughput term mu (d + c) can add within a node."""
-        return model.mu * bn * float(2 * t - np.sum(fixed >= 0)) * base**2
+    def mu_slack(fixed: np.ndarray, mu: float) -> float:
+        """kW^2: the most the hull's throughput term mu (d + c) can add within a node."""
+        return mu * bn * float(2 * t - np.sum(fixed >= 0)) * base**2
 
     def solve_split(fixed: np.ndarray) -> tuple[np.ndarray, float, float, str, np.ndarray]:
         """(x, value kW^2 of its plan, lower bound kW^2 of the node, status, overlap kW).
@@ -534,8 +535,8 @@ def _branch_and_bound(
         n_it += it
         d, c = xx[split.d], xx[split.c]
         primal = qp.value(xx) + split.const
-        value = (primal - split.mu * float(np.sum(d + c))) * base**2
-        bound = (min(primal, qp.dual + split.const)) * base**2 - mu_slack(split, fixed)
+        value = primal * base**2
+        bound = min(primal, qp.dual + split.const) * base**2
         return xx, value, bound, qp.status, np.minimum(d, c) * base
 
     def tol(value: float) -> float:
@@ -588,7 +589,7 @@ def _branch_and_bound(
             xx, _, _, it = hqp.solve(b)
             n_it += it
             d, c = xx[hull.d], xx[hull.c]
-            bound = min(float(hull.q @ xx), hqp.dual) * base**2 - mu_slack(hull, fixed)
+            bound = min(float(hull.q @ xx), hqp.dual) * base**2 - mu_slack(fixed, hull.mu)
             return bound, hqp.status, np.minimum(d, c) * base, (d - c) * base
 
         counter = 0
