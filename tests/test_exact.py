@@ -272,3 +272,85 @@ def test_max_nodes_below_two_is_refused() -> None:
 
     with pytest.raises(ConfigError, match="max_nodes = 1 must be an int >= 2"):
         solve_mmpc(random_master(0), "exact", max_nodes=1)
+
+
+def _scipy_csc(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]):
+    """The reference: scipy's COO route."""
+    from scipy import sparse
+
+    return sparse.csc_matrix((vals, (rows, cols)), shape=shape)
+
+
+def _same_arrays(fast, ref) -> None:
+    assert fast.shape == ref.shape
+    np.testing.assert_array_equal(fast.indptr, ref.indptr)
+    np.testing.assert_array_equal(fast.indices, ref.indices)
+    assert fast.data.tobytes() == ref.data.tobytes()  # bit for bit, explicit zeros kept
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_csc_builder_equals_scipys(seed: int) -> None:
+    """The numpy CSC builder against scipy's COO -> CSC: same arrays, bit for bit, with
+    duplicate pairs summed, explicit zeros kept, empty rows and columns."""
+    from ger_abm.control.exact import _csc
+
+    rng = np.random.default_rng(seed)
+    m, n = int(rng.integers(1, 30)), int(rng.integers(1, 30))
+    k = int(rng.integers(0, 60))
+    rows, cols = rng.integers(0, m, k), rng.integers(0, n, k)
+    vals = np.where(rng.random(k) < 0.2, 0.0, rng.normal(0.0, 3.0, k))
+    # Duplicates of at most two entries: their sum is exact in either order (scipy's sort
+    # within a column is not stable, so three or more could differ in the last bit; the
+    # models below have none, which the next test checks).
+    _, first = np.unique(rows * n + cols, return_index=True)
+    rows, cols, vals = rows[first], cols[first], vals[first]
+    twice = np.flatnonzero(rng.random(first.size) < 0.3)
+    rows, cols = (np.concatenate([a, a[twice]]) for a in (rows, cols))
+    vals = np.concatenate([vals, rng.normal(0.0, 3.0, twice.size)])
+    order = rng.permutation(rows.size)
+    rows, cols, vals = rows[order], cols[order], vals[order]
+    _same_arrays(_csc(rows, cols, vals, (m, n)), _scipy_csc(rows, cols, vals, (m, n)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_models_are_built_as_scipy_would_and_p_is_upper(seed: int) -> None:
+    """Every model's A (stacked blocks) and P equal scipy's construction of the same
+    triplets; P is its own upper triangle (Clarabel is given it as is); no model has a
+    duplicate entry."""
+    from scipy import sparse
+
+    from ger_abm.control import exact
+
+    built: list[tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]] = []
+
+    def spy(rows, cols, vals, shape):
+        built.append((rows.copy(), cols.copy(), vals.copy(), shape))
+        return fast(rows, cols, vals, shape)
+
+    fast = exact._csc
+    prob = _surplus_master(seed)
+    j = np.zeros((prob.n_ports, prob.horizon))
+    rng = np.random.default_rng(seed)
+    p_ref = rng.uniform(-60, 60, (2, 6))
+    sl = MmpcProblem(
+        p_ref=p_ref, alpha=[0.1, 0.1], p_rn=[160.0, 160.0],
+        p_u_var=np.abs(rng.normal(0.0, 60.0, 6)), e_init=float(rng.uniform(11, 39)),
+        e_min=10.0, e_max=40.0, p_bn=80.0, role="slave", p_r_given=p_ref,
+    )  # fmt: skip
+    try:
+        exact._csc = spy
+        models = [
+            exact._master_model(prob),
+            exact._master_model(prob, j_fixed=j),
+            exact._hull_model(prob),
+            exact._slave_model(sl),
+            exact._hull_model(sl),
+        ]
+    finally:
+        exact._csc = fast
+    for rows, cols, vals, shape in built:
+        _same_arrays(fast(rows, cols, vals, shape), _scipy_csc(rows, cols, vals, shape))
+        assert np.unique(rows * shape[1] + cols).size == rows.size
+    for model in models:
+        upper = sparse.triu(model.p_mat, format="csc")
+        _same_arrays(model.p_mat, upper)

@@ -121,19 +121,65 @@ class _Rows:
         self.m += rhs.size
         return idx
 
-    def matrix(self, n_vars: int) -> tuple[sparse.csc_matrix, np.ndarray]:
-        a = sparse.csc_matrix(
-            (np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-            shape=(self.m, n_vars),
+    def triplets(self, offset: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, cols, vals) of every term, rows shifted by ``offset``."""
+        if not self.rows:
+            return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0)
+        return (
+            np.concatenate(self.rows) + offset,
+            np.concatenate(self.cols),
+            np.concatenate(self.vals),
         )
-        return a, np.concatenate(self.rhs)
+
+
+def _csc(
+    rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]
+) -> sparse.csc_matrix:
+    """The CSC matrix of COO triplets, duplicates summed and explicit zeros kept.
+
+    The same arrays as ``sparse.csc_matrix((vals, (rows, cols)), shape)`` (a differential
+    test holds them equal), built in numpy: scipy's COO route costs ~0.4 ms a matrix in
+    index-dtype checks and conversions, about a quarter of a small QP's solve.
+    """
+    order = np.lexsort((rows, cols))  # by column, then row (stable)
+    r, c, v = rows[order], cols[order], vals[order].astype(float)
+    if r.size > 1:
+        new = np.empty(r.size, dtype=bool)
+        new[0] = True
+        np.not_equal(r[1:], r[:-1], out=new[1:])
+        new[1:] |= c[1:] != c[:-1]
+        if not new.all():
+            starts = np.flatnonzero(new)
+            v, r, c = np.add.reduceat(v, starts), r[starts], c[starts]
+    indptr = np.zeros(shape[1] + 1, dtype=np.int32)
+    np.cumsum(np.bincount(c, minlength=shape[1]), out=indptr[1:])
+    return sparse.csc_matrix((v, r.astype(np.int32), indptr), shape=shape)
+
+
+def _stacked(
+    n_vars: int, *blocks: _Rows | tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+) -> tuple[sparse.csc_matrix, np.ndarray]:
+    """``A`` and ``b`` of row blocks stacked in order (``_Rows`` or (rows, cols, vals, rhs))."""
+    parts, rhs, m = [], [], 0
+    for block in blocks:
+        if isinstance(block, _Rows):
+            r, c, v = block.triplets(m)
+            b = np.concatenate(block.rhs) if block.rhs else np.zeros(0)
+        else:
+            r, c, v, b = block
+            r = r + m
+        parts.append((r, c, v))
+        rhs.append(b)
+        m += b.size
+    rows, cols, vals = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    return _csc(rows, cols, vals, (m, n_vars)), np.concatenate(rhs)
 
 
 @dataclass
 class _Model:
     """One QP (or QP with cones) in Clarabel's form, with the rows of the buffer caps."""
 
-    p_mat: sparse.csc_matrix
+    p_mat: sparse.csc_matrix  # upper triangle only, as Clarabel takes it
     q: np.ndarray
     a: sparse.csc_matrix
     b: np.ndarray
@@ -186,13 +232,12 @@ def _qp_model(
     """A split QP: the role's rows ``eq``/``ineq`` plus the buffer's, caps last."""
     n_vars = q.size
     cap_d, cap_c = _buffer_rows(problem, eq, ineq, d, c, e)
-    a_eq, b_eq = eq.matrix(n_vars)
-    a_in, b_in = ineq.matrix(n_vars)
+    a, b = _stacked(n_vars, eq, ineq)
     return _Model(
         p_mat,
         q,
-        sparse.vstack([a_eq, a_in], format="csc"),
-        np.concatenate([b_eq, b_in]),
+        a,
+        b,
         [clarabel.ZeroConeT(eq.m), clarabel.NonnegativeConeT(ineq.m)],
         const,
         cap_d + eq.m,
@@ -230,7 +275,7 @@ def _master_model(problem: MmpcProblem, *, j_fixed: np.ndarray | None = None) ->
         rows, cols, vals = p_r, p_r, 2 * w
         q[p_r] = -2 * w * ref
         const = float(np.sum(w * ref**2))
-    p_mat = sparse.csc_matrix((vals, (rows, cols)), shape=(n_vars, n_vars))
+    p_mat = _csc(rows, cols, vals, (n_vars, n_vars))
 
     eq, ineq = _Rows(), _Rows()
     p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
@@ -255,10 +300,10 @@ def _slave_model(problem: MmpcProblem) -> _Model:
     d, c, e = (np.arange(i * t, (i + 1) * t) for i in range(3))
     n_vars = 3 * t
     two = np.full(t, 2.0)
-    p_mat = sparse.csc_matrix(
-        (np.concatenate([two, two, -two]), (np.concatenate([d, c, d]), np.concatenate([d, c, c]))),
-        shape=(n_vars, n_vars),
-    )
+    p_mat = _csc(
+        np.concatenate([d, c, d]), np.concatenate([d, c, c]), np.concatenate([two, two, -two]),
+        (n_vars, n_vars),
+    )  # fmt: skip
     q = np.zeros(n_vars)
     q[d] = 2 * r
     q[c] = -2 * r
@@ -380,18 +425,14 @@ def _hull_model(problem: MmpcProblem) -> _Model:
                 cols.append(col)
                 vals.append(-2.0 * coef)
             rhs[r0 + 2 + j] = 2.0 * const
-    a_soc = sparse.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(rhs.size, n_vars),
-    )
-    a_eq, b_eq = eq.matrix(n_vars)
-    a_in, b_in = ineq.matrix(n_vars)
+    soc = (np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), rhs)
+    a, b = _stacked(n_vars, eq, ineq, soc)
     cones: list[object] = [clarabel.ZeroConeT(eq.m), clarabel.NonnegativeConeT(ineq.m)]
     return _Model(
         sparse.csc_matrix((n_vars, n_vars)),
         q,
-        sparse.vstack([a_eq, a_in, a_soc], format="csc"),
-        np.concatenate([b_eq, b_in, rhs]),
+        a,
+        b,
         cones + [clarabel.SecondOrderConeT(width)] * (2 * t),
         0.0,
         np.zeros(0, dtype=int),
@@ -742,7 +783,7 @@ class _Qp:
         self.p_mat, self.q = model.p_mat, model.q
         self.status, self.dual = "", -np.inf
         self.solver = clarabel.DefaultSolver(
-            sparse.triu(model.p_mat, format="csc"),
+            model.p_mat,  # its upper triangle, as built (tests/test_exact.py holds it)
             model.q,
             model.a,
             model.b,
