@@ -47,9 +47,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from ger_abm.errors import ConfigError, GerAbmError
-from ger_abm.io.network_toml import network_from_dict, read_toml
+from ger_abm.io.network_toml import read_toml
+from ger_abm.io.scenarios import SCENARIO_DIR, load_scenario, resolve_scenario, shipped
 
-SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+__all__ = ["MARKER", "SCENARIO_DIR", "Figures", "NoFigures", "main", "parse_duration"]
 #: The file in every output folder that says ger-abm wrote it (JSON: the run's metadata).
 MARKER = ".ger-abm-run"
 #: Exit codes of a run stopped by a signal (128 + the signal's number).
@@ -65,31 +66,6 @@ def parse_duration(text: str) -> int:
     return round(float(m.group(1)) * _UNITS_MS[m.group(2)])
 
 
-def scenario_kind(raw: dict[str, Any], source: str) -> str:
-    case = raw.get("case", {})
-    if not isinstance(case, dict):
-        raise ConfigError([f"case = {case!r} must be a table ([case])"], source)
-    kind = case.get("kind")
-    if kind not in ("mmpc", "network", "device"):
-        raise ConfigError([f"case.kind = {kind!r} must be 'mmpc', 'network' or 'device'"], source)
-    return str(kind)
-
-
-def shipped() -> list[Path]:
-    """The scenario files that come with ger-abm (package data)."""
-    return sorted(SCENARIO_DIR.glob("*.toml"))
-
-
-def resolve_scenario(name: str) -> str:
-    """A scenario argument as a file path: an existing file, else a shipped scenario's name
-    as ``list`` prints it (``case_4_2`` or ``case_4_2.toml``)."""
-    if Path(name).is_file() or "/" in name or "\\" in name:
-        return name
-    stem = name[:-5] if name.endswith(".toml") else name
-    candidate = SCENARIO_DIR / f"{stem}.toml"
-    return str(candidate) if candidate.is_file() else name
-
-
 class Figures(Protocol):
     """Draws a run's figures into its (temporary) output folder."""
 
@@ -102,6 +78,10 @@ class Figures(Protocol):
     def network(self, scenario: Any, result: Any, without: Any | None, out: Path) -> None:
         """A network run: overview, topology (Fig. 12), u_bus, and Fig. 13 with ``without``."""
 
+    def sweep(self, study: Any, agg: list[dict[str, Any]], out: Path) -> None:
+        """A sweep's figures: each of the study's metrics against its parameter, the mean
+        and the 95 % band over seeds (``agg``: :func:`ger_abm.sweep.store.aggregate`)."""
+
 
 class NoFigures:
     """The default: a run writes its data and no figures."""
@@ -113,6 +93,9 @@ class NoFigures:
         pass
 
     def network(self, scenario: Any, result: Any, without: Any | None, out: Path) -> None:
+        pass
+
+    def sweep(self, study: Any, agg: list[dict[str, Any]], out: Path) -> None:
         pass
 
 
@@ -137,24 +120,9 @@ def cmd_list(_: argparse.Namespace) -> int:
     return 0
 
 
-def _load(path: str) -> tuple[str, Any]:
-    path = resolve_scenario(path)
-    raw = read_toml(path)
-    kind = scenario_kind(raw, path)
-    if kind == "mmpc":
-        from ger_abm.io.mmpc_toml import mmpc_case_from_dict
-
-        return kind, mmpc_case_from_dict(raw, path, default_name=Path(path).stem)
-    if kind == "device":
-        from ger_abm.io.device_toml import device_case_from_dict
-
-        return kind, device_case_from_dict(raw, path, default_name=Path(path).stem)
-    return kind, network_from_dict(raw, path)
-
-
 def cmd_validate(args: argparse.Namespace) -> int:
     args.scenario = resolve_scenario(args.scenario)
-    kind, sc = _load(args.scenario)
+    kind, sc = load_scenario(args.scenario)
     if kind == "device":
         print(f"ok: {args.scenario}: device case {sc.name!r}, {len(sc.spec.converters)} "
               f"converters, {len(sc.subcases)} sub-cases")  # fmt: skip
@@ -270,14 +238,19 @@ def _warn(text: str) -> None:
 
 
 def _run_mmpc(config: Any, tmp: Path, seed: int, figures: Figures, stop: _Stop) -> _Outcome:
-    from ger_abm.studies.mmpc_case import run_mmpc_case, summary, write_plans_csv, write_summary
+    from ger_abm.studies.mmpc_case import (
+        run_mmpc_case,
+        summary_json,
+        write_plans_csv,
+        write_summary,
+    )
 
     runs = run_mmpc_case(config, seed, should_stop=stop)
     planned = 3 * len(config.methods)
     if not runs:
         return _Outcome(partial=True, empty=True, where="before the first sub-case was solved")
     partial = len(runs) < planned
-    data = {**summary(config, runs, seed), "partial": partial}
+    data = summary_json(config, runs, seed)
     write_summary(data, tmp / "summary.json")
     write_plans_csv(runs, config.ports, tmp / "plans.csv")
     figures.mmpc(config, runs, tmp)
@@ -320,8 +293,7 @@ def _run_device(case: Any, tmp: Path, figures: Figures, rrd: bool, stop: _Stop) 
     partial = len(runs) < len(case.subcases)
     if not runs:
         return _Outcome(partial=True, empty=True, where="before the first sub-case finished")
-    data = {**device_case.case_summary(case, runs), "partial": partial,
-            "subcases_planned": [s.name for s in case.subcases]}  # fmt: skip
+    data = device_case.summary_json(case, runs)
     (tmp / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
     for r in runs:
         with (tmp / f"{r.sub.name}_1ms.csv").open("w", newline="") as fh:
@@ -377,15 +349,10 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     np.savez_compressed(tmp / "arrays.npz", **nc.npz_arrays(res))  # type: ignore[arg-type]
     if res.u_bus is not None:
         np.savez_compressed(tmp / "u_bus.npz", **res.u_bus)  # type: ignore[arg-type]
-    if compare:
-        data = nc.pair_summary(sc, res, off, seed)
-        if off is not None:
-            nc.write_timeseries_csv(off, tmp / "timeseries_without.csv")
-            np.savez_compressed(tmp / "arrays_without.npz", **nc.npz_arrays(off))  # type: ignore[arg-type]
-    else:
-        data = {"case": sc.name, "seed": seed, "gers": list(res.names),
-                "edges": [list(e) for e in res.edges], **nc.run_summary(res),
-                "rms_delta_e_kwh": float(np.sqrt(np.mean(res.delta_e_ref_kwh**2)))}  # fmt: skip
+    data = nc.scenario_summary(sc, res, off, seed, compare)
+    if compare and off is not None:
+        nc.write_timeseries_csv(off, tmp / "timeseries_without.csv")
+        np.savez_compressed(tmp / "arrays_without.npz", **nc.npz_arrays(off))  # type: ignore[arg-type]
     if args.rrd:
         write_recording(res, tmp / "recording.rrd")
     figures.network(sc, res, off, tmp)
@@ -595,7 +562,7 @@ def _meta(args: argparse.Namespace, sc: Any, kind: str, seed: int) -> dict[str, 
 def cmd_run(args: argparse.Namespace) -> int:
     args.scenario = resolve_scenario(args.scenario)
     raw = read_toml(args.scenario)
-    kind, sc = _load(args.scenario)
+    kind, sc = load_scenario(args.scenario)
     if args.until is not None:
         parse_duration(args.until)  # bad input before any work
     seed = getattr(sc, "seed", 0) if args.seed is None else args.seed
@@ -684,6 +651,70 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``ger-abm sweep STUDY``: every (point, seed) of a study on Dask; see ger_abm.sweep."""
+    from ger_abm.sweep import load_study
+    from ger_abm.sweep.runner import run_sweep
+    from ger_abm.sweep.store import SweepDir, aggregate, markdown, write_summary
+
+    study = load_study(args.study)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError([f"--workers = {args.workers} must be >= 1"])
+    if args.scheduler is not None and not re.fullmatch(r"(tcp|tls|inproc|ucx)://\S+", args.scheduler):
+        raise ConfigError([f"--scheduler = {args.scheduler!r} must be a Dask scheduler address, "
+                           "e.g. tcp://127.0.0.1:8786"])  # fmt: skip
+    sdir = SweepDir(Path(args.out or f"sweeps/{study.name}"))
+    figures: Figures = args.figures
+    if args.summary:
+        meta = sdir.meta()
+        if meta is None:
+            raise ConfigError([f"--out {sdir.root} holds no sweep (no .ger-abm-sweep)"])
+        if meta.get("fingerprint") != study.fingerprint():
+            raise ConfigError([f"--out {sdir.root} holds a sweep of another study or grid "
+                               f"({meta.get('study')!r})"])  # fmt: skip
+        table = sdir.read_table()
+        print(markdown(study, aggregate(study, table)), end="")
+        _sweep_status_lines(study, sdir, table.num_rows)
+        return 0
+    sdir.prepare(study, resume=args.resume, force=args.force)
+    stop = _Stop()
+    progress = args.progress if args.progress is not None else sys.stderr.isatty()
+    with stop.installed():
+        report = run_sweep(study, sdir, scheduler=args.scheduler, n_workers=args.workers,
+                           progress=progress, should_stop=stop)  # fmt: skip
+        table = sdir.write_results()
+        agg = aggregate(study, table)
+        write_summary(sdir, study, agg)
+        figures.sweep(study, agg, sdir.root)
+    print(markdown(study, agg), end="")
+    missing = [m for m in study.metrics if m not in table.column_names]
+    if missing and table.num_rows:
+        import difflib
+
+        for m in missing:
+            near = difflib.get_close_matches(m, table.column_names, n=3)
+            _warn(f"study.metrics: {m!r} is in no task's summary"
+                  + (f" (did you mean {', '.join(near)}?)" if near else ""))  # fmt: skip
+    print(f"{len(report.done)} tasks run, {len(report.skipped)} finished before, "
+          f"{len(report.failed)} failed, in {report.wall_s:.1f} s on {report.workers} workers "
+          f"({report.scheduler})")  # fmt: skip
+    for key, err in report.failed:
+        print(f"failed: {key}: {err}", file=sys.stderr)
+    print(f"wrote {sdir.root}/ (results.parquet, summary.md, tasks/, points/)")
+    if report.stopped:
+        print(f"interrupted by {stop.name}: {len(report.done)} tasks written; "
+              f"ger-abm sweep {args.study} --out {sdir.root} --resume runs the rest",
+              file=sys.stderr)  # fmt: skip
+        return SIGNAL_EXIT.get(stop.signum or 2, 130)
+    return 1 if report.failed else 0
+
+
+def _sweep_status_lines(study: Any, sdir: Any, rows: int) -> None:
+    total = len(study.points) * len(study.seeds)
+    failed = sdir.failures()
+    print(f"{rows} of {total} tasks finished, {len(failed)} failed ({sdir.root})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ger-abm", description="Grid energy router simulator")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -714,6 +745,23 @@ def build_parser() -> argparse.ArgumentParser:
     val = sub.add_parser("validate", help="check a scenario file without running it")
     val.add_argument("scenario")
     val.set_defaults(func=cmd_validate)
+    sw = sub.add_parser("sweep", help="run a study: a grid of scenarios over seeds, on Dask")
+    sw.add_argument("study", help="a study file (see ger_abm/sweep/study.py)")
+    sw.add_argument("--out", help="the sweep's folder (default sweeps/<study name>)")
+    sw.add_argument("--resume", action="store_true",
+                    help="continue the sweep in --out: skip the tasks it finished")  # fmt: skip
+    sw.add_argument("--force", action="store_true",
+                    help="replace an earlier sweep's folder at --out")  # fmt: skip
+    sw.add_argument("--scheduler", metavar="ADDRESS",
+                    help="an existing Dask scheduler (tcp://host:8786) instead of a "
+                    "LocalCluster on this machine")  # fmt: skip
+    sw.add_argument("--workers", type=int,
+                    help="the LocalCluster's worker processes (default: the machine's cores)")
+    sw.add_argument("--summary", action="store_true",
+                    help="print the table over seeds of the sweep in --out; run nothing")  # fmt: skip
+    sw.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar over tasks (default: when stderr is a TTY)")  # fmt: skip
+    sw.set_defaults(func=cmd_sweep)
     return ap
 
 

@@ -60,6 +60,11 @@ class VizFigures:
             k = min(result.t_ms.size, without.t_ms.size)
             plot_fig13(_first(result, k), _first(without, k), out / "fig13_tracking.png")
 
+    def sweep(self, study: Any, agg: list[dict[str, Any]], out: Path) -> None:
+        from viz.sweep import plot_study
+
+        plot_study(study, agg, out)
+
 
 def _first(res: Any, k: int) -> Any:
     """A SimulationResult cut to its first k intervals (itself when it has no more)."""

@@ -122,3 +122,13 @@ def case_summary(case: DeviceCase, runs: list[SubcaseRun]) -> dict[str, Any]:
         "energy_residual_kwh": max(abs(s["energy_kwh"]["residual"]) for s in subs),
         "subcases": subs,
     }  # fmt: skip
+
+
+def summary_json(case: DeviceCase, runs: list[SubcaseRun]) -> dict[str, Any]:
+    """The case's ``summary.json``: :func:`case_summary`, the sub-cases planned, and whether
+    some did not run (``partial``: a run stopped between them)."""
+    return {
+        **case_summary(case, runs),
+        "partial": len(runs) < len(case.subcases),
+        "subcases_planned": [s.name for s in case.subcases],
+    }

@@ -96,6 +96,12 @@ def summary(config: MmpcCaseConfig, runs: list[SubcaseRun], seed: int) -> dict[s
     }
 
 
+def summary_json(config: MmpcCaseConfig, runs: list[SubcaseRun], seed: int) -> dict[str, Any]:
+    """The case's ``summary.json``: :func:`summary` and whether sub-case solves are missing
+    (``partial``: a run stopped between them)."""
+    return {**summary(config, runs, seed), "partial": len(runs) < 3 * len(config.methods)}
+
+
 def write_plans_csv(runs: list[SubcaseRun], ports: tuple[str, ...], path: Path) -> None:
     """Every plan as rows: sub-case, method, k (1-based), port powers, P_B, E_ref, ME_ref, J."""
     with path.open("w", newline="") as fh:

@@ -158,6 +158,27 @@ def pair_summary(
     }
 
 
+def scenario_summary(
+    scenario: NetworkScenario,
+    res: SimulationResult,
+    without: SimulationResult | None,
+    seed: int,
+    compare: bool,
+) -> dict[str, Any]:
+    """A network run's ``summary.json``: :func:`pair_summary` for a scenario with
+    ``compare_without``, else the run's own (:func:`run_summary` plus its RMS dE_ref)."""
+    if compare:
+        return pair_summary(scenario, res, without, seed)
+    return {
+        "case": scenario.name,
+        "seed": seed,
+        "gers": list(res.names),
+        "edges": [list(e) for e in res.edges],
+        **run_summary(res),
+        "rms_delta_e_kwh": float(np.sqrt(np.mean(res.delta_e_ref_kwh**2))),
+    }
+
+
 @dataclass(frozen=True)
 class Quantity:
     """One per-interval quantity of a network run, as written to ``timeseries.csv``.
