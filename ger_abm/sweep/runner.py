@@ -37,6 +37,8 @@ class SweepReport:
     failed: list[tuple[str, str]] = field(default_factory=list)
     stopped: bool = False
     wall_s: float = 0.0
+    startup_s: float = 0.0  # the cluster's start (or the connection to it)
+    shutdown_s: float = 0.0
     workers: int = 0
     scheduler: str = ""
 
@@ -125,6 +127,7 @@ def run_sweep(
     else:
         client = Client(scheduler, timeout="10s")
     report.scheduler = scheduler or "LocalCluster"
+    report.startup_s = time.perf_counter() - t0
     try:
         report.workers = len(client.scheduler_info().get("workers", {}))
         if on_client is not None:
@@ -162,9 +165,11 @@ def run_sweep(
                 fut.release()
                 bar(len(report.done), len(report.failed))
     finally:
+        t_close = time.perf_counter()
         client.close()
         if cluster is not None:
             cluster.close()
+        report.shutdown_s = time.perf_counter() - t_close
     report.wall_s = time.perf_counter() - t0
     return report
 
