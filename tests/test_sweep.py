@@ -299,3 +299,41 @@ def test_external_scheduler_gives_the_same_table(tmp_path: Path,
 
     assert table(local) == table(remote)
     shutil.rmtree(local)
+
+
+def test_ctrl_c_to_the_process_group_keeps_the_finished_rows(tmp_path: Path) -> None:
+    """SIGINT to the sweep's whole process group (what Ctrl-C in a terminal does) once rows
+    exist: exit 130, the rows kept, no task reported failed (the workers ignore SIGINT;
+    the runs in progress are cancelled); --resume then runs the rest."""
+    path = write_study(tmp_path, seeds=6, minutes=240, latencies="[0, 200]")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "ger_abm.cli", "sweep", str(path), "--out", str(out),
+           "--workers", "2"]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list((out / "tasks").glob("*.parquet"))) >= 2:
+                break
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "--resume runs the rest" in err
+    sdir = SweepDir(out)
+    kept = sdir.finished()
+    assert 2 <= len(kept) < 12 and not sdir.failures()
+    assert main(["sweep", str(path), "--out", str(out), "--resume"]) == 0
+    assert len(sdir.finished()) == 12 and kept <= sdir.finished()
+
+
+def test_no_scheduler_there_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_study(tmp_path)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"),
+                 "--scheduler", "tcp://127.0.0.1:9"]) == 1  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --scheduler tcp://127.0.0.1:9:") and "\n" not in err, err

@@ -23,8 +23,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from ger_abm.errors import GerAbmError
 from ger_abm.sweep.store import SweepDir
 from ger_abm.sweep.study import Study, Task
+
+
+class SweepError(GerAbmError):
+    """The cluster could not be started or reached (exit 1, one line)."""
 
 
 @dataclass
@@ -85,7 +90,7 @@ def local_cluster(n_workers: int | None = None) -> Any:
 
     n = n_workers or os.cpu_count() or 1
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=None, silence_logs=logging.ERROR)  # fmt: skip
+                        dashboard_address=None, silence_logs=logging.CRITICAL)  # fmt: skip
 
 
 def run_sweep(
@@ -121,14 +126,28 @@ def run_sweep(
         report.wall_s = time.perf_counter() - t0
         return report
     cluster = None
-    if scheduler is None:
-        cluster = local_cluster(n_workers)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler, timeout="10s")
+    try:
+        if scheduler is None:
+            cluster = local_cluster(n_workers)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler, timeout="10s")
+    except Exception as exc:  # a signal while the workers start, or no scheduler there
+        if cluster is not None:
+            cluster.close()
+        if should_stop is not None and should_stop():
+            report.stopped = True
+            report.wall_s = time.perf_counter() - t0
+            return report
+        where = f"--scheduler {scheduler}" if scheduler else "the LocalCluster"
+        raise SweepError(f"{where}: {type(exc).__name__}: {exc}".replace("\n", " ")) from None
     report.scheduler = scheduler or "LocalCluster"
     report.startup_s = time.perf_counter() - t0
     try:
+        if cluster is not None:
+            from ger_abm.sweep._worker import IgnoreSigint
+
+            client.register_plugin(IgnoreSigint())
         report.workers = len(client.scheduler_info().get("workers", {}))
         if on_client is not None:
             on_client(client)
