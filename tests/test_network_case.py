@@ -8,6 +8,8 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 
 from ger_abm.engine import EdgeSpec, GerSpec, GridPortSpec, NetworkScenario, simulate
@@ -17,6 +19,7 @@ from ger_abm.studies.network_case import (
     npz_arrays,
     run_summary,
     write_timeseries_csv,
+    write_timeseries_parquet,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -115,6 +118,47 @@ def test_every_column_in_the_readme(ring_run: tuple[NetworkScenario, object], tm
         assert re.search(rf"^\| `{re.escape(q)}`[^\n]*\| {re.escape(unit)} \|", section, re.M), q
 
 
+def _csv_exact(path: Path) -> pd.DataFrame:
+    """The CSV read with pandas, each float parsed from its text by Python's ``float``:
+    the CSV writes floats as ``repr`` (csv.writer's ``str(float)``, the shortest text that
+    reads back to the same double), so this is the exact round trip; pandas' own parser is
+    not promised to round correctly to the last bit."""
+    header = path.read_text().split("\n", 1)[0].split(",")
+    floats = {c: float for c in header if c not in ("t_start_min", "t_end_min")}
+    return pd.read_csv(path, converters=floats)
+
+
+def test_parquet_is_the_csv(ring_run: tuple[NetworkScenario, object], tmp_path: Path) -> None:
+    """timeseries.parquet: the CSV's columns, in its order, with its values (ints exact,
+    floats equal to the CSV's text read back), float64 and int64; units in the fields."""
+    _, res = ring_run
+    write_timeseries_csv(res, tmp_path / "t.csv")  # type: ignore[arg-type]
+    write_timeseries_parquet(res, tmp_path / "t.parquet", case="ring", seed=7)  # type: ignore[arg-type]
+    got = pd.read_parquet(tmp_path / "t.parquet")
+    csv_df = _csv_exact(tmp_path / "t.csv")
+    assert list(got.columns) == list(csv_df.columns)
+    assert got.dtypes.iloc[:2].tolist() == [np.int64, np.int64]
+    assert (got.dtypes.iloc[2:] == np.float64).all()
+    pd.testing.assert_frame_equal(got, csv_df, check_exact=True)
+    # pandas' own float parser: the same frame, to the last bit or one ulp.
+    pd.testing.assert_frame_equal(got, pd.read_csv(tmp_path / "t.csv"), rtol=1e-15, atol=0)
+
+    schema = pq.read_schema(tmp_path / "t.parquet")
+    assert schema.metadata == {b"case": b"ring", b"seed": b"7"}
+    for f in schema:
+        meta = {k.decode(): v.decode() for k, v in f.metadata.items()}
+        q = f.name.split(":", 1)[0]
+        if q in ("t_start_min", "t_end_min"):
+            assert meta["unit"] == "min" and meta["per"] == "interval", f.name
+            continue
+        assert meta["unit"] == QUANTITIES[q].unit, f.name
+        assert meta["description"] == QUANTITIES[q].description and meta["quantity"] == q
+        if ":" in f.name:
+            assert meta[meta["per"]] == f.name.split(":", 1)[1], f.name
+    assert schema.field("edge_kw:R3-R0").metadata[b"edge"] == b"R3-R0"
+    assert schema.field("soc_end:R2").metadata[b"unit"] == b"1"
+
+
 def test_summary_has_partial_and_failures(ring_run: tuple[NetworkScenario, object]) -> None:
     _, res = ring_run
     s = run_summary(res)  # type: ignore[arg-type]
@@ -141,6 +185,12 @@ def test_a_models_own_columns_are_named_from_their_metadata(tmp_path: Path) -> N
     assert [c for c in header if c.startswith("abs_edge_kw")] == [
         "abs_edge_kw:R0-R1", "abs_edge_kw:R1-R2", "abs_edge_kw:R2-R3", "abs_edge_kw:R3-R0"]
     np.testing.assert_allclose(data[:, header.index("now_min")], data[:, 1])
+    write_timeseries_parquet(res, tmp_path / "t.parquet", cols)
+    got = pd.read_parquet(tmp_path / "t.parquet")
+    assert list(got.columns) == header
+    np.testing.assert_array_equal(got.to_numpy(dtype=float), data)
+    field = pq.read_schema(tmp_path / "t.parquet").field("now_min")
+    assert field.metadata[b"unit"] == b"min" and b"ger" not in field.metadata
     units = json.loads(str(npz_arrays(res, cols)["units_json"]))
     assert units["now_min"] == {"unit": "min", "per": "interval", "at": "end",
                                 "description": "the interval's end"}  # fmt: skip

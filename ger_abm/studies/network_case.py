@@ -298,28 +298,81 @@ def npz_arrays(res: SimulationResult, columns: tuple[Column, ...] = COLUMNS) -> 
     return out
 
 
+def _table(
+    res: SimulationResult, columns: tuple[Column, ...] = COLUMNS
+) -> tuple[list[str], np.ndarray, list[tuple[Quantity, np.ndarray]]]:
+    """What ``timeseries.csv`` and ``timeseries.parquet`` hold: the header, the (K, 2)
+    int64 interval starts and ends in minutes, and per quantity its (K, width) float64
+    block, in column order."""
+    header = csv_columns(res.names, res.edges, columns)
+    arrays = res.arrays()
+    arrays.setdefault("soc", soc(res))
+    k, width = res.t_ms.size, {"ger": len(res.names), "edge": len(res.edges), "interval": 1}
+    blocks = []
+    for q in quantities(columns).values():
+        a = arrays.get(q.array)
+        if a is None:
+            raise ValueError(f"the run has no column {q.array!r} to write")
+        blocks.append((q, np.asarray(a, dtype=float).reshape(k, width[q.per])))
+    t0 = np.asarray(res.t_ms, dtype=np.int64).reshape(k)
+    times = np.stack([t0 // 60_000, (t0 + TRACKING_PERIOD_MS) // 60_000], axis=1)
+    return header, times, blocks
+
+
 def write_timeseries_csv(
     res: SimulationResult, path: Path, columns: tuple[Column, ...] = COLUMNS
 ) -> None:
     """One row per 3-min interval: ``t_start_min``, ``t_end_min``, then the quantities of
     :func:`quantities` (the recorded ``columns``' metadata), ``<quantity>:<GER>``,
     ``<quantity>:<a>-<b>`` or ``<quantity>`` (see the README)."""
-    header = csv_columns(res.names, res.edges, columns)
-    arrays = res.arrays()
-    arrays.setdefault("soc", soc(res))
-    k, width = res.t_ms.size, {"ger": len(res.names), "edge": len(res.edges), "interval": 1}
-    cols = []
-    for q in quantities(columns).values():
-        a = arrays.get(q.array)
-        if a is None:
-            raise ValueError(f"the run has no column {q.array!r} to write")
-        cols.append(np.asarray(a, dtype=float).reshape(k, width[q.per]))
+    header, times, blocks = _table(res, columns)
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
-        for r in range(k):
-            t0 = int(res.t_ms[r])
-            row: list[float] = [t0 // 60_000, (t0 + TRACKING_PERIOD_MS) // 60_000]
-            for c in cols:
+        for r in range(times.shape[0]):
+            row: list[float] = times[r].tolist()
+            for _, c in blocks:
                 row.extend(c[r].tolist())
             w.writerow(row)
+
+
+def write_timeseries_parquet(
+    res: SimulationResult,
+    path: Path,
+    columns: tuple[Column, ...] = COLUMNS,
+    *,
+    case: str | None = None,
+    seed: int | None = None,
+) -> None:
+    """``timeseries.csv``'s table as Parquet: the same columns, names, order and values
+    (``t_start_min``/``t_end_min`` int64, the rest float64), each field's metadata its
+    ``unit``, ``description``, ``quantity``, ``per`` and the GER or edge it is for; the
+    schema's metadata ``case`` and ``seed`` when given.  ``pandas.read_parquet(path)``
+    reads it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    header, times, blocks = _table(res, columns)
+    enames = edge_names(res)
+    fields, data = [], []
+    for j, name in enumerate(TIME_COLUMNS):
+        meta = {"unit": "min", "description": TIME_COLUMNS[name], "quantity": name,
+                "per": "interval"}  # fmt: skip
+        fields.append(pa.field(name, pa.int64(), nullable=False, metadata=meta))
+        data.append(pa.array(times[:, j], type=pa.int64()))
+    for q, block in blocks:
+        who: list[str | None] = [None]  # one column, for the interval
+        if q.per != "interval":
+            who = list(res.names if q.per == "ger" else enames)
+        for j, x in enumerate(who):
+            key = header[len(fields)]
+            meta = {"unit": q.unit, "description": q.description,
+                    "quantity": key.split(":", 1)[0], "per": q.per}  # fmt: skip
+            if x is not None:
+                meta[q.per] = x  # the GER's or edge's name
+            fields.append(pa.field(key, pa.float64(), metadata=meta))
+            data.append(pa.array(block[:, j], type=pa.float64()))
+    assert [f.name for f in fields] == header
+    schema_meta = {k: str(v) for k, v in (("case", case), ("seed", seed)) if v is not None}
+    table = pa.Table.from_arrays(data, schema=pa.schema(fields, metadata=schema_meta or None))
+    pq.write_table(table, path)
