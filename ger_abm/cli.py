@@ -346,12 +346,14 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
         if off.t_ms.size == 0:
             off = None  # stopped as it started: as if it never had
     nc.write_timeseries_csv(res, tmp / "timeseries.csv")
+    nc.write_timeseries_parquet(res, tmp / "timeseries.parquet", case=sc.name, seed=seed)
     np.savez_compressed(tmp / "arrays.npz", **nc.npz_arrays(res))  # type: ignore[arg-type]
     if res.u_bus is not None:
         np.savez_compressed(tmp / "u_bus.npz", **res.u_bus)  # type: ignore[arg-type]
     data = nc.scenario_summary(sc, res, off, seed, compare)
     if compare and off is not None:
         nc.write_timeseries_csv(off, tmp / "timeseries_without.csv")
+        nc.write_timeseries_parquet(off, tmp / "timeseries_without.parquet", case=sc.name, seed=seed)
         np.savez_compressed(tmp / "arrays_without.npz", **nc.npz_arrays(off))  # type: ignore[arg-type]
     if args.rrd:
         write_recording(res, tmp / "recording.rrd")

@@ -56,6 +56,28 @@ def test_run_until_with_recording(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*partial*"))
 
 
+def test_run_writes_the_tables_as_parquet(tmp_path: Path) -> None:
+    """Beside each timeseries CSV (with and without sharing) the same table as Parquet,
+    with the run's case and seed in its schema's metadata."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    day = ROOT / "ger_abm" / "scenarios" / "ten_ger_day.toml"
+    pair = tmp_path / "pair.toml"
+    pair.write_text(f'[case]\nextends = "{day}"\ncompare_without = true\n')
+    out = tmp_path / "pair"
+    assert main(["run", str(pair), "--out", str(out), "--until", "15min", "--seed", "3",
+                 "--no-progress"]) == 0  # fmt: skip
+    for stem in ("timeseries", "timeseries_without"):
+        csv_df = pd.read_csv(out / f"{stem}.csv")
+        got = pd.read_parquet(out / f"{stem}.parquet")
+        assert list(got.columns) == list(csv_df.columns) and len(got) == 5
+        pd.testing.assert_frame_equal(got, csv_df, rtol=1e-15, atol=0)
+        meta = pq.read_schema(out / f"{stem}.parquet").metadata
+        assert meta == {b"case": b"ten_ger_day", b"seed": b"3"}
+    assert not list(tmp_path.glob(".*partial*"))
+
+
 def test_bad_until_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "x"
     args = ["run", str(ROOT / "ger_abm" / "scenarios" / "case_4_2.toml"), "--out", str(out), "--until", "7min"]
