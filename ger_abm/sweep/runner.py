@@ -85,12 +85,13 @@ def _clock(s: float) -> str:
 
 def local_cluster(n_workers: int | None = None) -> Any:
     """An embedded LocalCluster: ``n_workers`` processes (default: the machine's cores),
-    one thread each, no dashboard, quiet logs."""
+    one thread each, quiet logs; its HTTP server (the dashboard, if bokeh is installed)
+    on a free port, so that sweeps side by side do not collide on 8787."""
     from dask.distributed import LocalCluster
 
     n = n_workers or os.cpu_count() or 1
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=None, silence_logs=logging.CRITICAL)  # fmt: skip
+                        dashboard_address=":0", silence_logs=logging.CRITICAL)  # fmt: skip
 
 
 def run_sweep(
