@@ -96,6 +96,9 @@ def test_study_validates_every_point_in_its_own_terms(tmp_path: Path,
     (('y = "rms_delta_e_kwh"', 'y = "events"'), "figure[0].y = 'events' must be one of study.metrics"),
     (("[set]", "[set]\n\"ger[DER99].sigma_kw\" = 1.0"), 'set."ger[DER99].sigma_kw"'),
     (("[set]", "[sett]"), "sett"),
+    (('[0, 500]\n[[figure]]\nx = "edge_defaults.latency_ms"',
+      '[0, 500]\n"case.title" = ["a", "b"]\n[[figure]]\nx = "case.title"'),
+     "figure[0].x = 'case.title' must be a parameter whose values are numbers"),
 ])  # fmt: skip
 def test_bad_study_fields_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                        edit: tuple[str, str], needle: str) -> None:  # fmt: skip

@@ -321,6 +321,9 @@ def _figures(p: Problems, value: Any, grid: dict[str, list[Any]],
         x = f.get("x")
         if x not in grid:
             p.add(f"{where}.x", x, f"must be one of the grid's parameters {sorted(grid)}")
+        elif not all(_is_number(v) or isinstance(v, bool) for v in grid[x]):
+            p.add(f"{where}.x", x, "must be a parameter whose values are numbers (the "
+                  "others make a line each)")  # fmt: skip
         y = f.get("y")
         ys = [y] if isinstance(y, str) else y
         if not (isinstance(ys, list) and ys and all(isinstance(m, str) and m for m in ys)):
