@@ -97,7 +97,8 @@ class GerSpec:
         grid: the GER's grid port, if any.
         clock_offset_ms: the phase of the GER's clock against true time, ms: its k-th
             tick of a period P falls at ``offset + k P (1 + drift)``.
-        clock_drift_ppm: its clock's rate error, parts per million.
+        clock_drift_ppm: its clock's rate error, parts per million: > 0 a slow clock (its
+            ticks further apart than true time's), < 0 a fast one.
     """
 
     name: str

@@ -1,7 +1,8 @@
 """Agents' own clocks, and ticks batched across the agents that fall on one instant.
 
 An agent's k-th tick of a period P (the 15-min MMPC, the 3-min tracking) falls at true time
-``offset + round(k P (1 + drift))`` ms.  Its ticks are known in advance, so a
+``offset + round(k P (1 + drift))`` ms: a positive drift is a slow clock, a negative one a
+fast clock.  Its ticks are known in advance, so a
 :class:`Ticker` schedules one event per distinct instant and hands the step every agent
 that ticks then, as one array: with synchronised clocks that is all of them, once a period,
 and the vectorised step keeps its speed.
@@ -50,8 +51,8 @@ class Delay:
             p.add(f"{where}.jitter_ms", self.jitter_ms, "must be a number of ms in [0, 3600000]")
 
 
-#: A slave's wait for its masters' plans ends before its next 15-min tick, even on a clock
-#: at the largest drift allowed (1000 ppm: ticks 899,100 ms apart).
+#: A slave's wait for its masters' plans ends before its next 15-min tick, even on the
+#: fastest clock allowed (drift -1000 ppm, 1000 ppm fast: ticks 899,100 ms apart).
 MAX_PLAN_DEADLINE_MS = 899_000
 
 
@@ -87,7 +88,9 @@ class Clock:
 
     Attributes:
         offset_ms: its phase against true time, ms (>= 0).
-        drift_ppm: its rate error, parts per million.
+        drift_ppm: its rate error, parts per million: > 0 a slow clock (its ticks further
+            apart than true time's: +1000 ppm, 15-min ticks 900,900 ms apart), < 0 a fast one
+            (-1000 ppm: 899,100 ms apart).
     """
 
     offset_ms: int = 0
