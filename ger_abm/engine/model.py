@@ -432,6 +432,7 @@ class GridModel(mesa.Model):
                            "missing_used_own_ref": 0}  # fmt: skip
         self.plan_log: list[dict[str, Any]] = []
         self._mmpc_tick = np.zeros(n, dtype=np.int64)  # each agent's latest 15-min tick
+        self._plan_tick = np.zeros(n, dtype=np.int64)  # the tick its plan in force solved
         self._u_cycle: np.ndarray | None = None  # the U-layers' forecast over one cycle
         self._masters = [  # each agent's neighbouring masters
             [j for j in self.neighbours[i] if gers[j].role == "master"] for i in range(n)
@@ -578,13 +579,17 @@ class GridModel(mesa.Model):
 
     def _decide(self, agent: GerAgent, k: int, t0: int, e_init: float,
                 given: dict[int, np.ndarray]) -> None:  # fmt: skip
-        """Solve the agent's problem for slots from ``t0``, from the energy ``e_init`` it
-        measured then; the plan is in force after the compute time."""
+        """Solve the agent's problem at its 15-min tick ``k`` (at ``t0``), from the energy
+        ``e_init`` it measured then; the plan is in force after the compute time.
+
+        Slots are counted on the agent's own clock: tick k plans slots k, k + 1, ... (a
+        fast clock's tick k falls just before true time's slot k begins, a slow one's just
+        after), and the GA's warm start rolls by the ticks since the plan in force."""
         sc = self.scenario
-        slots = t0 // MMPC_PERIOD_MS + np.arange(sc.horizon)
+        slots = k + np.arange(sc.horizon)
         problem = agent.mmpc_problem(slots, e_init, given)
         seed = int(self.mmpc_seeds.spawn(1)[0].generate_state(1)[0])
-        since = max(int((t0 - self.plans.t0_ms[agent.index]) // MMPC_PERIOD_MS), 0)
+        since = max(k - int(self._plan_tick[agent.index]), 0)
         res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
         self.mmpc_calls += 1
         compute = sc.timing.mmpc_compute.draw(self.compute_rng)
@@ -721,6 +726,7 @@ class GridModel(mesa.Model):
         the slot its ticks have reached since): its slots, port schedules, references."""
         i = agent.index
         agent.plan = res
+        self._plan_tick[i] = self._mmpc_tick[i] if k is None else k
         slot = 0 if k is None else int(self._mmpc_tick[i]) - k
         self.plans.adopt(i, res, t0, e_init, slot)
         self.ports.schedule(i, res.p_r)
