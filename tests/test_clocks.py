@@ -47,3 +47,78 @@ def test_a_drifting_clock_solves_for_the_slots_of_its_own_ticks(drift_ppm: float
     assert ticks >= 4
     assert slots_seen == list(range(ticks))
     assert since_seen == [0] + [1] * (ticks - 1)
+
+
+class _SpyFlc:
+    """The paper's FLC, keeping what it saw and gave per agent, one entry per tick."""
+
+    def __init__(self) -> None:
+        from ger_abm.control import FuzzyTracker
+        from ger_abm.engine.protocol import FlcTracking
+
+        g = GerSpecDefaults
+        self.flc = FlcTracking(FuzzyTracker(g.e_bd_kwh, g.p_cn_kw))
+        self.seen: dict[int, list[tuple[float, float, float, float]]] = {}
+
+    def __call__(self, inputs: Any) -> Any:
+        np_c, p_c = self.flc(inputs)
+        for j, i in enumerate(inputs.index):
+            self.seen.setdefault(int(i), []).append(
+                (inputs.delta_e_ref_kwh[j], inputs.m_a[j], np_c[j], p_c[j]))
+        return np_c, p_c
+
+
+from ger_abm.engine import GerSpec as GerSpecDefaults  # noqa: E402  (its field defaults)
+
+
+@pytest.mark.parametrize("drift_ppm", [-1000.0, -1.0, 0.0, 1000.0])
+def test_the_tracking_columns_hold_each_agents_own_tick_of_the_interval(drift_ppm: float) -> None:
+    """Row k of dE_ref_in, m_a, NP_c, P_c and ME_ref holds each GER's tick k, whatever its
+    clock: a fast clock's tick k+1 falls just before interval k ends and used to overwrite
+    tick k's values in row k."""
+    sc = _drifting(drift_ppm, who=1, n=3)
+    sc = dataclasses.replace(sc, gers=tuple(dataclasses.replace(g, tracking="spy")
+                                            for g in sc.gers))  # fmt: skip
+    spy = _SpyFlc()
+    model = GridModel(sc, tracking={"spy": spy})
+    me_ref: dict[int, list[float]] = {}
+    points_now = model.plans.points_now
+
+    def points(now_ms: int, points: Any = None, rows: Any = None) -> Any:
+        out = points_now(now_ms, points, rows)
+        if points is None and rows is not None:  # the tracking's (11), for the agents ticking
+            for j, i in enumerate(rows):
+                me_ref.setdefault(int(i), []).append(float(out[j]))
+        return out
+
+    model.plans.points_now = points  # type: ignore[method-assign]
+    res = model.run()
+    rows = res.t_ms.size
+    assert rows == 20
+    for i in range(3):
+        ticks = np.array(spy.seen[i][:rows])
+        np.testing.assert_array_equal(res.delta_e_ref_in_kwh[:, i], ticks[:, 0])
+        np.testing.assert_array_equal(res.m_a[:, i], ticks[:, 1])
+        np.testing.assert_array_equal(res.np_c_kw[:, i], ticks[:, 2])
+        np.testing.assert_array_equal(res.p_c_kw[:, i], ticks[:, 3])
+        assert res.me_ref_kwh is not None
+        np.testing.assert_array_equal(res.me_ref_kwh[:, i], me_ref[i][:rows])
+
+
+def test_a_slow_clock_that_has_not_reached_the_rows_tick_keeps_its_latest() -> None:
+    """+1000 ppm from 1999 ms: from row 989 on, the GER's tick k falls after interval k ends
+    (50 h in); its row then holds the latest tick it has reached, k - 1."""
+    sc = random_scenario(2, n=1, duration_ms=50 * 3_600_000)
+    ger = dataclasses.replace(sc.gers[0], tracking="spy", clock_drift_ppm=1000.0,
+                              clock_offset_ms=1999)  # fmt: skip
+    sc = dataclasses.replace(sc, gers=(ger,), mmpc_period_ms=300 * 60_000, horizon=20)
+    spy = _SpyFlc()
+    res = GridModel(sc, tracking={"spy": spy}).run()
+    ticks = np.array(spy.seen[0])
+    rows = np.arange(res.t_ms.size)
+    when = 1999 + np.round(np.arange(len(ticks)) * 180_180)
+    reached = np.searchsorted(when, (rows + 1) * 180_000, side="right") - 1
+    want = np.minimum(rows, reached)
+    assert rows.size == 1000 and np.flatnonzero(want != rows).tolist() == list(range(989, 1000))
+    np.testing.assert_array_equal(res.p_c_kw[:, 0], ticks[want, 3])
+    np.testing.assert_array_equal(res.delta_e_ref_in_kwh[:, 0], ticks[want, 0])

@@ -412,9 +412,12 @@ class GridModel(mesa.Model):
         self.recorder = Recorder(columns)
         self.messages = MessageLog()
         self.net.observers.append(self.messages.observe)
-        # Each agent's latest tracking: (16)-(18) at its own tracking instant.
+        # What the interval being recorded holds of each agent's tracking, (16)-(18): row k
+        # its tick k (the latest tick <= k it has reached by the interval's end).  The ticks
+        # not recorded yet wait in _tracking_ticks as (agents, their ticks, values).
         self.tracking_in = {k: np.zeros(n) for k in ("delta_e_ref", "m_a", "np_c", "p_c",
                                                      "me_ref")}  # fmt: skip
+        self._tracking_ticks: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
         self.edge_acc = np.zeros(m)
         self.ext_acc = np.zeros(n)
         self.edge_acc_ms = 0
@@ -755,26 +758,27 @@ class GridModel(mesa.Model):
         me_ref = self.plans.points_now(now, rows=agents)
         de = delta_e_ref(me_ref, self.fleet.e_b[agents])  # (16)
         m_a = self.plans.m_a(now, rows=agents)  # (17)
-        ti = self.tracking_in
-        for key, v in (("delta_e_ref", de), ("m_a", m_a), ("me_ref", me_ref)):
-            ti[key][agents] = v
-        groups: dict[int, list[int]] = {}
-        for i in agents:
-            groups.setdefault(id(self.ger_agents[i].tracking), []).append(int(i))
+        np_c, p_c = np.empty(agents.size), np.empty(agents.size)
+        groups: dict[int, list[int]] = {}  # positions in `agents`, per policy
+        for pos, i in enumerate(agents):
+            groups.setdefault(id(self.ger_agents[i].tracking), []).append(pos)
         for members in groups.values():
-            idx = np.array(members)
-            pol = self.ger_agents[members[0]].tracking
-            out_np, out_p = pol(TrackingInputs(idx, ti["delta_e_ref"][idx], ti["m_a"][idx],
-                                               self.p_b_plan[idx], self.fleet.p_bn[idx]))  # fmt: skip
-            ti["np_c"][idx], ti["p_c"][idx] = out_np, out_p
+            at = np.array(members)
+            idx = agents[at]
+            pol = self.ger_agents[int(idx[0])].tracking
+            out_np, out_p = pol(TrackingInputs(idx, de[at], m_a[at], self.p_b_plan[idx],
+                                               self.fleet.p_bn[idx]))  # fmt: skip
+            np_c[at], p_c[at] = out_np, out_p
+        self._tracking_ticks.append((agents, ks, {"delta_e_ref": de, "m_a": m_a, "np_c": np_c,
+                                                  "p_c": p_c, "me_ref": me_ref}))  # fmt: skip
         compute = self.scenario.timing.flc_compute
-        for i, k in zip(agents, ks, strict=True):
+        for pos, (i, k) in enumerate(zip(agents, ks, strict=True)):
             c = compute.draw(self.compute_rng)
             if c == 0:
-                self._start_exchange(int(i), int(k), float(ti["p_c"][i]))
+                self._start_exchange(int(i), int(k), float(p_c[pos]))
             else:  # the exchange starts once the FLC's result is there
                 self.kernel.call_at(now + c, Priority.TRACKING, functools.partial(
-                    self._start_exchange, int(i), int(k), float(ti["p_c"][i])))  # fmt: skip
+                    self._start_exchange, int(i), int(k), float(p_c[pos])))  # fmt: skip
 
     def _start_exchange(self, i: int, k: int, p_c: float) -> None:
         """Agent i's FCS exchange k begins, unless a later one already has (a compute time
@@ -789,6 +793,7 @@ class GridModel(mesa.Model):
         """Record the interval that ends now (before the MMPC may replace the plans)."""
         if not self.recorder.is_open:
             return
+        self._tracking_row(len(self.recorder.rows))
         p_b, dp = self.fleet.take_averages()
         span = max(self.edge_acc_ms, 1)
         means = {"p_b": p_b, "dp": dp, "edge": self.edge_acc / span, "ext": self.ext_acc / span}
@@ -796,6 +801,25 @@ class GridModel(mesa.Model):
         self.edge_acc = np.zeros(len(self.edge_list))
         self.ext_acc = np.zeros(self.n_agents)
         self.edge_acc_ms = 0
+
+    def _tracking_row(self, row: int) -> None:
+        """The tracking columns of interval ``row``, by tick index, not true time: each
+        agent's values of its tick ``row``.  A fast clock's next tick falls just before the
+        interval ends and waits for the next row; a slow clock that has not reached tick
+        ``row`` yet (days in, at hundreds of ppm) keeps its latest tick."""
+        ti, keep = self.tracking_in, []
+        for agents, ks, values in self._tracking_ticks:
+            due = ks <= row
+            if due.all():
+                for key, v in values.items():
+                    ti[key][agents] = v
+            elif due.any():
+                for key, v in values.items():
+                    ti[key][agents[due]] = v[due]
+                keep.append((agents[~due], ks[~due], {k: v[~due] for k, v in values.items()}))
+            else:
+                keep.append((agents, ks, values))
+        self._tracking_ticks = keep
 
     # ------------------------------------------------------------------ integration
 

@@ -32,8 +32,9 @@ class Column:
             or ``"interval"`` (one value).
         unit: SI-ish unit (``kWh``, ``kW``, ``1``, ``ms``).
         at: ``"start"`` (taken at the interval's start, after the dispatch), ``"tracking"``
-            (each agent's value at its tracking instant in the interval: the start with
-            synchronised clocks) or ``"end"`` (at its end or, for means, over it).
+            (each agent's value at its tracking tick of the interval's index, row k its
+            tick k: the interval's start with synchronised clocks) or ``"end"`` (at its end
+            or, for means, over it).
         what: one line for people.
         report: ``(model, means) -> value``.
     """
