@@ -515,3 +515,31 @@ def test_a_link_down_for_an_hour_carries_nothing_and_the_ledger_closes() -> None
     assert inside.sum() > 0 and set(log["status"][inside]) == {"down"}
     assert (log["status"][on & ~inside] == "delivered").all()
     assert res.energy_residual_kwh < 1e-9
+
+
+def _exchange_starts(sc: NetworkScenario) -> dict[int, list[int]]:
+    """Each GER's FCS exchange start times (its pc messages' send times)."""
+    log = GridModel(sc).run().message_log
+    assert log is not None
+    pc = log["kind"] == "pc"
+    return {int(i): sorted(set(log["sent_ms"][pc & (log["src"] == i)].tolist()))
+            for i in np.unique(log["src"][pc])}  # fmt: skip
+
+
+def test_compute_times_draw_from_a_stream_per_agent_and_kind() -> None:
+    """A jitter on the MMPC's compute time leaves every FCS start where it was, and a GER
+    added (at the end) leaves the others' compute times alone: they shared one stream."""
+    from ger_abm.engine import GerSpec, GridPortSpec
+
+    sc = random_scenario(12, n=4, duration_ms=3_600_000)
+    flc = Delay(100.0, "uniform", 50.0)
+    const = dataclasses.replace(sc, timing=TimingSpec(mmpc_compute=Delay(2_000.0), flc_compute=flc))
+    jitter = dataclasses.replace(const, timing=TimingSpec(
+        mmpc_compute=Delay(2_000.0, "uniform", 1.0), flc_compute=flc))  # fmt: skip
+    base = _exchange_starts(const)
+    assert sorted(base) == [0, 1, 2, 3] and all(len(t) == 20 for t in base.values())
+    assert len({t[0] for t in base.values()}) > 1  # the draws differ between agents
+    assert _exchange_starts(jitter) == base
+    alone = GerSpec("G4", e_init_kwh=20.0, tracking="none", grid=GridPortSpec(np.zeros(96)))
+    more = _exchange_starts(dataclasses.replace(const, gers=(*const.gers, alone)))
+    assert {i: t for i, t in more.items() if i < 4} == base

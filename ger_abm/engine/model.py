@@ -349,7 +349,11 @@ class GridModel(mesa.Model):
         )
         self.var_rngs = [np.random.default_rng(s) for s in s_var.spawn(n)]
         self.mmpc_seeds = s_mmpc
-        self.compute_rng = np.random.default_rng(s_compute)
+        # A compute-time stream per agent and kind (MMPC 2i, FLC 2i + 1): the draws of one
+        # do not move another's, and a GER added at the end leaves the others' alone.
+        kids = s_compute.spawn(2 * n)
+        self.mmpc_compute_rngs = [np.random.default_rng(s) for s in kids[0::2]]
+        self.flc_compute_rngs = [np.random.default_rng(s) for s in kids[1::2]]
         incidence = np.zeros((n, m))
         for k, (a, b) in enumerate(self.edge_list):
             incidence[a, k], incidence[b, k] = 1.0, -1.0
@@ -595,7 +599,7 @@ class GridModel(mesa.Model):
         since = max(k - int(self._plan_tick[agent.index]), 0)
         res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
         self.mmpc_calls += 1
-        compute = sc.timing.mmpc_compute.draw(self.compute_rng)
+        compute = sc.timing.mmpc_compute.draw(self.mmpc_compute_rngs[agent.index])
         if compute == 0:
             self._conclude(agent, k, res, problem, t0)
             return
@@ -773,7 +777,7 @@ class GridModel(mesa.Model):
                                                   "p_c": p_c, "me_ref": me_ref}))  # fmt: skip
         compute = self.scenario.timing.flc_compute
         for pos, (i, k) in enumerate(zip(agents, ks, strict=True)):
-            c = compute.draw(self.compute_rng)
+            c = compute.draw(self.flc_compute_rngs[i])
             if c == 0:
                 self._start_exchange(int(i), int(k), float(p_c[pos]))
             else:  # the exchange starts once the FLC's result is there
