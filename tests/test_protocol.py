@@ -8,7 +8,8 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ger_abm.control import fast_compensation
-from ger_abm.engine import GridModel
+from ger_abm.engine import GridModel, SharingProtocol
+from ger_abm.engine.network import Message
 from tests.engine_helpers import FixedPc, random_scenario
 
 
@@ -108,3 +109,81 @@ def test_protocol_against_a_fake_host() -> None:
     accepts = {m.dst: m.value for m in host.sent if m.kind == "accept"}
     assert accepts == {1: 15.0, 2: 12.0}  # 30 of 40 offered: 15 each, then 12 on port 2
     assert host.agreements == [(1, 0, 15.0), (2, 0, 12.0)]
+
+
+def _giver_with_an_offer_out(period: int = 7) -> tuple[FakeHost, SharingProtocol]:
+    """A giver (P_c = 30 kW) whose neighbour asked for 30 kW: its offer is out at 20 ms."""
+    host = FakeHost(0, [1], 2)
+    proto = SharingProtocol()
+    proto.bind(host)
+    host.t = period * 180_000
+    proto.start(period=period, p_c_kw=30.0)
+    host.t += 20
+    proto.on_message(Message("pc", 1, 0, host.t - 10, period, -30.0))
+    assert [(m.kind, m.value) for m in host.sent] == [("pc", 30.0), ("offer", 30.0)]
+    return host, proto
+
+
+def _run_timers(host: FakeHost, until_ms: int) -> None:
+    for t, cb in sorted(host.timers, key=lambda x: x[0]):
+        if t <= until_ms:
+            host.t = t
+            cb()  # type: ignore[operator]
+    host.timers = [x for x in host.timers if x[0] > until_ms]
+
+
+def test_an_acceptance_after_the_givers_exchange_is_late_and_not_carried_out() -> None:
+    """Past start + exchange_ms (6 s) an acceptance is late: counted, not applied, and the
+    giver's exchange is not complete; one at exactly 6 s is in time."""
+    host, proto = _giver_with_an_offer_out()
+    t0 = 7 * 180_000
+    _run_timers(host, t0 + 6_000)
+    host.t = t0 + 7_420
+    proto.on_message(Message("accept", 1, 0, t0 + 7_000, 7, 30.0))
+    assert host.agreements == []
+    assert proto.late == {"accept": 1}
+    assert proto.exchanges == {"taking_part": 1, "complete": 0}
+
+    host, proto = _giver_with_an_offer_out()
+    host.t = t0 + 6_000  # delivered before the exchange's end at this instant (priorities)
+    proto.on_message(Message("accept", 1, 0, t0 + 5_000, 7, 30.0))
+    _run_timers(host, t0 + 6_000)
+    assert host.agreements == [(0, 1, 30.0)]
+    assert proto.late == {}
+    assert proto.exchanges == {"taking_part": 1, "complete": 1}
+
+
+def test_an_acceptance_after_the_next_exchange_began_uncounts_the_completed_one() -> None:
+    host, proto = _giver_with_an_offer_out()
+    _run_timers(host, 8 * 180_000)
+    assert proto.exchanges == {"taking_part": 1, "complete": 1}
+    host.t = 8 * 180_000
+    proto.start(period=8, p_c_kw=0.0)
+    proto.on_message(Message("accept", 1, 0, 7 * 180_000 + 5_000, 7, 30.0))
+    assert host.agreements == []
+    assert proto.late == {"accept": 1}
+    assert proto.exchanges == {"taking_part": 1, "complete": 0}
+
+
+def test_in_the_engine_a_late_acceptance_moves_no_power() -> None:
+    """G1 ticks 1.5 s after G0 and G2, whose P_c reaches G1 over a 600 ms link only after
+    G2's offer deadline: G1 waits for G2's offer up to its acceptance deadline (1.5 + 5.9 s)
+    and its acceptance of G0's offer reaches G0 (which controls their port) at 7.42 s, past
+    G0's 6 s exchange.  It is late, G0's exchange is not complete, nothing flows."""
+    from ger_abm.engine import EdgeSpec, GerSpec, GridPortSpec, LinkSpec, NetworkScenario
+    from ger_abm.engine.protocol import FcsTimings
+
+    g = (GerSpec("G0", role="master", grid=GridPortSpec(p_ref_kw=np.zeros(96)), tracking="fixed"),
+         GerSpec("G1", tracking="fixed", clock_offset_ms=1500),
+         GerSpec("G2", tracking="fixed"))  # fmt: skip
+    fast, slow = LinkSpec(latency_ms=20, jitter="none"), LinkSpec(latency_ms=600, jitter="none")
+    e = (EdgeSpec(0, 1, np.zeros(96), link=fast), EdgeSpec(1, 2, np.zeros(96), link=slow))
+    sc = NetworkScenario("late_accept", g, e, duration_ms=180_000, timings=FcsTimings(
+        offer_deadline_ms=2000, accept_deadline_ms=5900, exchange_ms=6000))  # fmt: skip
+    model = GridModel(sc, tracking={"fixed": FixedPc((30.0, -30.0, 30.0))})
+    res = model.run()
+    assert res.network is not None
+    assert res.network["per_kind"]["accept"]["late"] == 1
+    assert model.ger_agents[0].protocol.exchanges == {"taking_part": 1, "complete": 0}
+    assert model.transfers[1, 0] == 0.0
+    assert res.energy_residual_kwh < 1e-9

@@ -10,9 +10,10 @@ values or its deadline passes, sends its offers (20); (c) each receiver, once it
 offers of every giver it knows of or its deadline passes, scales them (21), trims them to
 each port's headroom under its rating P_RN and sends its acceptances.  The agreed power on
 an edge is applied by the side that controls the port, when it knows the value: the
-receiver at once, the giver when the acceptance arrives.  A
-missing message counts as zero; a lost acceptance leaves the other side's buffer to absorb
-the difference through the physical port (energy is conserved, tracking suffers).
+receiver at once, the giver when the acceptance arrives, within its exchange (``exchange_ms``
+from its start; an acceptance after that is late and not carried out).  A
+missing message counts as zero; a lost or late acceptance leaves the other side's buffer to
+absorb the difference through the physical port (energy is conserved, tracking suffers).
 
 Every computation calls the same helpers as :func:`ger_abm.control.fast_compensation`, on
 full-length vectors, so that without loss and within the deadlines the outcome equals the
@@ -137,7 +138,8 @@ class PeriodState:
 
 @dataclass
 class FcsTimings:
-    """Deadlines of the three rounds after the start of an exchange, ms."""
+    """Deadlines of the three rounds after the start of an exchange, ms: offers, acceptances,
+    and the exchange's end (a giver carries out only the acceptances in by then)."""
 
     offer_deadline_ms: int = 2_000
     accept_deadline_ms: int = 4_000
@@ -162,12 +164,14 @@ class SharingProtocol:
         self.exchange = 0
         self.t_exchange = 0
         self._early: list[Message] = []  # messages of an exchange this agent has not begun
-        #: Messages that came too late to count, per kind (their exchange had moved on, or
-        #: the round they feed had closed at its deadline).
+        #: Messages that came too late to count, per kind (their exchange had moved on or
+        #: ended, or the round they feed had closed at its deadline).
         self.late: dict[str, int] = {}
         #: Exchanges in which this agent asked for or offered compensation, and those whose
-        #: rounds all closed on their data rather than a deadline.
+        #: rounds all closed on their data rather than a deadline (for a giver: with no
+        #: acceptance arriving after its exchange's end).
         self.exchanges = {"taking_part": 0, "complete": 0}
+        self._complete_offers: set[tuple[int, int]] = set()  # complete, with offers out
 
     # -- wiring
     def bind(self, host: Host) -> None:
@@ -236,7 +240,10 @@ class SharingProtocol:
             self._early.append(msg)
             return
         if st is None or tag < current:  # a previous exchange's message
-            self.late[msg.kind] = self.late.get(msg.kind, 0) + 1
+            self._late(msg)
+            return
+        if msg.kind == "accept" and self.host.now_ms() - self.t_exchange > self.timings.exchange_ms:
+            self._late(msg)  # past this giver's exchange: not carried out
             return
         if st.by_deadline and msg.kind in ("pc", "offer"):  # its round closed without it
             if (st.p_c > 0 and st.offers_sent) or (st.p_c < 0 and st.accepted):
@@ -251,6 +258,15 @@ class SharingProtocol:
         elif msg.kind == "accept":  # a giver records every acceptance it hears
             st.accepted_in[msg.src] = msg.value
             self.host.agreed(giver=self.index, receiver=msg.src, kw=msg.value)
+
+    def _late(self, msg: Message) -> None:
+        """A message too late to count; an acceptance after the giver's exchange ended
+        makes that exchange incomplete."""
+        self.late[msg.kind] = self.late.get(msg.kind, 0) + 1
+        tag = (msg.period, msg.exchange)
+        if msg.kind == "accept" and tag in self._complete_offers:
+            self._complete_offers.discard(tag)
+            self.exchanges["complete"] -= 1
 
     # round (b)
     def _maybe_offer(self) -> None:
@@ -330,6 +346,8 @@ class SharingProtocol:
             if st.p_c != 0:
                 self.exchanges["taking_part"] += 1
                 self.exchanges["complete"] += int(not st.by_deadline)
+                if not st.by_deadline and st.offers_sent:  # a late acceptance may undo it
+                    self._complete_offers.add(tag)
             self.on_exchange_done()
 
     def on_exchange_done(self) -> None:
