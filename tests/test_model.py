@@ -543,3 +543,71 @@ def test_compute_times_draw_from_a_stream_per_agent_and_kind() -> None:
     alone = GerSpec("G4", e_init_kwh=20.0, tracking="none", grid=GridPortSpec(np.zeros(96)))
     more = _exchange_starts(dataclasses.replace(const, gers=(*const.gers, alone)))
     assert {i: t for i, t in more.items() if i < 4} == base
+
+
+def _master_and_slave(down: tuple[tuple[int, int], ...], periods: int) -> NetworkScenario:
+    """A master and a slave ticking 1999 ms after it, waiting 898.5 s for its plan: the
+    master's next plan reaches it before the deadline when this period's is lost."""
+    from ger_abm.engine import EdgeSpec, GerSpec, GridPortSpec
+
+    rng = np.random.default_rng(1)
+    gers = (GerSpec("M", role="master", grid=GridPortSpec(p_ref_kw=np.full(96, 30.0)),
+                    p_u_var_kw=rng.normal(0, 10, 96)),
+            GerSpec("S", clock_offset_ms=1999, p_u_var_kw=rng.normal(0, 10, 96)))  # fmt: skip
+    link = LinkSpec(latency_ms=20, jitter="none", down=down)
+    p_ref = rng.normal(0, 15, 96) + 40 * np.sin(np.arange(96) / 5)
+    return NetworkScenario("newer_plan", gers, (EdgeSpec(0, 1, p_ref, link=link),),
+                           duration_ms=periods * MMPC_PERIOD_MS,
+                           timing=TimingSpec(plan_deadline_ms=898_500))  # fmt: skip
+
+
+def _plans_and_solves(sc: NetworkScenario) -> tuple[Any, dict[int, np.ndarray], dict[int, Any]]:
+    model = GridModel(sc)
+    sent: dict[int, np.ndarray] = {}
+    send = model.net.send
+
+    def spy_send(msg: Any) -> None:
+        if msg.kind == "plan":
+            sent[msg.period] = msg.data
+        send(msg)
+
+    model.net.send = spy_send  # type: ignore[method-assign]
+    solves: dict[int, Any] = {}
+    real = model.ger_agents[1].mmpc_problem
+
+    def spy(slots: Any, e_now: float, from_masters: Any) -> Any:
+        solves[model.kernel.now_ms] = (int(slots[0]), from_masters.get(0))
+        return real(slots, e_now, from_masters)
+
+    model.ger_agents[1].mmpc_problem = spy  # type: ignore[method-assign]
+    return model.run(), sent, solves
+
+
+def test_a_plan_of_a_later_period_is_kept_for_it_not_used_for_this_one() -> None:
+    """Period 1's plan is lost; at period 1's deadline (1,800,499 ms) the slave already
+    has period 2's (sent at 1,800,000 ms): it solves period 1 with period 0's plan shifted
+    by one slot, and period 2, at its tick 2 s later, with period 2's plan on time.  It used
+    period 2's plan for period 1, unshifted, and called it "previous, shifted"."""
+    res, sent, solves = _plans_and_solves(_master_and_slave(((899_000, 901_000),), 3))
+    assert sorted(sent) == [0, 1, 2]
+    assert sorted(solves) == [1_999, 1_800_499, 1_801_999]
+    first, late, third = (solves[t] for t in sorted(solves))
+    assert [first[0], late[0], third[0]] == [0, 1, 2]
+    np.testing.assert_array_equal(first[1], sent[0])
+    np.testing.assert_array_equal(late[1], np.concatenate([sent[0][1:], sent[0][-1:]]))
+    np.testing.assert_array_equal(third[1], sent[2])
+    assert res.plans is not None
+    assert (res.plans["on_time"], res.plans["missing_used_previous"],
+            res.plans["missing_used_own_ref"], res.plans["late"]) == (2, 1, 0, 0)  # fmt: skip
+    assert res.plans["not_this_period"] == [
+        {"ger": "S", "master": "M", "t_ms": 1_800_499, "used": "previous, shifted"}]
+
+
+def test_without_an_earlier_plan_a_later_periods_plan_leaves_the_slave_its_own_ref() -> None:
+    res, sent, solves = _plans_and_solves(_master_and_slave(((0, 100),), 2))
+    assert sorted(sent) == [0, 1] and sorted(solves) == [900_499, 901_999]
+    assert solves[900_499][1] is None  # period 0 with its own P_ref: no plan of period <= 0
+    np.testing.assert_array_equal(solves[901_999][1], sent[1])
+    assert res.plans is not None
+    assert res.plans["on_time"] == 1 and res.plans["missing_used_own_ref"] == 1
+    assert res.plans["missing_used_previous"] == 0

@@ -247,7 +247,8 @@ class SimulationResult:
         plans: the MMPC coordination: plan messages ``sent``; plans a slave solved with
             ``on_time``; plans that arrived ``late`` (after the slave had solved that
             period); ports solved without this period's plan, ``missing_used_previous``
-            (the last plan received, shifted) or ``missing_used_own_ref``; and
+            (the latest plan received for an earlier period, shifted) or
+            ``missing_used_own_ref``; and
             ``not_this_period``, each such use (slave, master, time, what was used).
         network: what a timing study reads (:meth:`GridModel._network_report`).
         timings_s: wall time spent per part of the model, s.
@@ -427,8 +428,9 @@ class GridModel(mesa.Model):
         self.edge_acc_ms = 0
         self.mmpc_calls = 0
         self.mmpc_failures: list[dict[str, Any]] = []
-        # The slaves' side of the MMPC coordination (plans received, waiting, solved).
-        self._received: list[dict[int, tuple[int, float, np.ndarray | None]]] = [
+        # The slaves' side of the MMPC coordination (plans received, waiting, solved):
+        # slave -> master -> period -> (when the plan's first slot began, its data).
+        self._received: list[dict[int, dict[int, tuple[float, np.ndarray | None]]]] = [
             {} for _ in range(n)
         ]
         # slave -> (period, its MMPC instant, its energy then)
@@ -561,7 +563,11 @@ class GridModel(mesa.Model):
         masters solve and, once their plan is in force (after its compute time), send each
         neighbouring slave a ``plan`` message with the power it puts into it per slot;
         slaves solve when they have the plans of all their masters for this period, or at
-        the deadline ``timing.plan_deadline_ms`` (:meth:`_follow_step`).
+        the deadline ``timing.plan_deadline_ms`` (:meth:`_follow_step`).  A plan of a later
+        period than the one a slave waits for (its master's next, which can arrive before a
+        long deadline when this period's was lost) waits for that period: a period is
+        solved with its own plan, an earlier one shifted, or the slave's own P_ref, never
+        with a plan for slots that start later.
 
         A solve that does not succeed is not carried out: the agent keeps its plan in force
         (shifted to now, as its slots run on), or with none yet the nominal plan (ports at
@@ -653,9 +659,7 @@ class GridModel(mesa.Model):
     def _on_plan(self, msg: Message) -> None:
         """A master's plan reaches a slave."""
         i = msg.dst
-        held = self._received[i].get(msg.src)
-        if held is None or msg.period >= held[0]:  # a slower, older plan does not replace
-            self._received[i][msg.src] = (msg.period, msg.value, msg.data)
+        self._received[i].setdefault(msg.src, {})[msg.period] = (msg.value, msg.data)
         waiting = self._waiting.get(i)
         if waiting is not None and msg.period == waiting[0]:
             self._check_plans(i)
@@ -666,7 +670,7 @@ class GridModel(mesa.Model):
         """The slave solves once it has every master's plan for the period it waits for."""
         k = self._waiting[i][0]
         got = self._received[i]
-        if all(m in got and got[m][0] == k for m in self._masters[i]):
+        if all(k in got.get(m, ()) for m in self._masters[i]):
             self._ready(i)
 
     def _plan_deadline(self, i: int, k: int) -> None:
@@ -682,8 +686,9 @@ class GridModel(mesa.Model):
 
     def _follow_step(self) -> None:
         """The slaves ready now solve, in index order: each master's port carries the plan
-        received for this period, else the last one received shifted to now, else the
-        slave's own P_ref; which one is counted (and logged where not this period's)."""
+        received for this period, else the latest received for an earlier period shifted
+        to now, else the slave's own P_ref; which one is counted (and logged where not this
+        period's).  Plans of later periods are kept for them; older ones are dropped."""
         t_wall = time.perf_counter()
         self.advance_to_now()
         now = self.kernel.now_ms
@@ -697,11 +702,14 @@ class GridModel(mesa.Model):
                 m = self.ports.other_end(e, i) if kind == "edge" else -1
                 if m < 0 or self.ger_agents[m].role != "master":
                     continue
-                got = self._received[i].get(m)
-                if got is None:
+                held = self._received[i].get(m, {})
+                period = max((p for p in held if p <= k), default=None)
+                if period is None:
                     self._plan_used(i, m, now, "own P_ref")
                     continue
-                period, start, data = got
+                for p in [p for p in held if p < period]:
+                    del held[p]
+                start, data = held[period]
                 assert data is not None
                 shift = max(round((t0 - start) / MMPC_PERIOD_MS), 0)  # to its own slots
                 given[e] = data[np.minimum(shift + np.arange(data.size), data.size - 1)]

@@ -64,8 +64,10 @@ class TimingSpec:
         mmpc_compute: an MMPC solve's compute time: read at its instant, in force after.
         flc_compute: the tracking's compute time: the FCS exchange starts after it.
         plan_deadline_ms: how long a slave waits, from its own MMPC instant, for the plans
-            of its masters before it solves with what it has (the last plan received,
-            shifted to now, or its own P_ref).
+            of its masters before it solves with what it has (the latest plan received for
+            an earlier period, shifted to now, or its own P_ref).  A master's plan for a
+            later period, which may arrive before a long deadline when this period's was
+            lost, is kept for that period, not used for this one.
     """
 
     mmpc_compute: Delay = Delay()
