@@ -247,7 +247,8 @@ class SimulationResult:
         plans: the MMPC coordination: plan messages ``sent``; plans a slave solved with
             ``on_time``; plans that arrived ``late`` (after the slave had solved that
             period); ports solved without this period's plan, ``missing_used_previous``
-            (the last plan received, shifted) or ``missing_used_own_ref``; and
+            (the latest plan received for an earlier period, shifted) or
+            ``missing_used_own_ref``; and
             ``not_this_period``, each such use (slave, master, time, what was used).
         network: what a timing study reads (:meth:`GridModel._network_report`).
         timings_s: wall time spent per part of the model, s.
@@ -349,7 +350,11 @@ class GridModel(mesa.Model):
         )
         self.var_rngs = [np.random.default_rng(s) for s in s_var.spawn(n)]
         self.mmpc_seeds = s_mmpc
-        self.compute_rng = np.random.default_rng(s_compute)
+        # A compute-time stream per agent and kind (MMPC 2i, FLC 2i + 1): the draws of one
+        # do not move another's, and a GER added at the end leaves the others' alone.
+        kids = s_compute.spawn(2 * n)
+        self.mmpc_compute_rngs = [np.random.default_rng(s) for s in kids[0::2]]
+        self.flc_compute_rngs = [np.random.default_rng(s) for s in kids[1::2]]
         incidence = np.zeros((n, m))
         for k, (a, b) in enumerate(self.edge_list):
             incidence[a, k], incidence[b, k] = 1.0, -1.0
@@ -412,16 +417,20 @@ class GridModel(mesa.Model):
         self.recorder = Recorder(columns)
         self.messages = MessageLog()
         self.net.observers.append(self.messages.observe)
-        # Each agent's latest tracking: (16)-(18) at its own tracking instant.
+        # What the interval being recorded holds of each agent's tracking, (16)-(18): row k
+        # its tick k (the latest tick <= k it has reached by the interval's end).  The ticks
+        # not recorded yet wait in _tracking_ticks as (agents, their ticks, values).
         self.tracking_in = {k: np.zeros(n) for k in ("delta_e_ref", "m_a", "np_c", "p_c",
                                                      "me_ref")}  # fmt: skip
+        self._tracking_ticks: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
         self.edge_acc = np.zeros(m)
         self.ext_acc = np.zeros(n)
         self.edge_acc_ms = 0
         self.mmpc_calls = 0
         self.mmpc_failures: list[dict[str, Any]] = []
-        # The slaves' side of the MMPC coordination (plans received, waiting, solved).
-        self._received: list[dict[int, tuple[int, float, np.ndarray | None]]] = [
+        # The slaves' side of the MMPC coordination (plans received, waiting, solved):
+        # slave -> master -> period -> (when the plan's first slot began, its data).
+        self._received: list[dict[int, dict[int, tuple[float, np.ndarray | None]]]] = [
             {} for _ in range(n)
         ]
         # slave -> (period, its MMPC instant, its energy then)
@@ -432,6 +441,7 @@ class GridModel(mesa.Model):
                            "missing_used_own_ref": 0}  # fmt: skip
         self.plan_log: list[dict[str, Any]] = []
         self._mmpc_tick = np.zeros(n, dtype=np.int64)  # each agent's latest 15-min tick
+        self._plan_tick = np.zeros(n, dtype=np.int64)  # the tick its plan in force solved
         self._u_cycle: np.ndarray | None = None  # the U-layers' forecast over one cycle
         self._masters = [  # each agent's neighbouring masters
             [j for j in self.neighbours[i] if gers[j].role == "master"] for i in range(n)
@@ -553,7 +563,11 @@ class GridModel(mesa.Model):
         masters solve and, once their plan is in force (after its compute time), send each
         neighbouring slave a ``plan`` message with the power it puts into it per slot;
         slaves solve when they have the plans of all their masters for this period, or at
-        the deadline ``timing.plan_deadline_ms`` (:meth:`_follow_step`).
+        the deadline ``timing.plan_deadline_ms`` (:meth:`_follow_step`).  A plan of a later
+        period than the one a slave waits for (its master's next, which can arrive before a
+        long deadline when this period's was lost) waits for that period: a period is
+        solved with its own plan, an earlier one shifted, or the slave's own P_ref, never
+        with a plan for slots that start later.
 
         A solve that does not succeed is not carried out: the agent keeps its plan in force
         (shifted to now, as its slots run on), or with none yet the nominal plan (ports at
@@ -578,16 +592,20 @@ class GridModel(mesa.Model):
 
     def _decide(self, agent: GerAgent, k: int, t0: int, e_init: float,
                 given: dict[int, np.ndarray]) -> None:  # fmt: skip
-        """Solve the agent's problem for slots from ``t0``, from the energy ``e_init`` it
-        measured then; the plan is in force after the compute time."""
+        """Solve the agent's problem at its 15-min tick ``k`` (at ``t0``), from the energy
+        ``e_init`` it measured then; the plan is in force after the compute time.
+
+        Slots are counted on the agent's own clock: tick k plans slots k, k + 1, ... (a
+        fast clock's tick k falls just before true time's slot k begins, a slow one's just
+        after), and the GA's warm start rolls by the ticks since the plan in force."""
         sc = self.scenario
-        slots = t0 // MMPC_PERIOD_MS + np.arange(sc.horizon)
+        slots = k + np.arange(sc.horizon)
         problem = agent.mmpc_problem(slots, e_init, given)
         seed = int(self.mmpc_seeds.spawn(1)[0].generate_state(1)[0])
-        since = max(int((t0 - self.plans.t0_ms[agent.index]) // MMPC_PERIOD_MS), 0)
+        since = max(k - int(self._plan_tick[agent.index]), 0)
         res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
         self.mmpc_calls += 1
-        compute = sc.timing.mmpc_compute.draw(self.compute_rng)
+        compute = sc.timing.mmpc_compute.draw(self.mmpc_compute_rngs[agent.index])
         if compute == 0:
             self._conclude(agent, k, res, problem, t0)
             return
@@ -641,9 +659,7 @@ class GridModel(mesa.Model):
     def _on_plan(self, msg: Message) -> None:
         """A master's plan reaches a slave."""
         i = msg.dst
-        held = self._received[i].get(msg.src)
-        if held is None or msg.period >= held[0]:  # a slower, older plan does not replace
-            self._received[i][msg.src] = (msg.period, msg.value, msg.data)
+        self._received[i].setdefault(msg.src, {})[msg.period] = (msg.value, msg.data)
         waiting = self._waiting.get(i)
         if waiting is not None and msg.period == waiting[0]:
             self._check_plans(i)
@@ -654,7 +670,7 @@ class GridModel(mesa.Model):
         """The slave solves once it has every master's plan for the period it waits for."""
         k = self._waiting[i][0]
         got = self._received[i]
-        if all(m in got and got[m][0] == k for m in self._masters[i]):
+        if all(k in got.get(m, ()) for m in self._masters[i]):
             self._ready(i)
 
     def _plan_deadline(self, i: int, k: int) -> None:
@@ -670,8 +686,9 @@ class GridModel(mesa.Model):
 
     def _follow_step(self) -> None:
         """The slaves ready now solve, in index order: each master's port carries the plan
-        received for this period, else the last one received shifted to now, else the
-        slave's own P_ref; which one is counted (and logged where not this period's)."""
+        received for this period, else the latest received for an earlier period shifted
+        to now, else the slave's own P_ref; which one is counted (and logged where not this
+        period's).  Plans of later periods are kept for them; older ones are dropped."""
         t_wall = time.perf_counter()
         self.advance_to_now()
         now = self.kernel.now_ms
@@ -685,11 +702,14 @@ class GridModel(mesa.Model):
                 m = self.ports.other_end(e, i) if kind == "edge" else -1
                 if m < 0 or self.ger_agents[m].role != "master":
                     continue
-                got = self._received[i].get(m)
-                if got is None:
+                held = self._received[i].get(m, {})
+                period = max((p for p in held if p <= k), default=None)
+                if period is None:
                     self._plan_used(i, m, now, "own P_ref")
                     continue
-                period, start, data = got
+                for p in [p for p in held if p < period]:
+                    del held[p]
+                start, data = held[period]
                 assert data is not None
                 shift = max(round((t0 - start) / MMPC_PERIOD_MS), 0)  # to its own slots
                 given[e] = data[np.minimum(shift + np.arange(data.size), data.size - 1)]
@@ -721,6 +741,7 @@ class GridModel(mesa.Model):
         the slot its ticks have reached since): its slots, port schedules, references."""
         i = agent.index
         agent.plan = res
+        self._plan_tick[i] = self._mmpc_tick[i] if k is None else k
         slot = 0 if k is None else int(self._mmpc_tick[i]) - k
         self.plans.adopt(i, res, t0, e_init, slot)
         self.ports.schedule(i, res.p_r)
@@ -749,26 +770,27 @@ class GridModel(mesa.Model):
         me_ref = self.plans.points_now(now, rows=agents)
         de = delta_e_ref(me_ref, self.fleet.e_b[agents])  # (16)
         m_a = self.plans.m_a(now, rows=agents)  # (17)
-        ti = self.tracking_in
-        for key, v in (("delta_e_ref", de), ("m_a", m_a), ("me_ref", me_ref)):
-            ti[key][agents] = v
-        groups: dict[int, list[int]] = {}
-        for i in agents:
-            groups.setdefault(id(self.ger_agents[i].tracking), []).append(int(i))
+        np_c, p_c = np.empty(agents.size), np.empty(agents.size)
+        groups: dict[int, list[int]] = {}  # positions in `agents`, per policy
+        for pos, i in enumerate(agents):
+            groups.setdefault(id(self.ger_agents[i].tracking), []).append(pos)
         for members in groups.values():
-            idx = np.array(members)
-            pol = self.ger_agents[members[0]].tracking
-            out_np, out_p = pol(TrackingInputs(idx, ti["delta_e_ref"][idx], ti["m_a"][idx],
-                                               self.p_b_plan[idx], self.fleet.p_bn[idx]))  # fmt: skip
-            ti["np_c"][idx], ti["p_c"][idx] = out_np, out_p
+            at = np.array(members)
+            idx = agents[at]
+            pol = self.ger_agents[int(idx[0])].tracking
+            out_np, out_p = pol(TrackingInputs(idx, de[at], m_a[at], self.p_b_plan[idx],
+                                               self.fleet.p_bn[idx]))  # fmt: skip
+            np_c[at], p_c[at] = out_np, out_p
+        self._tracking_ticks.append((agents, ks, {"delta_e_ref": de, "m_a": m_a, "np_c": np_c,
+                                                  "p_c": p_c, "me_ref": me_ref}))  # fmt: skip
         compute = self.scenario.timing.flc_compute
-        for i, k in zip(agents, ks, strict=True):
-            c = compute.draw(self.compute_rng)
+        for pos, (i, k) in enumerate(zip(agents, ks, strict=True)):
+            c = compute.draw(self.flc_compute_rngs[i])
             if c == 0:
-                self._start_exchange(int(i), int(k), float(ti["p_c"][i]))
+                self._start_exchange(int(i), int(k), float(p_c[pos]))
             else:  # the exchange starts once the FLC's result is there
                 self.kernel.call_at(now + c, Priority.TRACKING, functools.partial(
-                    self._start_exchange, int(i), int(k), float(ti["p_c"][i])))  # fmt: skip
+                    self._start_exchange, int(i), int(k), float(p_c[pos])))  # fmt: skip
 
     def _start_exchange(self, i: int, k: int, p_c: float) -> None:
         """Agent i's FCS exchange k begins, unless a later one already has (a compute time
@@ -783,6 +805,7 @@ class GridModel(mesa.Model):
         """Record the interval that ends now (before the MMPC may replace the plans)."""
         if not self.recorder.is_open:
             return
+        self._tracking_row(len(self.recorder.rows))
         p_b, dp = self.fleet.take_averages()
         span = max(self.edge_acc_ms, 1)
         means = {"p_b": p_b, "dp": dp, "edge": self.edge_acc / span, "ext": self.ext_acc / span}
@@ -790,6 +813,25 @@ class GridModel(mesa.Model):
         self.edge_acc = np.zeros(len(self.edge_list))
         self.ext_acc = np.zeros(self.n_agents)
         self.edge_acc_ms = 0
+
+    def _tracking_row(self, row: int) -> None:
+        """The tracking columns of interval ``row``, by tick index, not true time: each
+        agent's values of its tick ``row``.  A fast clock's next tick falls just before the
+        interval ends and waits for the next row; a slow clock that has not reached tick
+        ``row`` yet (days in, at hundreds of ppm) keeps its latest tick."""
+        ti, keep = self.tracking_in, []
+        for agents, ks, values in self._tracking_ticks:
+            due = ks <= row
+            if due.all():
+                for key, v in values.items():
+                    ti[key][agents] = v
+            elif due.any():
+                for key, v in values.items():
+                    ti[key][agents[due]] = v[due]
+                keep.append((agents[~due], ks[~due], {k: v[~due] for k, v in values.items()}))
+            else:
+                keep.append((agents, ks, values))
+        self._tracking_ticks = keep
 
     # ------------------------------------------------------------------ integration
 

@@ -1,7 +1,8 @@
 """Agents' own clocks, and ticks batched across the agents that fall on one instant.
 
 An agent's k-th tick of a period P (the 15-min MMPC, the 3-min tracking) falls at true time
-``offset + round(k P (1 + drift))`` ms.  Its ticks are known in advance, so a
+``offset + round(k P (1 + drift))`` ms: a positive drift is a slow clock, a negative one a
+fast clock.  Its ticks are known in advance, so a
 :class:`Ticker` schedules one event per distinct instant and hands the step every agent
 that ticks then, as one array: with synchronised clocks that is all of them, once a period,
 and the vectorised step keeps its speed.
@@ -50,8 +51,8 @@ class Delay:
             p.add(f"{where}.jitter_ms", self.jitter_ms, "must be a number of ms in [0, 3600000]")
 
 
-#: A slave's wait for its masters' plans ends before its next 15-min tick, even on a clock
-#: at the largest drift allowed (1000 ppm: ticks 899,100 ms apart).
+#: A slave's wait for its masters' plans ends before its next 15-min tick, even on the
+#: fastest clock allowed (drift -1000 ppm, 1000 ppm fast: ticks 899,100 ms apart).
 MAX_PLAN_DEADLINE_MS = 899_000
 
 
@@ -63,8 +64,10 @@ class TimingSpec:
         mmpc_compute: an MMPC solve's compute time: read at its instant, in force after.
         flc_compute: the tracking's compute time: the FCS exchange starts after it.
         plan_deadline_ms: how long a slave waits, from its own MMPC instant, for the plans
-            of its masters before it solves with what it has (the last plan received,
-            shifted to now, or its own P_ref).
+            of its masters before it solves with what it has (the latest plan received for
+            an earlier period, shifted to now, or its own P_ref).  A master's plan for a
+            later period, which may arrive before a long deadline when this period's was
+            lost, is kept for that period, not used for this one.
     """
 
     mmpc_compute: Delay = Delay()
@@ -87,7 +90,9 @@ class Clock:
 
     Attributes:
         offset_ms: its phase against true time, ms (>= 0).
-        drift_ppm: its rate error, parts per million.
+        drift_ppm: its rate error, parts per million: > 0 a slow clock (its ticks further
+            apart than true time's: +1000 ppm, 15-min ticks 900,900 ms apart), < 0 a fast one
+            (-1000 ppm: 899,100 ms apart).
     """
 
     offset_ms: int = 0
