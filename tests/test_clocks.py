@@ -122,3 +122,30 @@ def test_a_slow_clock_that_has_not_reached_the_rows_tick_keeps_its_latest() -> N
     assert rows.size == 1000 and np.flatnonzero(want != rows).tolist() == list(range(989, 1000))
     np.testing.assert_array_equal(res.p_c_kw[:, 0], ticks[want, 3])
     np.testing.assert_array_equal(res.delta_e_ref_in_kwh[:, 0], ticks[want, 0])
+
+
+def test_an_agents_mmpc_seeds_do_not_depend_on_the_others_solve_order() -> None:
+    """The seeds an agent's solves get (the GA's) are its own: offsetting another GER's
+    clock, which reorders the solves at each 15-min instant, leaves them alone."""
+
+    def seeds(offset_ms: int) -> dict[int, list[int]]:
+        sc = random_scenario(11, n=3, duration_ms=3_600_000)
+        gers = tuple(dataclasses.replace(g, clock_offset_ms=offset_ms) if i == 0 else g
+                     for i, g in enumerate(sc.gers))  # fmt: skip
+        model = GridModel(dataclasses.replace(sc, gers=gers))
+        seen: dict[int, list[int]] = {}
+        for agent in model.ger_agents:
+            real = agent.solve
+
+            def solve(problem: Any, method: str, options: Any, seed: int, since: int,
+                      _i: int = agent.index, _real: Any = real) -> Any:  # fmt: skip
+                seen.setdefault(_i, []).append(seed)
+                return _real(problem, method, options, seed, since)
+
+            agent.solve = solve  # type: ignore[method-assign]
+        model.run()
+        return seen
+
+    synced, offset = seeds(0), seeds(700)
+    assert all(len(v) >= 4 for v in synced.values())
+    assert synced == offset

@@ -349,7 +349,9 @@ class GridModel(mesa.Model):
             [np.random.default_rng(s) for s in s_links.spawn(m)],
         )
         self.var_rngs = [np.random.default_rng(s) for s in s_var.spawn(n)]
-        self.mmpc_seeds = s_mmpc
+        # An MMPC seed stream per agent (the GA's): its seeds do not depend on the order in
+        # which the agents solve (clock offsets reorder them) or on the other agents.
+        self.mmpc_seeds = s_mmpc.spawn(n)
         # A compute-time stream per agent and kind (MMPC 2i, FLC 2i + 1): the draws of one
         # do not move another's, and a GER added at the end leaves the others' alone.
         kids = s_compute.spawn(2 * n)
@@ -601,7 +603,7 @@ class GridModel(mesa.Model):
         sc = self.scenario
         slots = k + np.arange(sc.horizon)
         problem = agent.mmpc_problem(slots, e_init, given)
-        seed = int(self.mmpc_seeds.spawn(1)[0].generate_state(1)[0])
+        seed = int(self.mmpc_seeds[agent.index].spawn(1)[0].generate_state(1)[0])
         since = max(k - int(self._plan_tick[agent.index]), 0)
         res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
         self.mmpc_calls += 1
