@@ -63,3 +63,26 @@ def test_link_preset_table_matches_the_shipped_presets() -> None:
         b = p.get("burst")
         assert (burst == "-") if b is None else [float(x) for x in burst.split(",")] == [
             b["p_enter"], b["p_exit"], b["loss_bad"]], name  # fmt: skip
+
+
+def test_message_size_rule_matches_the_links() -> None:
+    """The README's message size is the one a link serialises: 40 bytes plus 8 per number,
+    a plan of T slots carrying its value and its T slots (40 + 8 (1 + T) bytes)."""
+    import numpy as np
+
+    from ger_abm.engine.kernel import Kernel
+    from ger_abm.engine.network import HEADER_BYTES, LinkSpec, Message, MessageNetwork
+
+    text = " ".join((ROOT / "README.md").read_text().split())
+    m = re.search(r"a message of (\d+) bytes plus 8 per number it carries \(its value; a plan "
+                  r"also its T slots: (\d+) \+ 8 \(1 \+ T\) bytes\)", text)  # fmt: skip
+    assert m, "the README's message size rule"
+    assert int(m.group(1)) == int(m.group(2)) == HEADER_BYTES
+    link = LinkSpec(latency_ms=0, jitter="none", bandwidth_kbps=8.0)  # 8 bit/ms: 1 ms a byte
+    net = MessageNetwork(Kernel(), [(0, 1)], [link], [np.random.default_rng(0)])
+    net.handlers[1] = lambda msg: None
+    for t in (1, 24, 96):
+        sent = 1_000_000 * t  # the queue empty again
+        plan = Message("plan", 0, 1, sent, 0, 0.0, data=np.zeros(t))
+        assert net.send(plan) == HEADER_BYTES + 8 * (1 + t)
+    assert net.send(Message("pc", 0, 1, 10**9, 0, 0.0)) == HEADER_BYTES + 8
