@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import tomllib
 
+import pytest
+
 from ger_abm.cli import SCENARIO_DIR
 from ger_abm.engine.network import BurstSpec, LinkSpec
+from ger_abm.errors import ConfigError, Problem
 from ger_abm.io.network_toml import PRESETS_FILE, load_network, network_from_dict, read_toml
 
 
@@ -52,3 +55,19 @@ def test_edge_defaults_may_name_a_preset() -> None:
     sc = network_from_dict(raw, "x.toml")
     assert {e.link.latency_ms for e in sc.edges} == {2}
     assert all(e.link.bandwidth_kbps == 50_000.0 for e in sc.edges)
+
+
+def test_one_bad_ger_value_is_one_problem_not_one_per_edge_naming_it() -> None:
+    """A GER dropped for a bad value still has its name: the [[edge]]s naming it are not
+    reported as naming no GER."""
+    raw = read_toml(SCENARIO_DIR / "feeder_lte.toml")
+    raw["ger"][1]["clock_offset_ms"] = 60.5  # DER2, named by edge[0] and edge[1]
+    with pytest.raises(ConfigError) as info:
+        network_from_dict(raw, "x.toml")
+    assert info.value.records == (Problem("ger[1].clock_offset_ms", 60.5, "must be an integer"),)
+    raw["ger"][1]["name"] = 7  # a GER without a name: the edges naming "DER2" name none
+    with pytest.raises(ConfigError) as info:
+        network_from_dict(raw, "x.toml")
+    fields = [q.field for q in info.value.records]
+    assert fields[:2] == ["ger[1].clock_offset_ms", "ger[1].name"]
+    assert "edge[0].b" in fields and "edge[1].a" in fields

@@ -323,6 +323,9 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xF11E]))
     k = np.arange(SLOTS)
     gers: list[GerSpec] = []
+    # Every [[ger]]'s name, also of a GER dropped for a bad value (the file still has one
+    # problem then, not also one per edge that names it).
+    index_of: dict[str, int] = {}
     for i, t in enumerate(ger_tables):
         where = f"ger[{i}]"
         names[f"gers[{i}]"] = where
@@ -353,6 +356,8 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
             origin = where if key in t or key not in merged else "defaults"
             names[f"gers[{i}].{key}"] = f"{origin}.{key}"
             strings[key] = r.string(merged, key, origin, default)
+        if strings["name"] is not None:
+            index_of[strings["name"]] = i
         if "grid_p_ref_kw" not in merged:
             for key in ("grid_p_rn_kw", "grid_alpha"):
                 if key in t:
@@ -402,7 +407,6 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
                               alpha_a=alpha or 0.0, alpha_b=alpha or 0.0,
                               link=_make_link(default_link)))  # fmt: skip
     # [[edge]]: one edge each, its GERs by name, its own rating, variation and link.
-    index_of = {g.name: i for i, g in enumerate(gers)}
     edge_tables = raw.get("edge", [])
     if not isinstance(edge_tables, list):
         p.add("edge", edge_tables, "must be an array of tables [[edge]]")
