@@ -71,3 +71,24 @@ def test_one_bad_ger_value_is_one_problem_not_one_per_edge_naming_it() -> None:
     fields = [q.field for q in info.value.records]
     assert fields[:2] == ["ger[1].clock_offset_ms", "ger[1].name"]
     assert "edge[0].b" in fields and "edge[1].a" in fields
+
+
+def test_bad_edge_defaults_link_values_are_refused_when_every_edge_names_its_link() -> None:
+    raw = read_toml(SCENARIO_DIR / "feeder_lte.toml")  # [[edge]]s only, each with a link
+    raw["edge_defaults"].update({"latency_ms": -5, "jitter": "bogus", "loss": 7.0})
+    with pytest.raises(ConfigError) as info:
+        network_from_dict(raw, "x.toml")
+    fields = [q.field for q in info.value.records]
+    assert fields == ["edge_defaults.latency_ms", "edge_defaults.jitter", "edge_defaults.loss"]
+    raw = read_toml(SCENARIO_DIR / "feeder_lte.toml")
+    raw["edge_defaults"]["link"] = {"latency_ms": 5, "burst": {"p_enter": 2.0, "p_exit": 0.1,
+                                                               "loss_bad": 0.1}}  # fmt: skip
+    with pytest.raises(ConfigError) as info:
+        network_from_dict(raw, "x.toml")
+    assert info.value.records == (
+        Problem("edge_defaults.link.burst.p_enter", 2.0, "must be a probability in [0, 1]"),
+    )
+    # A good default link, and one by a preset's name, are accepted as before.
+    raw["edge_defaults"]["link"] = "fibre"
+    raw["edge_defaults"]["latency_ms"] = 3
+    assert len(network_from_dict(raw, "x.toml").edges) == 14

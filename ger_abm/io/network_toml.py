@@ -377,9 +377,15 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
 
     presets = _presets(r, raw)
     default_link: dict[str, Any] = {}
+    default_parts: list[tuple[dict[str, Any], str]] = []  # an inline link, the own keys
     if "link" in edge_def:
-        default_link = dict(_resolve_link(r, edge_def["link"], "edge_defaults.link", presets))
-    default_link.update(_link_values(r, edge_def, "edge_defaults"))
+        resolved = _resolve_link(r, edge_def["link"], "edge_defaults.link", presets)
+        default_link = dict(resolved)
+        if isinstance(edge_def["link"], dict):  # a preset by name is checked as a preset
+            default_parts.append((resolved, "edge_defaults.link"))
+    own_link = _link_values(r, edge_def, "edge_defaults")
+    default_link.update(own_link)
+    default_parts.append((own_link, "edge_defaults"))
     alpha = r.number(edge_def, "alpha", "edge_defaults", 0.2)
     p_rn = r.number(edge_def, "p_rn_kw", "edge_defaults", 160.0)
     pairs = topo.get("edges", [])
@@ -406,6 +412,12 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         edges.append(EdgeSpec(a=pair[0], b=pair[1], p_ref_kw=ref, p_rn_kw=p_rn or 0.0,
                               alpha_a=alpha or 0.0, alpha_b=alpha or 0.0,
                               link=_make_link(default_link)))  # fmt: skip
+    if not edges:
+        # No [topology] edge carries the default link, so the scenario's validation will
+        # not see it: check it here, as the presets are (also when every [[edge]] names
+        # its own link).
+        for values, where in default_parts:
+            _make_link(values).validate(p, where)
     # [[edge]]: one edge each, its GERs by name, its own rating, variation and link.
     edge_tables = raw.get("edge", [])
     if not isinstance(edge_tables, list):
