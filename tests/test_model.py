@@ -515,3 +515,23 @@ def test_a_link_down_for_an_hour_carries_nothing_and_the_ledger_closes() -> None
     assert inside.sum() > 0 and set(log["status"][inside]) == {"down"}
     assert (log["status"][on & ~inside] == "delivered").all()
     assert res.energy_residual_kwh < 1e-9
+
+
+def test_messages_in_flight_at_the_end_are_not_reported_delivered() -> None:
+    """A link as slow as the run is long: its messages are still on the way when the run
+    ends, so the report counts them in flight, not delivered, and not in the delays."""
+    sc = random_scenario(5, n=4, duration_ms=TRACKING_PERIOD_MS, sigma_kw=30.0)
+    slow = LinkSpec(latency_ms=TRACKING_PERIOD_MS, jitter="none")
+    sc = dataclasses.replace(sc, edges=(dataclasses.replace(sc.edges[0], link=slow),
+                                        *sc.edges[1:]))  # fmt: skip
+    res = GridModel(sc).run()
+    assert res.network is not None and res.message_log is not None
+    pk = res.network["per_kind"]
+    on = res.message_log["delay_ms"] < 0
+    assert sum(v["in_flight"] for v in pk.values()) == res.messages["in_flight"] > 0
+    assert sum(v["delivered"] for v in pk.values()) == res.messages["delivered"]
+    for v in pk.values():
+        assert v["sent"] == v["delivered"] + v["lost"] + v["dropped_down"] + v["in_flight"]
+    assert res.network["delay_ms"]["max"] < TRACKING_PERIOD_MS
+    assert res.network["delay_ms"]["count"] == res.messages["delivered"] == (~on).sum()
+    assert set(res.message_log["status"][on]) == {"in_flight"}

@@ -67,10 +67,46 @@ def test_message_report_counts_per_kind_and_delay_quantiles() -> None:
     log.observe(Message("offer", 2, 1, 0, 0, 0.0), None, "down")
     rep = message_report(log.arrays(), ("A", "B", "C"), {"offer": 3})
     assert rep["per_kind"]["pc"] == {"sent": 100, "delivered": 100, "lost": 0,
-                                     "dropped_down": 0, "late": 0}  # fmt: skip
+                                     "dropped_down": 0, "in_flight": 0, "late": 0}  # fmt: skip
     assert rep["per_kind"]["offer"] == {"sent": 2, "delivered": 0, "lost": 1,
-                                        "dropped_down": 1, "late": 3}  # fmt: skip
+                                        "dropped_down": 1, "in_flight": 0, "late": 3}  # fmt: skip
     q = rep["delay_ms_per_link"]["A-B"]
     assert q == rep["delay_ms"] and list(rep["delay_ms_per_link"]) == ["A-B"]
     assert (q["p50"], q["max"], q["count"]) == (50.5, 100.0, 100)
     assert q["p95"] == np.quantile(np.arange(1, 101), 0.95)
+
+
+def test_a_message_in_flight_is_not_delivered_until_it_arrives() -> None:
+    """The log and the report count a message delivered when it arrives: until then (and
+    at a run's end) it is in flight, has no delay and is in no delay quantile."""
+    from ger_abm.engine.kernel import Kernel
+    from ger_abm.engine.network import LinkSpec, Message, MessageNetwork
+    from ger_abm.engine.recorder import message_report
+
+    k = Kernel()
+    net = MessageNetwork(k, [(0, 1)], [LinkSpec(latency_ms=100, jitter="none")],
+                         [np.random.default_rng(0)])  # fmt: skip
+    got: list[Message] = []
+    net.handlers[1] = got.append
+    log = MessageLog()
+    net.observers.append(log.observe)
+    for t in (0, 10):
+        net.send(Message("pc", 0, 1, t, 0, 0.0))
+    k.run(50)
+    rep = message_report(log.arrays(), ("A", "B"))
+    assert rep["per_kind"]["pc"] == {"sent": 2, "delivered": 0, "lost": 0, "dropped_down": 0,
+                                     "in_flight": 2, "late": 0}  # fmt: skip
+    assert rep["delay_ms"] == {} and rep["delay_ms_per_link"] == {}
+    assert list(log.arrays()["delay_ms"]) == [-1, -1]
+    assert net.totals()["delivered"] == 0 and net.totals()["in_flight"] == 2
+    assert net.totals()["delay_ms_total"] == 0
+    k.run(105)  # the first has arrived
+    a = log.arrays()
+    assert list(a["status"]) == ["delivered", "in_flight"] and list(a["delay_ms"]) == [100, -1]
+    rep = message_report(a, ("A", "B"))
+    assert (rep["per_kind"]["pc"]["delivered"], rep["per_kind"]["pc"]["in_flight"]) == (1, 1)
+    assert rep["delay_ms"]["count"] == 1 and len(got) == 1
+    k.run(1_000)
+    assert list(log.arrays()["status"]) == ["delivered", "delivered"]
+    assert net.totals() == {"sent": 2, "delivered": 2, "lost": 0, "dropped_down": 0,
+                            "delay_ms_total": 200, "in_flight": 0}  # fmt: skip

@@ -143,7 +143,7 @@ class Message:
 
 @dataclass
 class LinkStats:
-    """Counters of one link."""
+    """Counters of one link (``delivered`` and ``delay_ms_total`` at delivery)."""
 
     sent: int = 0
     delivered: int = 0
@@ -211,8 +211,10 @@ def draw_jitter(rng: np.random.Generator, jitter: str, scale_ms: float) -> float
 
 
 Handler = Callable[[Message], None]
-#: ``(msg, delay_ms or None, status)``, status ``"delivered"`` (to be, after the delay),
-#: ``"lost"`` or ``"down"`` (sent while the link was down).
+#: ``(msg, delay_ms or None, status)``, called when a message is sent, with status
+#: ``"in_flight"`` (to be delivered after the delay), ``"lost"`` or ``"down"`` (dropped on
+#: a down link), and again when an in-flight message is delivered, with ``"delivered"``
+#: (so a message still in flight when the run ends is never reported delivered).
 Observer = Callable[[Message, int | None, str], None]
 
 
@@ -257,7 +259,7 @@ class MessageNetwork:
         link.stats.sent += 1
         delay = link.draw_delay_ms()
         lost = link.draw_lost()
-        status = "delivered"
+        status = "in_flight"
         up = link.is_up(msg.sent_ms)
         if up and link.spec.bandwidth_kbps is not None:  # sent, even if lost on the way
             size = HEADER_BYTES + 8 * (1 + (0 if msg.data is None else int(np.size(msg.data))))
@@ -271,11 +273,13 @@ class MessageNetwork:
             delay_or_none = None
             status = "lost"
         else:
-            link.stats.delay_ms_total += delay
             handler = self.handlers[msg.dst]
 
-            def deliver(link: Link = link, msg: Message = msg) -> None:
+            def deliver(link: Link = link, msg: Message = msg, delay: int = delay) -> None:
                 link.stats.delivered += 1
+                link.stats.delay_ms_total += delay
+                for obs in self.observers:
+                    obs(msg, delay, "delivered")
                 handler(msg)
 
             prio = self.priorities.get(msg.kind, Priority.MESSAGE)
@@ -286,10 +290,12 @@ class MessageNetwork:
         return delay_or_none
 
     def totals(self) -> dict[str, Any]:
-        """Counters summed over all links."""
+        """Counters summed over all links; ``in_flight``: sent, neither lost nor dropped,
+        and not delivered yet (at a run's end: still on the way)."""
         seen = {id(v): v for v in self.links.values()}
         out = {"sent": 0, "delivered": 0, "lost": 0, "dropped_down": 0, "delay_ms_total": 0}
         for link in seen.values():
             for k in out:
                 out[k] += getattr(link.stats, k)
+        out["in_flight"] = out["sent"] - out["delivered"] - out["lost"] - out["dropped_down"]
         return out

@@ -120,18 +120,36 @@ class Recorder:
 
 class MessageLog:
     """Every message sent: kind, sender, receiver, send time, delay (-1: not delivered)
-    and status (``delivered``, ``lost``, ``down``).
+    and status (``delivered``, ``lost``, ``down``, or ``in_flight``: not delivered yet,
+    at the run's end still on the way).
 
-    Register :meth:`observe` with :class:`~ger_abm.engine.network.MessageNetwork`.
+    Register :meth:`observe` with :class:`~ger_abm.engine.network.MessageNetwork`: a
+    message's row is written when it is sent and, if it was in flight, completed when it
+    is delivered.
     """
 
     FIELDS = ("kind", "src", "dst", "sent_ms", "delay_ms", "status")
 
     def __init__(self) -> None:
         self.log: dict[str, list[Any]] = {k: [] for k in self.FIELDS}
+        # (id of the message, its delay) -> its rows while in flight; rows of one key are
+        # the same message sent twice with the same delay, alike in every field.
+        self._in_flight: dict[tuple[int, int | None], list[int]] = {}
 
     def observe(self, msg: Message, delay: int | None, status: str = "delivered") -> None:
         log = self.log
+        if status == "delivered":
+            rows = self._in_flight.get((id(msg), delay))
+            if rows:
+                row = rows.pop(0)
+                if not rows:
+                    del self._in_flight[(id(msg), delay)]
+                log["delay_ms"][row] = delay
+                log["status"][row] = "delivered"
+                return
+        elif status == "in_flight":
+            self._in_flight.setdefault((id(msg), delay), []).append(len(log["kind"]))
+            delay = None
         log["kind"].append(msg.kind)
         log["src"].append(msg.src)
         log["dst"].append(msg.dst)
@@ -153,7 +171,8 @@ def message_report(
     log: dict[str, np.ndarray], names: tuple[str, ...], late: dict[str, int] | None = None
 ) -> dict[str, Any]:
     """What a timing study reads of the messages: per kind, sent, delivered, lost, dropped
-    on a down link and late (arrived after the exchange they belong to had moved on); and
+    on a down link, in flight (not delivered by the run's end) and late (arrived after the
+    exchange they belong to had moved on); and
     the one-way delay's quantiles (p50, p95, p99, max, ms) over all messages and per link
     (``"<a>-<b>"`` by GER names, the lower index first)."""
     kinds = sorted(set(log["kind"].tolist()))
@@ -165,6 +184,7 @@ def message_report(
                           "delivered": int((mine & (status == "delivered")).sum()),
                           "lost": int((mine & (status == "lost")).sum()),
                           "dropped_down": int((mine & (status == "down")).sum()),
+                          "in_flight": int((mine & (status == "in_flight")).sum()),
                           "late": int((late or {}).get(kind, 0))}  # fmt: skip
     ok = status == "delivered"
     delays = log["delay_ms"][ok]

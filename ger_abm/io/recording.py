@@ -183,7 +183,7 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
     if messages and log is not None and log["kind"].size:
         order = np.argsort(log["sent_ms"], kind="stable")
         status = log.get("status")
-        why = {"lost": "lost", "down": "dropped: link down"}
+        why = {"lost": "lost", "down": "dropped: link down", "in_flight": "in flight at the end"}
         text = [
             f"{log['kind'][j]} {res.names[log['src'][j]]} -> {res.names[log['dst'][j]]}: "
             + (f"delay {log['delay_ms'][j]} ms" if log["delay_ms"][j] >= 0
