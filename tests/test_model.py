@@ -500,9 +500,11 @@ def test_with_the_timing_model_off_a_run_equals_the_engine_before_it() -> None:
 
 
 def test_a_link_down_for_an_hour_carries_nothing_and_the_ledger_closes() -> None:
+    """Down from 10 ms after a tracking instant for an hour: nothing sent in the hour is
+    delivered, nor is anything sent before it and still on the way when it begins."""
     sc = random_scenario(9, n=5, duration_ms=3 * 3_600_000, sigma_kw=30.0)
-    k = 1
-    down = dataclasses.replace(sc.edges[k].link, down=((3_600_000, 7_200_000),))
+    k, lo, hi = 1, 3_600_010, 7_200_010
+    down = dataclasses.replace(sc.edges[k].link, down=((lo, hi),))
     sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, link=down) if j == k else e
                                              for j, e in enumerate(sc.edges)))  # fmt: skip
     res = GridModel(sc).run()
@@ -510,10 +512,16 @@ def test_a_link_down_for_an_hour_carries_nothing_and_the_ledger_closes() -> None
     assert log is not None
     a, b = sc.edges[k].a, sc.edges[k].b
     on = ((log["src"] == a) & (log["dst"] == b)) | ((log["src"] == b) & (log["dst"] == a))
-    t = log["sent_ms"]
-    inside = on & (t >= 3_600_000) & (t < 7_200_000)
-    assert inside.sum() > 0 and set(log["status"][inside]) == {"down"}
-    assert (log["status"][on & ~inside] == "delivered").all()
+    t, status = log["sent_ms"], log["status"]
+    inside = on & (t >= lo) & (t < hi)
+    assert inside.sum() > 0 and set(status[inside]) == {"down"}
+    # on the way when the link went down (sent at the tracking instant, 10 ms before)
+    caught = on & (t < lo) & (status == "down")
+    assert caught.sum() > 0 and (t[caught] >= lo - 1_000).all()
+    delivered = on & (status == "delivered")
+    arrive = t + log["delay_ms"]
+    assert not (delivered & (arrive >= lo) & (t < hi)).any()
+    assert (status[on & ~inside & ~caught] == "delivered").all()
     assert res.energy_residual_kwh < 1e-9
 
 

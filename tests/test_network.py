@@ -72,6 +72,34 @@ def test_a_link_down_carries_nothing_and_takes_no_queue() -> None:
     assert net.totals()["dropped_down"] == 1 and net.totals()["delivered"] == 1
 
 
+def test_a_message_on_the_link_when_it_goes_down_is_dropped() -> None:
+    """A link down in [100, 200) ms carries nothing then: a message whose time on the link
+    (from the start of its serialisation to its arrival) meets the outage is dropped, also
+    one sent before it began, in flight or queued."""
+    k = Kernel()
+    spec = LinkSpec(latency_ms=5, jitter="none", down=((100, 200),), bandwidth_kbps=8.0)
+    net = MessageNetwork(k, [(0, 1)], [spec], [np.random.default_rng(1)])
+    got: list[tuple[int, float]] = []
+    net.handlers[1] = lambda m: got.append((k.now_ms, m.value))
+    # 48 bytes at 8 kbit/s take 48 ms: serialised from 90, 138, 186, 234 and 282 ms
+    delays = [net.send(Message("pc", 0, 1, 90, 0, float(i))) for i in range(5)]
+    k.run(1_000)
+    assert delays == [None, None, None, 5 + 4 * 48, 5 + 5 * 48]
+    assert got == [(287, 3.0), (335, 4.0)]
+    assert net.totals()["dropped_down"] == 3 and net.totals()["delivered"] == 2
+    # Without a capacity: on the link from its send to its arrival.
+    k = Kernel()
+    spec = LinkSpec(latency_ms=50, jitter="none", down=((100, 200),))
+    net = MessageNetwork(k, [(0, 1)], [spec], [np.random.default_rng(1)])
+    arrived: list[int] = []
+    net.handlers[1] = lambda m: arrived.append(k.now_ms)
+    sent = (40, 49, 50, 60, 150, 199, 200)
+    delays = [net.send(Message("pc", 0, 1, t, 0, 0.0)) for t in sent]
+    k.run(1_000)
+    assert delays == [50, 50, None, None, None, None, 50]  # arriving at 100 is inside
+    assert arrived == [90, 99, 250] and net.totals()["dropped_down"] == 4
+
+
 def test_link_spec_validation() -> None:
     p = Problems("t")
     LinkSpec(burst=BurstSpec(1.5, 0.0, 0.2), bandwidth_kbps=0.0).validate(p, "link")

@@ -4,12 +4,15 @@ A :class:`Link` owns its latency model (a constant plus a jitter distribution), 
 (independent, or bursty as a Gilbert-Elliott chain), its up/down schedule, its capacity
 and its own random stream.  ``send`` draws the delay (whole milliseconds) and delivers the
 message to the receiver's handler at exactly ``sent_ms + delay_ms``; a lost message, or one
-sent while the link is down, is never delivered (and is counted).
+whose time on the link (from the start of its serialisation to its arrival) meets an
+outage, is never delivered (and is counted: ``lost``, ``dropped_down``).  A message sent
+while the link is down takes no place in its queue.
 
 With a capacity (``bandwidth_kbps``) each direction of a link is a FIFO queue: a message
 waits until the ones before it are sent, then takes ``size / bandwidth`` to serialise
 (its size: :data:`HEADER_BYTES` plus 8 bytes per number it carries), then the propagation
-delay.
+delay.  A message queued when the link goes down is still clocked out in its turn (the
+sender does not know), and dropped.
 """
 
 from __future__ import annotations
@@ -172,6 +175,11 @@ class Link:
         """Whether the link carries messages at ``t_ms``."""
         return not any(lo <= t_ms < hi for lo, hi in self.spec.down)
 
+    def down_during(self, from_ms: float, to_ms: float) -> bool:
+        """Whether the link is down at any instant of ``[from_ms, to_ms]`` (a message's
+        time on it: from the start of its serialisation to its arrival)."""
+        return any(lo <= to_ms and from_ms < hi for lo, hi in self.spec.down)
+
     def draw_delay_ms(self) -> int:
         """One delay, whole ms."""
         s = self.spec
@@ -187,16 +195,16 @@ class Link:
         self.bad = (u >= b.p_exit) if self.bad else (u < b.p_enter)
         return bool(self.rng.random() < (b.loss_bad if self.bad else self.spec.loss))
 
-    def queue_ms(self, sender: int, now_ms: int, size_bytes: int) -> float:
-        """With a capacity: the wait behind earlier messages from ``sender`` plus this one's
-        serialisation, ms; 0 without one."""
+    def serialise(self, sender: int, now_ms: int, size_bytes: int) -> tuple[float, float]:
+        """With a capacity: when this message's serialisation starts (after the earlier
+        messages from ``sender``) and ends, ms; ``(now_ms, now_ms)`` without one."""
         bw = self.spec.bandwidth_kbps
         if bw is None:
-            return 0.0
+            return float(now_ms), float(now_ms)
         start = max(float(now_ms), self.free_at_ms.get(sender, 0.0))
         done = start + size_bytes * 8.0 / bw  # kbit/s = bit/ms
         self.free_at_ms[sender] = done
-        return done - now_ms
+        return start, done
 
 
 def draw_jitter(rng: np.random.Generator, jitter: str, scale_ms: float) -> float:
@@ -260,11 +268,13 @@ class MessageNetwork:
         delay = link.draw_delay_ms()
         lost = link.draw_lost()
         status = "in_flight"
-        up = link.is_up(msg.sent_ms)
-        if up and link.spec.bandwidth_kbps is not None:  # sent, even if lost on the way
+        on_link_ms = float(msg.sent_ms)  # its time on the link starts
+        if link.spec.bandwidth_kbps is not None and link.is_up(msg.sent_ms):
+            # queued and serialised, even if lost or dropped on the way
             size = HEADER_BYTES + 8 * (1 + (0 if msg.data is None else int(np.size(msg.data))))
-            delay += round(link.queue_ms(msg.src, msg.sent_ms, size))
-        if not up:
+            on_link_ms, done = link.serialise(msg.src, msg.sent_ms, size)
+            delay += round(done - msg.sent_ms)
+        if link.down_during(on_link_ms, msg.sent_ms + delay):
             link.stats.dropped_down += 1
             delay_or_none: int | None = None
             status = "down"
