@@ -55,6 +55,35 @@ def test_saturated_link_delays_by_size_over_bandwidth_in_fifo_order() -> None:
     assert [v for _, v in got if v >= 0] == [*map(float, range(20)), 100.0]  # FIFO
 
 
+def test_a_queue_with_jitter_delivers_in_fifo_order() -> None:
+    """Each direction of a link with a capacity is a FIFO queue: its messages are delivered
+    in the order they were sent, whatever the jitter drawn on top of the serialisation
+    (arrival = max(sent + delay, last arrival)), plans (delivered early in a millisecond)
+    and pc alike; the other direction is a queue of its own."""
+    k = Kernel()
+    spec = LinkSpec(latency_ms=20, jitter="exponential", jitter_ms=30.0, bandwidth_kbps=1000.0)
+    net = MessageNetwork(k, [(0, 1)], [spec], [np.random.default_rng(3)])
+    net.priorities["plan"] = Priority.PLAN
+    got: dict[int, list[tuple[int, int]]] = {0: [], 1: []}
+    for dst in (0, 1):
+        net.handlers[dst] = lambda m, dst=dst: got[dst].append((k.now_ms, int(m.value)))
+    arrivals: dict[int, list[int]] = {0: [], 1: []}
+    for i in range(2_000):
+        src = i % 2
+        data = np.zeros(24) if i % 3 == 0 else None
+        t = 2 * (i // 2)  # one message a direction every 2 ms
+        d = net.send(Message("plan" if data is not None else "pc", src, 1 - src, t, 0,
+                             float(i), data=data))  # fmt: skip
+        assert d is not None and d >= 20
+        arrivals[src].append(t + d)
+    k.run(1_000_000)
+    for src in (0, 1):
+        sent = [i for i in range(2_000) if i % 2 == src]
+        assert [v for _, v in got[1 - src]] == sent  # handled in send order
+        assert arrivals[src] == sorted(arrivals[src])
+        assert [t for t, _ in got[1 - src]] == arrivals[src]
+
+
 def test_a_link_down_carries_nothing_and_takes_no_queue() -> None:
     k = Kernel()
     spec = LinkSpec(latency_ms=5, jitter="none", down=((100, 200),), bandwidth_kbps=8.0)

@@ -11,7 +11,8 @@ while the link is down takes no place in its queue.
 With a capacity (``bandwidth_kbps``) each direction of a link is a FIFO queue: a message
 waits until the ones before it are sent, then takes ``size / bandwidth`` to serialise
 (its size: :data:`HEADER_BYTES` plus 8 bytes per number it carries), then the propagation
-delay.  A message queued when the link goes down is still clocked out in its turn (the
+delay; it arrives no earlier than the message delivered before it in that direction
+(``arrival = max(sent + delay, last arrival)``: the jitter does not reorder a queue).  A message queued when the link goes down is still clocked out in its turn (the
 sender does not know), and dropped.
 """
 
@@ -166,6 +167,9 @@ class Link:
     stats: LinkStats = field(default_factory=LinkStats)
     bad: bool = False  # the Gilbert-Elliott state
     free_at_ms: dict[int, float] = field(default_factory=dict)  # per sender: queue empty at
+    # per sender, with a capacity: the last delivery (ms, priority), which no later one
+    # may precede (FIFO)
+    last_arrival: dict[int, tuple[int, int]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.spec.burst is not None:  # start in the chain's stationary distribution
@@ -269,11 +273,18 @@ class MessageNetwork:
         lost = link.draw_lost()
         status = "in_flight"
         on_link_ms = float(msg.sent_ms)  # its time on the link starts
-        if link.spec.bandwidth_kbps is not None and link.is_up(msg.sent_ms):
+        prio = self.priorities.get(msg.kind, Priority.MESSAGE)
+        fifo = link.spec.bandwidth_kbps is not None  # a FIFO queue per direction
+        if fifo and link.is_up(msg.sent_ms):
             # queued and serialised, even if lost or dropped on the way
             size = HEADER_BYTES + 8 * (1 + (0 if msg.data is None else int(np.size(msg.data))))
             on_link_ms, done = link.serialise(msg.src, msg.sent_ms, size)
             delay += round(done - msg.sent_ms)
+        if fifo and msg.src in link.last_arrival:
+            # Not before the last message delivered in this direction (nor in its
+            # millisecond ahead of it, as a kind of an earlier priority would be).
+            t_last, p_last = link.last_arrival[msg.src]
+            delay = max(delay, t_last + int(prio < p_last) - msg.sent_ms)
         if link.down_during(on_link_ms, msg.sent_ms + delay):
             link.stats.dropped_down += 1
             delay_or_none: int | None = None
@@ -292,7 +303,8 @@ class MessageNetwork:
                     obs(msg, delay, "delivered")
                 handler(msg)
 
-            prio = self.priorities.get(msg.kind, Priority.MESSAGE)
+            if fifo:
+                link.last_arrival[msg.src] = (msg.sent_ms + delay, prio)
             self.kernel.call_at(msg.sent_ms + delay, prio, deliver)
             delay_or_none = delay
         for obs in self.observers:
