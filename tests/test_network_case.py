@@ -152,7 +152,8 @@ def test_summary_has_what_a_timing_study_reads(ring_run: tuple[NetworkScenario, 
     net = s["network"]
     assert set(net["per_kind"]) >= {"pc", "plan"}
     assert {"p50", "p95", "p99", "max"} <= set(net["delay_ms"])
-    assert set(net["delay_ms_per_link"]) == {"R0-R1", "R1-R2", "R2-R3", "R0-R3"}
+    # named as the edges, edge_kw and timeseries.csv name them (R3-R0, not R0-R3)
+    assert list(net["delay_ms_per_link"]) == ["R0-R1", "R1-R2", "R2-R3", "R3-R0"]
     assert 0.0 <= net["fcs_exchanges"]["share_complete"] <= 1.0
     assert set(net["compensation_kwh"]) == {"asked_to_receive", "offered", "agreed"}
     assert s["plans"]["sent"] == net["per_kind"]["plan"]["sent"]

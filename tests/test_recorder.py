@@ -110,3 +110,19 @@ def test_a_message_in_flight_is_not_delivered_until_it_arrives() -> None:
     assert list(log.arrays()["status"]) == ["delivered", "delivered"]
     assert net.totals() == {"sent": 2, "delivered": 2, "lost": 0, "dropped_down": 0,
                             "delay_ms_total": 200, "in_flight": 0}  # fmt: skip
+
+
+def test_delays_per_link_are_named_as_the_edges_are() -> None:
+    """``<a>-<b>`` of the edge (a, b), in the edges' order, whichever way the messages
+    went: as edge_kw and timeseries.csv name the link."""
+    from ger_abm.engine.network import Message
+    from ger_abm.engine.recorder import message_report
+
+    log = MessageLog()
+    for d, (src, dst) in enumerate([(0, 1), (1, 0), (2, 0), (0, 2), (2, 0)], start=1):
+        log.observe(Message("pc", src, dst, 0, 0, 0.0), 10 * d, "delivered")
+    rep = message_report(log.arrays(), ("A", "B", "C"), edges=[(2, 0), (1, 2), (1, 0)])
+    links = rep["delay_ms_per_link"]
+    assert list(links) == ["C-A", "B-A"]  # B-C carried nothing
+    assert (links["C-A"]["count"], links["C-A"]["max"]) == (3, 50.0)
+    assert (links["B-A"]["count"], links["B-A"]["max"]) == (2, 20.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +43,12 @@ def test_recording_round_trip(tmp_path: Path) -> None:
 def test_graph_and_messages_are_recorded(tmp_path: Path) -> None:
     import rerun.chunk as rc
 
-    res = simulate(random_scenario(5, n=3, loss=0.2, duration_ms=540_000))
+    sc = random_scenario(5, n=3, loss=0.2, duration_ms=540_000)
+    # every edge from its higher index to its lower: the links are named (b, a)
+    sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, a=e.b, b=e.a)
+                                             for e in sc.edges))  # fmt: skip
+    res = simulate(sc)
+    assert all(a > b for a, b in res.edges)
     path = write_recording(res, tmp_path / "m.rrd")
     found: dict[str, list[str]] = {}
     for chunk in rc.RrdReader(str(path)).stream():
@@ -66,6 +72,9 @@ def test_graph_and_messages_are_recorded(tmp_path: Path) -> None:
     names = res.names
     assert set(delays) == {f"/network/delay/{names[a]}-{names[b]}" for a, b in res.edges}
     assert sum(delays.values()) == res.messages["delivered"]
+    assert res.network is not None  # the summary names the links the same way
+    assert list(res.network["delay_ms_per_link"]) == [f"{names[a]}-{names[b]}"
+                                                      for a, b in res.edges]  # fmt: skip
 
 
 def test_viewer_url_and_a_closed_port() -> None:

@@ -875,7 +875,7 @@ class GridModel(mesa.Model):
             for key in exch:
                 exch[key] += a.protocol.exchanges[key]
         names = tuple(g.name for g in self.scenario.gers)
-        report = message_report(self.messages.arrays(), names, late)
+        report = message_report(self.messages.arrays(), names, late, self.edge_list)
         share = exch["complete"] / exch["taking_part"] if exch["taking_part"] else None
         h = TRACKING_PERIOD_MS / MS_PER_H
         p_c, mp_c = stack["p_c_kw"], stack["mp_c_kw"]

@@ -12,7 +12,7 @@ Reporters see the model and, at an interval's end, the means over the interval
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -168,13 +168,18 @@ QUANTILES = (0.5, 0.95, 0.99)
 
 
 def message_report(
-    log: dict[str, np.ndarray], names: tuple[str, ...], late: dict[str, int] | None = None
+    log: dict[str, np.ndarray],
+    names: tuple[str, ...],
+    late: dict[str, int] | None = None,
+    edges: Sequence[tuple[int, int]] | None = None,
 ) -> dict[str, Any]:
     """What a timing study reads of the messages: per kind, sent, delivered, lost, dropped
     on a down link, in flight (not delivered by the run's end) and late (arrived after the
     exchange they belong to had moved on); and
     the one-way delay's quantiles (p50, p95, p99, max, ms) over all messages and per link
-    (``"<a>-<b>"`` by GER names, the lower index first)."""
+    (``"<a>-<b>"`` by GER names, as the edge ``(a, b)`` of ``edges`` names them, in their
+    order, as ``edge_kw`` and the timeseries do; without ``edges``, the lower index
+    first)."""
     kinds = sorted(set(log["kind"].tolist()))
     status = log["status"]
     per_kind: dict[str, dict[str, int]] = {}
@@ -190,9 +195,13 @@ def message_report(
     delays = log["delay_ms"][ok]
     lo = np.minimum(log["src"], log["dst"])[ok]
     hi = np.maximum(log["src"], log["dst"])[ok]
+    used = set(zip(lo.tolist(), hi.tolist(), strict=True))
+    named = sorted(used) if edges is None else [
+        (a, b) for a, b in edges if (min(a, b), max(a, b)) in used]  # fmt: skip
     links: dict[str, dict[str, float]] = {}
-    for a, b in sorted(set(zip(lo.tolist(), hi.tolist(), strict=True))):
-        links[f"{names[a]}-{names[b]}"] = _quantiles(delays[(lo == a) & (hi == b)])
+    for a, b in named:
+        mine = (lo == min(a, b)) & (hi == max(a, b))
+        links[f"{names[a]}-{names[b]}"] = _quantiles(delays[mine])
     return {"per_kind": per_kind, "delay_ms": _quantiles(delays), "delay_ms_per_link": links}
 
 

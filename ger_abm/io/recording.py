@@ -196,18 +196,21 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
             columns=rr.TextLog.columns(text=text),
             recording=rec,
         )
-        _delay_series(rec, res.names, log)
+        _delay_series(rec, res.names, res.edges, log)
 
 
-def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...], log: dict[str, np.ndarray]) -> None:
+def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...],
+                  edges: tuple[tuple[int, int], ...], log: dict[str, np.ndarray]) -> None:  # fmt: skip
     """``network/delay/<a>-<b>``: each delivered message's one-way delay (ms), stamped at
-    its arrival; the link named by its GERs, the lower index first."""
+    its arrival; the link named by its GERs as its edge ``(a, b)`` is."""
     ok = log["delay_ms"] >= 0
     lo = np.minimum(log["src"], log["dst"])
     hi = np.maximum(log["src"], log["dst"])
     arrive = log["sent_ms"] + log["delay_ms"]
-    for a, b in sorted(set(zip(lo[ok].tolist(), hi[ok].tolist(), strict=True))):
-        mine = ok & (lo == a) & (hi == b)
+    for a, b in edges:
+        mine = ok & (lo == min(a, b)) & (hi == max(a, b))
+        if not mine.any():
+            continue
         order = np.argsort(arrive[mine], kind="stable")
         _series(rec, f"network/delay/{names[a]}-{names[b]}", arrive[mine][order] / 1000.0,
                 log["delay_ms"][mine][order].astype(float))  # fmt: skip
