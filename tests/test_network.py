@@ -55,6 +55,35 @@ def test_saturated_link_delays_by_size_over_bandwidth_in_fifo_order() -> None:
     assert [v for _, v in got if v >= 0] == [*map(float, range(20)), 100.0]  # FIFO
 
 
+def test_a_queue_with_jitter_delivers_in_fifo_order() -> None:
+    """Each direction of a link with a capacity is a FIFO queue: its messages are delivered
+    in the order they were sent, whatever the jitter drawn on top of the serialisation
+    (arrival = max(sent + delay, last arrival)), plans (delivered early in a millisecond)
+    and pc alike; the other direction is a queue of its own."""
+    k = Kernel()
+    spec = LinkSpec(latency_ms=20, jitter="exponential", jitter_ms=30.0, bandwidth_kbps=1000.0)
+    net = MessageNetwork(k, [(0, 1)], [spec], [np.random.default_rng(3)])
+    net.priorities["plan"] = Priority.PLAN
+    got: dict[int, list[tuple[int, int]]] = {0: [], 1: []}
+    for dst in (0, 1):
+        net.handlers[dst] = lambda m, dst=dst: got[dst].append((k.now_ms, int(m.value)))
+    arrivals: dict[int, list[int]] = {0: [], 1: []}
+    for i in range(2_000):
+        src = i % 2
+        data = np.zeros(24) if i % 3 == 0 else None
+        t = 2 * (i // 2)  # one message a direction every 2 ms
+        d = net.send(Message("plan" if data is not None else "pc", src, 1 - src, t, 0,
+                             float(i), data=data))  # fmt: skip
+        assert d is not None and d >= 20
+        arrivals[src].append(t + d)
+    k.run(1_000_000)
+    for src in (0, 1):
+        sent = [i for i in range(2_000) if i % 2 == src]
+        assert [v for _, v in got[1 - src]] == sent  # handled in send order
+        assert arrivals[src] == sorted(arrivals[src])
+        assert [t for t, _ in got[1 - src]] == arrivals[src]
+
+
 def test_a_link_down_carries_nothing_and_takes_no_queue() -> None:
     k = Kernel()
     spec = LinkSpec(latency_ms=5, jitter="none", down=((100, 200),), bandwidth_kbps=8.0)
@@ -70,6 +99,34 @@ def test_a_link_down_carries_nothing_and_takes_no_queue() -> None:
     k.process(sender())
     k.run(1_000)
     assert net.totals()["dropped_down"] == 1 and net.totals()["delivered"] == 1
+
+
+def test_a_message_on_the_link_when_it_goes_down_is_dropped() -> None:
+    """A link down in [100, 200) ms carries nothing then: a message whose time on the link
+    (from the start of its serialisation to its arrival) meets the outage is dropped, also
+    one sent before it began, in flight or queued."""
+    k = Kernel()
+    spec = LinkSpec(latency_ms=5, jitter="none", down=((100, 200),), bandwidth_kbps=8.0)
+    net = MessageNetwork(k, [(0, 1)], [spec], [np.random.default_rng(1)])
+    got: list[tuple[int, float]] = []
+    net.handlers[1] = lambda m: got.append((k.now_ms, m.value))
+    # 48 bytes at 8 kbit/s take 48 ms: serialised from 90, 138, 186, 234 and 282 ms
+    delays = [net.send(Message("pc", 0, 1, 90, 0, float(i))) for i in range(5)]
+    k.run(1_000)
+    assert delays == [None, None, None, 5 + 4 * 48, 5 + 5 * 48]
+    assert got == [(287, 3.0), (335, 4.0)]
+    assert net.totals()["dropped_down"] == 3 and net.totals()["delivered"] == 2
+    # Without a capacity: on the link from its send to its arrival.
+    k = Kernel()
+    spec = LinkSpec(latency_ms=50, jitter="none", down=((100, 200),))
+    net = MessageNetwork(k, [(0, 1)], [spec], [np.random.default_rng(1)])
+    arrived: list[int] = []
+    net.handlers[1] = lambda m: arrived.append(k.now_ms)
+    sent = (40, 49, 50, 60, 150, 199, 200)
+    delays = [net.send(Message("pc", 0, 1, t, 0, 0.0)) for t in sent]
+    k.run(1_000)
+    assert delays == [50, 50, None, None, None, None, 50]  # arriving at 100 is inside
+    assert arrived == [90, 99, 250] and net.totals()["dropped_down"] == 4
 
 
 def test_link_spec_validation() -> None:

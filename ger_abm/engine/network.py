@@ -4,12 +4,16 @@ A :class:`Link` owns its latency model (a constant plus a jitter distribution), 
 (independent, or bursty as a Gilbert-Elliott chain), its up/down schedule, its capacity
 and its own random stream.  ``send`` draws the delay (whole milliseconds) and delivers the
 message to the receiver's handler at exactly ``sent_ms + delay_ms``; a lost message, or one
-sent while the link is down, is never delivered (and is counted).
+whose time on the link (from the start of its serialisation to its arrival) meets an
+outage, is never delivered (and is counted: ``lost``, ``dropped_down``).  A message sent
+while the link is down takes no place in its queue.
 
 With a capacity (``bandwidth_kbps``) each direction of a link is a FIFO queue: a message
 waits until the ones before it are sent, then takes ``size / bandwidth`` to serialise
 (its size: :data:`HEADER_BYTES` plus 8 bytes per number it carries), then the propagation
-delay.
+delay; it arrives no earlier than the message delivered before it in that direction
+(``arrival = max(sent + delay, last arrival)``: the jitter does not reorder a queue).  A message queued when the link goes down is still clocked out in its turn (the
+sender does not know), and dropped.
 """
 
 from __future__ import annotations
@@ -143,7 +147,7 @@ class Message:
 
 @dataclass
 class LinkStats:
-    """Counters of one link."""
+    """Counters of one link (``delivered`` and ``delay_ms_total`` at delivery)."""
 
     sent: int = 0
     delivered: int = 0
@@ -163,6 +167,9 @@ class Link:
     stats: LinkStats = field(default_factory=LinkStats)
     bad: bool = False  # the Gilbert-Elliott state
     free_at_ms: dict[int, float] = field(default_factory=dict)  # per sender: queue empty at
+    # per sender, with a capacity: the last delivery (ms, priority), which no later one
+    # may precede (FIFO)
+    last_arrival: dict[int, tuple[int, int]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.spec.burst is not None:  # start in the chain's stationary distribution
@@ -171,6 +178,11 @@ class Link:
     def is_up(self, t_ms: int) -> bool:
         """Whether the link carries messages at ``t_ms``."""
         return not any(lo <= t_ms < hi for lo, hi in self.spec.down)
+
+    def down_during(self, from_ms: float, to_ms: float) -> bool:
+        """Whether the link is down at any instant of ``[from_ms, to_ms]`` (a message's
+        time on it: from the start of its serialisation to its arrival)."""
+        return any(lo <= to_ms and from_ms < hi for lo, hi in self.spec.down)
 
     def draw_delay_ms(self) -> int:
         """One delay, whole ms."""
@@ -187,16 +199,16 @@ class Link:
         self.bad = (u >= b.p_exit) if self.bad else (u < b.p_enter)
         return bool(self.rng.random() < (b.loss_bad if self.bad else self.spec.loss))
 
-    def queue_ms(self, sender: int, now_ms: int, size_bytes: int) -> float:
-        """With a capacity: the wait behind earlier messages from ``sender`` plus this one's
-        serialisation, ms; 0 without one."""
+    def serialise(self, sender: int, now_ms: int, size_bytes: int) -> tuple[float, float]:
+        """With a capacity: when this message's serialisation starts (after the earlier
+        messages from ``sender``) and ends, ms; ``(now_ms, now_ms)`` without one."""
         bw = self.spec.bandwidth_kbps
         if bw is None:
-            return 0.0
+            return float(now_ms), float(now_ms)
         start = max(float(now_ms), self.free_at_ms.get(sender, 0.0))
         done = start + size_bytes * 8.0 / bw  # kbit/s = bit/ms
         self.free_at_ms[sender] = done
-        return done - now_ms
+        return start, done
 
 
 def draw_jitter(rng: np.random.Generator, jitter: str, scale_ms: float) -> float:
@@ -211,8 +223,10 @@ def draw_jitter(rng: np.random.Generator, jitter: str, scale_ms: float) -> float
 
 
 Handler = Callable[[Message], None]
-#: ``(msg, delay_ms or None, status)``, status ``"delivered"`` (to be, after the delay),
-#: ``"lost"`` or ``"down"`` (sent while the link was down).
+#: ``(msg, delay_ms or None, status)``, called when a message is sent, with status
+#: ``"in_flight"`` (to be delivered after the delay), ``"lost"`` or ``"down"`` (dropped on
+#: a down link), and again when an in-flight message is delivered, with ``"delivered"``
+#: (so a message still in flight when the run ends is never reported delivered).
 Observer = Callable[[Message, int | None, str], None]
 
 
@@ -257,12 +271,21 @@ class MessageNetwork:
         link.stats.sent += 1
         delay = link.draw_delay_ms()
         lost = link.draw_lost()
-        status = "delivered"
-        up = link.is_up(msg.sent_ms)
-        if up and link.spec.bandwidth_kbps is not None:  # sent, even if lost on the way
+        status = "in_flight"
+        on_link_ms = float(msg.sent_ms)  # its time on the link starts
+        prio = self.priorities.get(msg.kind, Priority.MESSAGE)
+        fifo = link.spec.bandwidth_kbps is not None  # a FIFO queue per direction
+        if fifo and link.is_up(msg.sent_ms):
+            # queued and serialised, even if lost or dropped on the way
             size = HEADER_BYTES + 8 * (1 + (0 if msg.data is None else int(np.size(msg.data))))
-            delay += round(link.queue_ms(msg.src, msg.sent_ms, size))
-        if not up:
+            on_link_ms, done = link.serialise(msg.src, msg.sent_ms, size)
+            delay += round(done - msg.sent_ms)
+        if fifo and msg.src in link.last_arrival:
+            # Not before the last message delivered in this direction (nor in its
+            # millisecond ahead of it, as a kind of an earlier priority would be).
+            t_last, p_last = link.last_arrival[msg.src]
+            delay = max(delay, t_last + int(prio < p_last) - msg.sent_ms)
+        if link.down_during(on_link_ms, msg.sent_ms + delay):
             link.stats.dropped_down += 1
             delay_or_none: int | None = None
             status = "down"
@@ -271,14 +294,17 @@ class MessageNetwork:
             delay_or_none = None
             status = "lost"
         else:
-            link.stats.delay_ms_total += delay
             handler = self.handlers[msg.dst]
 
-            def deliver(link: Link = link, msg: Message = msg) -> None:
+            def deliver(link: Link = link, msg: Message = msg, delay: int = delay) -> None:
                 link.stats.delivered += 1
+                link.stats.delay_ms_total += delay
+                for obs in self.observers:
+                    obs(msg, delay, "delivered")
                 handler(msg)
 
-            prio = self.priorities.get(msg.kind, Priority.MESSAGE)
+            if fifo:
+                link.last_arrival[msg.src] = (msg.sent_ms + delay, prio)
             self.kernel.call_at(msg.sent_ms + delay, prio, deliver)
             delay_or_none = delay
         for obs in self.observers:
@@ -286,10 +312,12 @@ class MessageNetwork:
         return delay_or_none
 
     def totals(self) -> dict[str, Any]:
-        """Counters summed over all links."""
+        """Counters summed over all links; ``in_flight``: sent, neither lost nor dropped,
+        and not delivered yet (at a run's end: still on the way)."""
         seen = {id(v): v for v in self.links.values()}
         out = {"sent": 0, "delivered": 0, "lost": 0, "dropped_down": 0, "delay_ms_total": 0}
         for link in seen.values():
             for k in out:
                 out[k] += getattr(link.stats, k)
+        out["in_flight"] = out["sent"] - out["delivered"] - out["lost"] - out["dropped_down"]
         return out

@@ -12,7 +12,7 @@ Reporters see the model and, at an interval's end, the means over the interval
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -121,18 +121,36 @@ class Recorder:
 
 class MessageLog:
     """Every message sent: kind, sender, receiver, send time, delay (-1: not delivered)
-    and status (``delivered``, ``lost``, ``down``).
+    and status (``delivered``, ``lost``, ``down``, or ``in_flight``: not delivered yet,
+    at the run's end still on the way).
 
-    Register :meth:`observe` with :class:`~ger_abm.engine.network.MessageNetwork`.
+    Register :meth:`observe` with :class:`~ger_abm.engine.network.MessageNetwork`: a
+    message's row is written when it is sent and, if it was in flight, completed when it
+    is delivered.
     """
 
     FIELDS = ("kind", "src", "dst", "sent_ms", "delay_ms", "status")
 
     def __init__(self) -> None:
         self.log: dict[str, list[Any]] = {k: [] for k in self.FIELDS}
+        # (id of the message, its delay) -> its rows while in flight; rows of one key are
+        # the same message sent twice with the same delay, alike in every field.
+        self._in_flight: dict[tuple[int, int | None], list[int]] = {}
 
     def observe(self, msg: Message, delay: int | None, status: str = "delivered") -> None:
         log = self.log
+        if status == "delivered":
+            rows = self._in_flight.get((id(msg), delay))
+            if rows:
+                row = rows.pop(0)
+                if not rows:
+                    del self._in_flight[(id(msg), delay)]
+                log["delay_ms"][row] = delay
+                log["status"][row] = "delivered"
+                return
+        elif status == "in_flight":
+            self._in_flight.setdefault((id(msg), delay), []).append(len(log["kind"]))
+            delay = None
         log["kind"].append(msg.kind)
         log["src"].append(msg.src)
         log["dst"].append(msg.dst)
@@ -151,12 +169,18 @@ QUANTILES = (0.5, 0.95, 0.99)
 
 
 def message_report(
-    log: dict[str, np.ndarray], names: tuple[str, ...], late: dict[str, int] | None = None
+    log: dict[str, np.ndarray],
+    names: tuple[str, ...],
+    late: dict[str, int] | None = None,
+    edges: Sequence[tuple[int, int]] | None = None,
 ) -> dict[str, Any]:
     """What a timing study reads of the messages: per kind, sent, delivered, lost, dropped
-    on a down link and late (arrived after the exchange they belong to had moved on); and
+    on a down link, in flight (not delivered by the run's end) and late (arrived after the
+    exchange they belong to had moved on); and
     the one-way delay's quantiles (p50, p95, p99, max, ms) over all messages and per link
-    (``"<a>-<b>"`` by GER names, the lower index first)."""
+    (``"<a>-<b>"`` by GER names, as the edge ``(a, b)`` of ``edges`` names them, in their
+    order, as ``edge_kw`` and the timeseries do; without ``edges``, the lower index
+    first)."""
     kinds = sorted(set(log["kind"].tolist()))
     status = log["status"]
     per_kind: dict[str, dict[str, int]] = {}
@@ -166,14 +190,19 @@ def message_report(
                           "delivered": int((mine & (status == "delivered")).sum()),
                           "lost": int((mine & (status == "lost")).sum()),
                           "dropped_down": int((mine & (status == "down")).sum()),
+                          "in_flight": int((mine & (status == "in_flight")).sum()),
                           "late": int((late or {}).get(kind, 0))}  # fmt: skip
     ok = status == "delivered"
     delays = log["delay_ms"][ok]
     lo = np.minimum(log["src"], log["dst"])[ok]
     hi = np.maximum(log["src"], log["dst"])[ok]
+    used = set(zip(lo.tolist(), hi.tolist(), strict=True))
+    named = sorted(used) if edges is None else [
+        (a, b) for a, b in edges if (min(a, b), max(a, b)) in used]  # fmt: skip
     links: dict[str, dict[str, float]] = {}
-    for a, b in sorted(set(zip(lo.tolist(), hi.tolist(), strict=True))):
-        links[f"{names[a]}-{names[b]}"] = _quantiles(delays[(lo == a) & (hi == b)])
+    for a, b in named:
+        mine = (lo == min(a, b)) & (hi == max(a, b))
+        links[f"{names[a]}-{names[b]}"] = _quantiles(delays[mine])
     return {"per_kind": per_kind, "delay_ms": _quantiles(delays), "delay_ms_per_link": links}
 
 
