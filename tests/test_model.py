@@ -473,14 +473,117 @@ def test_a_receiver_without_neighbours_completes_its_exchange() -> None:
     assert ex["taking_part"] == ex["complete"] == 20
 
 
-def test_clock_offsets_must_stay_under_the_offer_deadline() -> None:
-    from ger_abm.errors import ConfigError
+@pytest.mark.parametrize(
+    ("p_c", "offset_ms", "late", "complete", "shares"),
+    [
+        # G0 gives, G1 (5 s behind) receives: G1's P_c reaches G0 after G0's offers went out
+        # at its 2-s deadline (none to G1); G1 waits for that offer until its own deadline.
+        ((10.0, -10.0), 5_000, {"pc": 3}, 0, False),
+        # G0 receives, G1 (3 s behind) gives: G1 has G0's P_c when it begins, offers at once,
+        # and the offer reaches G0 before its 4-s accept deadline: the centralised outcome.
+        ((-10.0, 10.0), 3_000, {}, 6, True),
+        # The same 5 s behind: G0 accepted nothing at its deadline; G1's P_c and offer are late.
+        ((-10.0, 10.0), 5_000, {"pc": 3, "offer": 3}, 3, False),
+        # Almost a whole period behind: still matched by exchange, never to G0's next one.
+        ((-10.0, 10.0), 170_000, {"pc": 3, "offer": 3}, 3, False),
+    ],
+)
+def test_clock_offsets_beyond_the_offer_deadline_make_messages_late_never_mismatched(
+    p_c: tuple[float, float], offset_ms: int, late: dict[str, int], complete: int, shares: bool
+) -> None:
+    """A neighbour's P_c that arrives after a GER's offers went out (its clock runs behind
+    by more than the offer deadline) counts as late and the exchange as incomplete; what
+    still arrives in time is used; nothing is matched to another exchange."""
+    sc = random_scenario(3, n=2, tracking="fixed", duration_ms=3 * TRACKING_PERIOD_MS,
+                         sigma_kw=0.0)  # fmt: skip
+    link = LinkSpec(latency_ms=20, jitter="none")
+    sc = dataclasses.replace(
+        sc,
+        gers=(sc.gers[0], dataclasses.replace(sc.gers[1], clock_offset_ms=offset_ms)),
+        edges=tuple(dataclasses.replace(e, link=link) for e in sc.edges),
+    )
+    model = GridModel(sc, tracking={"fixed": FixedPc(p_c)})
+    res = model.run()
+    assert res.network is not None
+    got_late = {k: v["late"] for k, v in res.network["per_kind"].items() if v["late"]}
+    assert got_late == late
+    assert res.network["fcs_exchanges"]["taking_part"] == 6
+    assert res.network["fcs_exchanges"]["complete"] == complete
+    ref = fast_compensation(model.adjacency, np.array(p_c),
+                            headroom=model.headroom_matrix(np.zeros(len(model.edge_list))))  # fmt: skip
+    expected = ref.transfer if shares else np.zeros((2, 2))
+    assert not shares or ref.transfer.max() > 0
+    np.testing.assert_allclose(model.transfers, expected, atol=1e-12)
+    assert res.energy_residual_kwh < 1e-9
 
-    sc = random_scenario(1, n=3, duration_ms=900_000)
-    sc = dataclasses.replace(sc, gers=(dataclasses.replace(sc.gers[0], clock_offset_ms=2_000),
-                                       *sc.gers[1:]))  # fmt: skip
-    with pytest.raises(ConfigError, match=r"gers\[0\]\.clock_offset_ms = 2000 must be < "):
-        GridModel(sc)
+
+class _Alternating:
+    """P_c of agent i at its k-th tracking: ``base[i] * (-1) ** k`` (so a message used in
+    the wrong exchange would carry the wrong sign); logs every value by (agent, k)."""
+
+    def __init__(self, base: np.ndarray) -> None:
+        self.base = base
+        self.calls = np.zeros(base.size, dtype=int)
+        self.log: dict[tuple[int, int], float] = {}
+
+    def __call__(self, inputs: Any) -> tuple[np.ndarray, np.ndarray]:
+        k = self.calls[inputs.index]
+        v = self.base[inputs.index] * np.where(k % 2 == 0, 1.0, -1.0)
+        self.log.update({(int(i), int(kk)): float(x) for i, kk, x in zip(inputs.index, k, v,
+                                                                          strict=True)})  # fmt: skip
+        self.calls[inputs.index] += 1
+        return v, v.copy()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_clock_offsets_up_to_ten_seconds_every_value_used_is_of_its_own_exchange(seed: int) -> None:
+    """Seven GERs with clocks up to 10 s apart (five times the offer deadline) and P_c
+    changing sign every period: every P_c and offer a GER acts on is the one its neighbour
+    sent for that same exchange, and the ledger closes."""
+    from ger_abm.engine.protocol import SharingProtocol
+
+    rng = np.random.default_rng(100 + seed)
+    sc = random_scenario(seed, n=7, tracking="fixed", duration_ms=8 * TRACKING_PERIOD_MS,
+                         sigma_kw=0.0)  # fmt: skip
+    offsets = rng.integers(0, 10_000, 7)
+    sc = dataclasses.replace(sc, gers=tuple(
+        dataclasses.replace(g, clock_offset_ms=int(o)) for g, o in zip(sc.gers, offsets,
+                                                                      strict=True)))  # fmt: skip
+    policy = _Alternating(rng.uniform(-60, 60, 7))
+    sent: dict[tuple[str, int, int, int], float] = {}
+    used: list[tuple[str, int, int, int, float]] = []
+
+    class Spy(SharingProtocol):
+        def send(self, kind: str, dst: int, value: float) -> None:
+            assert self.state is not None
+            sent[(kind, self.index, dst, self.state.period)] = float(value)
+            super().send(kind, dst, value)
+
+        def _record(self) -> None:
+            st = self.state
+            assert st is not None
+            used.extend(("pc", j, self.index, st.period, v) for j, v in st.pc_of.items())
+            used.extend(("offer", j, self.index, st.period, v) for j, v in st.offers_in.items())
+
+        def _send_offers(self) -> None:
+            self._record()
+            super()._send_offers()
+
+        def _accept(self) -> None:
+            self._record()
+            super()._accept()
+
+    timings = sc.timings
+    model = GridModel(sc, tracking={"fixed": policy}, protocol=lambda i: Spy(timings))
+    res = model.run()
+    assert res.network is not None
+    assert res.network["per_kind"]["pc"]["late"] > 0  # the offsets do bite
+    assert used
+    for kind, src, dst, period, value in used:
+        assert sent[(kind, src, dst, period)] == value, (kind, src, dst, period)
+        if kind == "pc":
+            assert policy.log[(src, period)] == value
+    assert res.energy_residual_kwh < 1e-9
 
 
 def test_with_the_timing_model_off_a_run_equals_the_engine_before_it() -> None:

@@ -285,13 +285,10 @@ class NetworkScenario:
         if self.device is not None:
             self.device.validate("device", p)
         self.timing.validate(p, "timing")
-        offer = self.timings.offer_deadline_ms
-        for i, g in enumerate(self.gers):
-            ok = _is_int(g.clock_offset_ms) and _is_int(offer)
-            if ok and offer <= g.clock_offset_ms < TRACKING_PERIOD_MS:
-                p.add(f"gers[{i}].clock_offset_ms", g.clock_offset_ms,
-                      f"must be < timings.offer_deadline_ms = {offer} (neighbours' P_c must "
-                      "arrive before a GER's offers go out)")  # fmt: skip
+        # Clock offsets may exceed the FCS deadlines: the protocol matches messages by
+        # their exchange, so a neighbour's P_c or offer that arrives after the round it
+        # feeds has closed counts as late (and that GER's exchange as incomplete); it is
+        # never used in another exchange (tests/test_model.py).
         p.raise_if_any()
 
     def _validate_timings(self, p: Problems) -> None:
