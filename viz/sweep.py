@@ -40,10 +40,28 @@ def _series(agg: list[dict[str, Any]], x: str, metric: str, where: dict[str, Any
     return xs[order], mean[order], half[order]
 
 
+def line_parameters(parameters: Any, x: str, agg: list[dict[str, Any]]) -> list[str]:
+    """The grid parameters other than ``x`` that make lines of their own: those whose value
+    does not follow from x's.  A parameter zipped with x (``combine = "zip"``: the accept
+    deadline beside the offer deadline, each GER's clock offset beside the largest) or
+    with a single value moves along x's line; one crossed with x (or zipped so that one x
+    value meets several of its values) draws a line per value."""
+    key = lambda v: json.dumps(v, sort_keys=True, default=str)  # noqa: E731
+    out = []
+    for p in parameters:
+        if p == x:
+            continue
+        seen: dict[str, str] = {}
+        if any(seen.setdefault(key(a.get(x)), key(a.get(p))) != key(a.get(p)) for a in agg):
+            out.append(p)
+    return out
+
+
 def plot_figure(study: Any, spec: Any, agg: list[dict[str, Any]], path: Path) -> Path:
-    """One ``[[figure]]``: a line per metric (and per value of the other grid parameters),
-    its mean over seeds with the 95 % confidence band; the reference dashed."""
-    others = [p for p in study.parameters if p != spec.x]
+    """One ``[[figure]]``: a line per metric (and per value of the grid parameters that do
+    not follow from x, :func:`line_parameters`), its mean over seeds with the 95 %
+    confidence band; the reference dashed."""
+    others = line_parameters(study.parameters, spec.x, agg)
     combos = sorted({json.dumps({p: a[p] for p in others}, sort_keys=True) for a in agg})
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     xs_all = np.array([v for a in agg if (v := _number(a.get(spec.x))) is not None], dtype=float)
