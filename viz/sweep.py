@@ -84,10 +84,11 @@ def plot_figure(study: Any, spec: Any, agg: list[dict[str, Any]], path: Path) ->
                                 color=line.get_color(), alpha=0.2, lw=0)  # fmt: skip
     if log:
         ax.set_xscale("log")
-        if x_zero is not None:
+        if x_zero is not None:  # 0 drawn a decade below the smallest value, labelled "0"
             ax.axvline(x_zero, color="0.8", lw=0.8)
-            ax.annotate("0", (x_zero, 0), xycoords=("data", "axes fraction"),
-                        xytext=(0, -14), textcoords="offset points", ha="center")  # fmt: skip
+            lo, hi = math.ceil(math.log10(pos.min())), math.floor(math.log10(pos.max()))
+            ticks = [x_zero, *(10.0**k for k in range(lo, hi + 1))]
+            ax.set_xticks(ticks, ["0", *(f"$10^{{{k}}}$" for k in range(lo, hi + 1))])
     ax.set_xlabel(spec.x)
     ax.set_ylabel(spec.y_label or ", ".join(spec.y))
     seeds = len(study.seeds)
