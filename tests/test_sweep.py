@@ -128,6 +128,7 @@ def test_flatten_and_wall_fields() -> None:
     flat = flatten(data)
     assert flat == {"a.b": 1, "a.c": [1.0, 2.5, None], "d": '[{"x": 1}]', "wall_s": 3.0,
                     "with.wall_s": 1.0, "with.timings_s.mmpc": 2.0}  # fmt: skip
+    assert flatten({"empty": []}) == {"empty": None}
     assert is_wall_field("wall_s") and is_wall_field("with.timings_s.mmpc")
     assert not is_wall_field("network.delay_ms.p50")
     assert set(comparable(data)) == {"a.b", "a.c", "d"}
@@ -340,3 +341,29 @@ def test_no_scheduler_there_is_one_line(tmp_path: Path, capsys: pytest.CaptureFi
                  "--scheduler", "tcp://127.0.0.1:9"]) == 1  # fmt: skip
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: --scheduler tcp://127.0.0.1:9:") and "\n" not in err, err
+
+
+def test_rows_whose_types_differ_between_tasks_still_make_one_table() -> None:
+    """An empty list in one task and a list of tables in another (plans.not_this_period),
+    an int in one and a float in another, a number in one and text in another: one table,
+    every row kept (the concat failed before on the first)."""
+    import pyarrow as pa
+
+    from ger_abm.sweep.store import concat_rows
+
+    a = flatten({"plans": {"not_this_period": []}, "x": 1, "y": 1.5})
+    b = flatten({"plans": {"not_this_period": [{"slave": "DER2"}]}, "x": 2.5, "y": "n/a"})
+    table = concat_rows([pa.Table.from_pylist([a]), pa.Table.from_pylist([b])])
+    assert table.num_rows == 2
+    assert table["plans.not_this_period"].to_pylist() == [None, '[{"slave": "DER2"}]']
+    assert table["x"].to_pylist() == [1.0, 2.5]
+    assert table["y"].to_pylist() == ["1.5", '"n/a"']
+
+
+def test_named_subcases_flatten_by_name() -> None:
+    data = {"subcases": [{"name": "sub1", "u": 1.0}, {"name": "sub2", "u": 2.0}],
+            "runs": [{"subcase": 1}, {"subcase": 2}]}  # fmt: skip
+    flat = flatten(data)
+    assert flat["subcases.sub1.u"] == 1.0 and flat["subcases.sub2.u"] == 2.0
+    assert flat["subcases"] == '["sub1", "sub2"]'
+    assert flat["runs"] == '[{"subcase": 1}, {"subcase": 2}]'

@@ -183,7 +183,7 @@ class SweepDir:
         if not files:
             return pa.table({"task": pa.array([], pa.string())})
         tables = [pq.read_table(f) for f in files]
-        table = pa.concat_tables(tables, promote_options="permissive")
+        table = concat_rows(tables)
         return table.sort_by([("point", "ascending"), ("seed", "ascending")])
 
     def write_results(self) -> Any:
@@ -192,6 +192,40 @@ class SweepDir:
         table = self.read_table()
         _atomic_write(self.root / "results.parquet", lambda p: pq.write_table(table, p))
         return table
+
+
+def concat_rows(tables: list[Any]) -> Any:
+    """The tasks' one-row tables as one: missing columns null, numbers widened
+    (int to float); a column whose types still clash between tasks (a number in one, text
+    in another) becomes JSON text in all, so that no row is ever dropped."""
+    import pyarrow as pa
+
+    try:
+        return pa.concat_tables(tables, promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        pass
+    kinds: dict[str, set[str]] = {}
+    for t in tables:
+        for f in t.schema:
+            if not pa.types.is_null(f.type):
+                kinds.setdefault(f.name, set()).add(_kind(f.type))
+    clash = {name for name, k in kinds.items() if len(k) > 1}
+
+    def as_text(t: Any) -> Any:
+        for name in clash & set(t.column_names):
+            values = [None if v is None else json.dumps(v) for v in t[name].to_pylist()]
+            t = t.set_column(t.column_names.index(name), name, pa.array(values, pa.string()))
+        return t
+
+    return pa.concat_tables([as_text(t) for t in tables], promote_options="permissive")
+
+
+def _kind(t: Any) -> str:
+    import pyarrow as pa
+
+    if pa.types.is_integer(t) or pa.types.is_floating(t):
+        return "number"
+    return str(t)
 
 
 # ---------------------------------------------------------------------- over seeds

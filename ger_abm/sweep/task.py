@@ -59,9 +59,18 @@ def is_wall_field(name: str) -> bool:
     return last.endswith("wall_s") or last == "solve_time_s" or ".timings_s." in f".{name}."
 
 
+def _named_tables(value: list[Any]) -> bool:
+    """A list of tables each with its own distinct ``name`` (a device case's sub-cases)."""
+    names = [v.get("name") for v in value if isinstance(v, dict)]
+    return (len(names) == len(value) > 0 and all(isinstance(n, str) and n for n in names)
+            and len(set(names)) == len(names))  # fmt: skip
+
+
 def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested dicts as dotted keys; a list of numbers stays a list (a Parquet list column);
-    any other list, as JSON text."""
+    """Nested dicts as dotted keys; a list of tables with distinct names as
+    ``key.<name>.field``; a non-empty list of numbers stays a list (a Parquet list column);
+    any other list as JSON text, an empty one as null (so that a column keeps one type
+    whether a run's list is empty or not)."""
     out: dict[str, Any] = {}
     for key, value in data.items():
         name = f"{prefix}{key}"
@@ -70,8 +79,15 @@ def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
                 out.update(flatten(value, f"{name}."))
             continue
         if isinstance(value, list):
-            if all(v is None or (isinstance(v, int | float) and not isinstance(v, bool))
-                   for v in value):  # fmt: skip
+            if not value:
+                out[name] = None
+            elif _named_tables(value):
+                out[name] = json.dumps([v["name"] for v in value])
+                for v in value:
+                    out.update(flatten({k: x for k, x in v.items() if k != "name"},
+                                       f"{name}.{v['name']}."))  # fmt: skip
+            elif all(v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+                     for v in value):  # fmt: skip
                 out[name] = [None if v is None else float(v) for v in value]
             else:
                 out[name] = json.dumps(value)
