@@ -657,7 +657,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """``ger-abm sweep STUDY``: every (point, seed) of a study on Dask; see ger_abm.sweep."""
     from ger_abm.sweep import load_study
     from ger_abm.sweep.runner import run_sweep
-    from ger_abm.sweep.store import SweepDir, aggregate, markdown, write_summary
+    from ger_abm.sweep.store import LOCK, SweepDir, aggregate, markdown, non_numeric, write_summary
 
     study = load_study(args.study)
     if args.workers is not None and args.workers < 1:
@@ -678,17 +678,31 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(markdown(study, aggregate(study, table)), end="")
         _sweep_status_lines(study, sdir, table.num_rows)
         return 0
+    if (sdir.root / LOCK).exists():
+        sdir.lock()  # refused while another sweep holds the folder
+        sdir.unlock()
     sdir.prepare(study, resume=args.resume, force=args.force)
+    sdir.lock()
     stop = _Stop()
     progress = args.progress if args.progress is not None else sys.stderr.isatty()
-    with stop.installed():
-        report = run_sweep(study, sdir, scheduler=args.scheduler, n_workers=args.workers,
-                           progress=progress, should_stop=stop)  # fmt: skip
-        table = sdir.write_results()
-        agg = aggregate(study, table)
-        write_summary(sdir, study, agg)
-        figures.sweep(study, agg, sdir.root)
+    try:
+        with stop.installed():
+            report = run_sweep(study, sdir, scheduler=args.scheduler, n_workers=args.workers,
+                               progress=progress, should_stop=stop)  # fmt: skip
+            table = sdir.write_results()
+            agg = aggregate(study, table)
+            write_summary(sdir, study, agg)
+            figures.sweep(study, agg, sdir.root)
+    except _Abort as exc:
+        print(f"interrupted again by {signal.Signals(exc.signum).name}: stopped at once; "
+              f"{len(sdir.finished())} finished rows kept in {sdir.tasks}/; ger-abm sweep "
+              f"{args.study} --out {sdir.root} --resume runs the rest", file=sys.stderr)  # fmt: skip
+        return SIGNAL_EXIT.get(exc.signum, 130)
+    finally:
+        sdir.unlock()
     print(markdown(study, agg), end="")
+    for m in non_numeric(table, study.metrics):
+        _warn(f"study.metrics: {m!r} has no number in any row; its mean is '-'")
     missing = [m for m in study.metrics if m not in table.column_names]
     if missing and table.num_rows:
         import difflib

@@ -126,12 +126,19 @@ def test_flatten_and_wall_fields() -> None:
     data = {"a": {"b": 1, "c": [1, 2.5, None]}, "d": [{"x": 1}], "wall_s": 3.0,
             "with": {"wall_s": 1.0, "timings_s": {"mmpc": 2.0}}, "e": {}}  # fmt: skip
     flat = flatten(data)
-    assert flat == {"a.b": 1, "a.c": [1.0, 2.5, None], "d": '[{"x": 1}]', "wall_s": 3.0,
+    assert flat == {"a.b": 1, "a.c": [1.0, 2.5, None], "d.0.x": 1, "wall_s": 3.0,
                     "with.wall_s": 1.0, "with.timings_s.mmpc": 2.0}  # fmt: skip
     assert flatten({"empty": []}) == {"empty": None}
+    long = [{"x": i} for i in range(33)]  # more tables than MAX_LISTED: JSON text
+    assert flatten({"long": long}) == {"long": json.dumps(long)}
+    # An MMPC case's sub-case solves by position, so their fields can be metrics and the
+    # solve times inside them are left out of comparisons.
+    mm = flatten({"subcases": [{"subcase": 1, "uc": [0.1], "solve_time_s": 0.02}]})
+    assert mm == {"subcases.0.subcase": 1, "subcases.0.uc": [0.1], "subcases.0.solve_time_s": 0.02}
+    assert is_wall_field("subcases.0.solve_time_s")
     assert is_wall_field("wall_s") and is_wall_field("with.timings_s.mmpc")
     assert not is_wall_field("network.delay_ms.p50")
-    assert set(comparable(data)) == {"a.b", "a.c", "d"}
+    assert set(comparable(data)) == {"a.b", "a.c", "d.0.x"}
 
 
 def test_t_quantile() -> None:
@@ -355,7 +362,7 @@ def test_rows_whose_types_differ_between_tasks_still_make_one_table() -> None:
     b = flatten({"plans": {"not_this_period": [{"slave": "DER2"}]}, "x": 2.5, "y": "n/a"})
     table = concat_rows([pa.Table.from_pylist([a]), pa.Table.from_pylist([b])])
     assert table.num_rows == 2
-    assert table["plans.not_this_period"].to_pylist() == [None, '[{"slave": "DER2"}]']
+    assert table["plans.not_this_period.0.slave"].to_pylist() == [None, "DER2"]
     assert table["x"].to_pylist() == [1.0, 2.5]
     assert table["y"].to_pylist() == ["1.5", '"n/a"']
 
@@ -366,4 +373,98 @@ def test_named_subcases_flatten_by_name() -> None:
     flat = flatten(data)
     assert flat["subcases.sub1.u"] == 1.0 and flat["subcases.sub2.u"] == 2.0
     assert flat["subcases"] == '["sub1", "sub2"]'
-    assert flat["runs"] == '[{"subcase": 1}, {"subcase": 2}]'
+    assert flat["runs.1.subcase"] == 2
+
+
+@pytest.mark.parametrize(("edit", "needle"), [
+    (('x = "edge_defaults.latency_ms"', 'x = ["a"]'), "figure[0].x = ['a']"),
+    (("seeds = 2", "seeds = 1000000000000000"), "study.seeds = 1000000000000000 must be a count in"),
+    (("[grid]", "[grid]\n\"run.seed\" = [" + ", ".join(map(str, range(60_000))) + "]"),
+     "is more than 100,000 tasks"),
+    (("[grid]", "[grid]\n\"ger[0].sigma_kw\" = [1.0]\n\"ger[DER1].sigma_kw\" = [5.0]"),
+     'grid."ger[DER1].sigma_kw" = \'ger[DER1].sigma_kw\' names the same field as grid."ger[0].sigma_kw"'),
+    (("[set]", "[set]\n\"edge_defaults.jitter_ms\" = 3.0\n\"edge_defaults\" = { latency_ms = 1 }"),
+     'set."edge_defaults" = \'edge_defaults\' names the same field as set."edge_defaults.jitter_ms"'),
+    (("[grid]", "[grid]\n\"ger[0].sigma_kw\" = [1.0]\n\"ger[1].sigma_kw\" = [-5.0]"),
+     'grid."ger[1].sigma_kw"[0] = -5.0 (point 0): ger[1].sigma_kw = -5.0'),
+    (('y = "rms_delta_e_kwh"', 'y = "rms_delta_e_kwh"\nreference = "nope"'),
+     "figure[0].reference = 'nope' must be one of study.metrics"),
+    (('y = "rms_delta_e_kwh"', 'y = "rms_delta_e_kwh"\n[[figure]]\nx = "edge_defaults.latency_ms"\n'
+      'y = "rms_delta_e_kwh"\nfile = "figure_0.png"'), "figure[1].file = 'figure_0.png' is another"),
+    (("[set]", '[set]\n"case.extends" = "case_4_2.toml"'), 'set."case.extends"'),
+    (("[grid]", '[grid]\n"ger[0].clock_drift_ppm" = [-10.0, 10.0]'), ""),
+])  # fmt: skip
+def test_more_bad_studies_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                       edit: tuple[str, str], needle: str) -> None:  # fmt: skip
+    """Found by a review: each of these was a traceback, a silent mislabelling or a
+    problem named under the wrong field."""
+    path = write_study(tmp_path)
+    text = path.read_text().replace(*edit)
+    if not needle:  # log_x = true with negative values on x
+        text = text.replace('x = "edge_defaults.latency_ms"', 'x = "ger[0].clock_drift_ppm"\nlog_x = true')
+        needle = "figure[0].log_x = True cannot be true: ger[0].clock_drift_ppm has negative values"
+    path.write_text(text)
+    err = one_line_error(capsys, ["sweep", str(path), "--out", str(tmp_path / "out")])
+    assert needle in err, err
+
+
+def test_a_device_study_runs_one_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "dev.toml"
+    path.write_text('[study]\nbase = "case_4_3"\nseeds = 3\n[grid]\n"device.detect_ms" = [5, 10]\n')
+    err = one_line_error(capsys, ["sweep", str(path), "--out", str(tmp_path / "out")])
+    assert "study.seeds = 3 must be 1 for a device case" in err, err
+
+
+def test_the_folder_is_readable_locked_and_versioned(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """Files follow the umask (they were 0600); a second sweep on a folder in use is
+    refused; --resume refuses a folder of another ger-abm version; a grid list with a float
+    makes every task's parameter column a float (a dataset read file by file needs one
+    type); read_rows reads the rows while a sweep runs."""
+    from ger_abm.sweep.store import LOCK, read_rows
+
+    path = write_study(tmp_path, seeds=1)
+    path.write_text(path.read_text().replace('"edge_defaults.latency_ms" = [0, 500]',
+                                             '"edge_defaults.loss" = [0, 0.5]')
+                    .replace('x = "edge_defaults.latency_ms"', 'x = "edge_defaults.loss"'))
+    out = tmp_path / "out"
+    old = os.umask(0o022)
+    try:
+        assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 0
+    finally:
+        os.umask(old)
+    capsys.readouterr()
+    for f in (out / "results.parquet", out / "summary.md", out / "points/p000.toml",
+              next((out / "tasks").glob("*.parquet"))):  # fmt: skip
+        assert f.stat().st_mode & 0o777 == 0o644, f
+    import pyarrow.parquet as pq
+
+    kinds = {str(pq.read_schema(f).field("edge_defaults.loss").type)
+             for f in (out / "tasks").glob("*.parquet")}  # fmt: skip
+    assert kinds == {"double"}
+    assert read_rows(out).num_rows == 2
+    (out / LOCK).write_text(f"{os.getpid()}\n")  # as if a sweep held it
+    err = one_line_error(capsys, ["sweep", str(path), "--out", str(out), "--resume"])
+    assert "is in use by another sweep" in err
+    (out / LOCK).write_text("999999999\n")  # a process that is gone: taken over
+    assert main(["sweep", str(path), "--out", str(out), "--resume"]) == 0
+    assert not (out / LOCK).exists()
+    meta = json.loads((out / ".ger-abm-sweep").read_text())
+    (out / ".ger-abm-sweep").write_text(json.dumps({**meta, "version": "0.0.1"}))
+    err = one_line_error(capsys, ["sweep", str(path), "--out", str(out), "--resume"])
+    assert "holds a sweep of ger-abm 0.0.1" in err
+
+
+def test_aggregate_without_metrics_leaves_out_parameters_and_counts_bools(tmp_path: Path) -> None:
+    import pyarrow as pa
+
+    study = load_study(write_study(tmp_path, seeds=2))
+    study.metrics = ()
+    table = pa.Table.from_pylist([
+        {"point": p, "seed": s, "edge_defaults.latency_ms": [0, 500][p], "task_wall_s": 1.0,
+         "wall_s": 0.5, "success": s == 0, "x": 1.0 + s}
+        for p in (0, 1) for s in (0, 1)])  # fmt: skip
+    agg = aggregate(study, table)
+    keys = {k.split(":")[0] for k in agg[0] if ":" in k}
+    assert keys == {"success", "x"}  # not the parameter, not the wall times
+    assert agg[0]["success:mean"] == 0.5

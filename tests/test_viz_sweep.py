@@ -7,6 +7,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import matplotlib.pyplot as plt
+import numpy as np
 import pytest
 
 import viz.sweep as vs
@@ -48,3 +49,14 @@ def test_a_zip_study_draws_one_line_through_its_points(tmp_path: Path, zipped: b
     vs.plot_figure(study, FigureSpec(x="offer", y=("m",)), _agg(pts), tmp_path / "f.png")
     assert lines == [3]  # one line of three points (the zipped accept deadline follows)
     assert (tmp_path / "f.png").stat().st_size > 0
+
+
+def test_auto_log_axis_only_without_negative_values() -> None:
+    """Negative values (a clock drift of -1000 ppm) were drawn at the '0' tick of a log
+    axis that 'auto' chose from the positive ones."""
+    from viz.sweep import use_log
+
+    assert use_log(np.array([0.0, 10.0, 1000.0]), "auto")
+    assert not use_log(np.array([-1000.0, -10.0, 0.0, 1.0, 1000.0]), "auto")
+    assert not use_log(np.array([1.0, 10.0]), "auto")
+    assert use_log(np.array([1.0, 10.0]), True)

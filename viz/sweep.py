@@ -23,9 +23,12 @@ def _number(v: Any) -> float | None:
 
 
 def use_log(values: np.ndarray, log_x: bool | str) -> bool:
-    """``log_x`` as given, or with "auto": the positive values span two decades or more."""
+    """``log_x`` as given, or with "auto": no value is negative and the positive ones span
+    two decades or more (0 is drawn at a tick of its own)."""
     if log_x != "auto":
         return bool(log_x)
+    if (values < 0).any():
+        return False
     pos = values[values > 0]
     return pos.size >= 2 and pos.max() / pos.min() >= 100.0
 
@@ -66,7 +69,7 @@ def plot_figure(study: Any, spec: Any, agg: list[dict[str, Any]], path: Path) ->
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     xs_all = np.array([v for a in agg if (v := _number(a.get(spec.x))) is not None], dtype=float)
     log = use_log(xs_all, spec.log_x)
-    zero = log and xs_all.size and xs_all.min() <= 0
+    zero = log and xs_all.size and (xs_all == 0).any()
     pos = xs_all[xs_all > 0]
     x_zero = pos.min() / 10.0 if zero and pos.size else None
     for metric in [*spec.y, *([spec.reference] if spec.reference else [])]:
@@ -75,7 +78,7 @@ def plot_figure(study: Any, spec: Any, agg: list[dict[str, Any]], path: Path) ->
             where = json.loads(combo)
             xs, mean, half = _series(agg, spec.x, metric, where)
             if x_zero is not None:
-                xs = np.where(xs <= 0, x_zero, xs)
+                xs = np.where(xs == 0, x_zero, xs)
             label = metric + ("".join(f", {k} = {v}" for k, v in where.items()))
             line = ax.plot(xs, mean, "--" if dashed else "-o", ms=4, label=label)[0]
             ok = np.isfinite(half)

@@ -143,8 +143,15 @@ def run_sweep(
         where = f"--scheduler {scheduler}" if scheduler else "the LocalCluster"
         raise SweepError(f"{where}: {type(exc).__name__}: {exc}".replace("\n", " ")) from None
     report.scheduler = scheduler or "LocalCluster"
-    report.startup_s = time.perf_counter() - t0
     try:
+        if scheduler is not None and not client.scheduler_info().get("workers"):
+            try:
+                client.wait_for_workers(1, timeout=60)
+            except TimeoutError:
+                raise SweepError(f"--scheduler {scheduler}: no worker joined within 60 s "
+                                 "(start some with: dask worker " + scheduler + ")") from None  # fmt: skip
+        report.startup_s = time.perf_counter() - t0
+        bar.t0 = time.perf_counter()  # the ETA from the first task on, not the start-up
         if cluster is not None:
             from ger_abm.sweep._worker import IgnoreSigint
 
@@ -175,11 +182,17 @@ def run_sweep(
             pending = set(pending)
             for fut in done:
                 task = futures.pop(fut)
+                result, err = None, ""
                 if fut.status == "finished":
-                    sdir.write_row(study, task, fut.result())
+                    try:
+                        result = fut.result()
+                    except Exception as exc:  # the result was lost on its way back
+                        err = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+                if result is not None:
+                    sdir.write_row(study, task, result)
                     report.done.append(task.key)
                 else:
-                    err = _error_text(fut)
+                    err = err or _error_text(fut)
                     sdir.write_failure(task, err)
                     report.failed.append((task.key, err))
                 fut.release()

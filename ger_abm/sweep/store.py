@@ -11,7 +11,7 @@
 
 A task's file is written to a temporary name and renamed, so a file that exists is whole;
 ``--resume`` skips the tasks whose file exists.  The dataset reads in one line:
-``pyarrow.parquet.read_table(DIR / "tasks")`` or ``pandas.read_parquet(DIR / "results.parquet")``.
+``pandas.read_parquet(DIR / "results.parquet")``, or :func:`read_rows` while it runs.
 """
 
 from __future__ import annotations
@@ -31,6 +31,17 @@ from ger_abm.errors import ConfigError
 from ger_abm.sweep.study import Study, Task, get_path
 
 MARKER = ".ger-abm-sweep"
+LOCK = ".ger-abm-sweep.lock"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _atomic_write(path: Path, write: Any) -> None:
@@ -40,15 +51,32 @@ def _atomic_write(path: Path, write: Any) -> None:
     tmp = Path(name)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 is for while it is written
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _param_value(v: Any) -> Any:
     """A grid value as a column value: scalars as they are, tables and lists as JSON."""
     return json.dumps(v, sort_keys=True) if isinstance(v, dict | list) else v
+
+
+def _column_value(study: Study, key: str, v: Any) -> Any:
+    """A parameter's value in its column: a float where its grid list holds any float (so
+    that the column has one type in every task's file)."""
+    values = study.grid.get(key, [])
+    if (isinstance(v, int) and not isinstance(v, bool)
+            and any(isinstance(x, float) for x in values)):  # fmt: skip
+        return float(v)
+    return _param_value(v)
 
 
 class SweepDir:
@@ -89,9 +117,14 @@ class SweepDir:
             raise ConfigError([f"{where} holds the study file; give a folder of its own"])
         meta = self.meta()
         nonempty = self.root.is_dir() and any(self.root.iterdir())
+        aside: Path | None = None
         if resume:
             if meta is None:
                 raise ConfigError([f"{where} holds no sweep to resume (no {MARKER})"])
+            if meta.get("version") != __version__:
+                raise ConfigError([f"{where} holds a sweep of ger-abm {meta.get('version')}, "
+                                   f"this is {__version__}: its rows would mix two versions; "
+                                   "--force starts it again"])  # fmt: skip
             if meta.get("fingerprint") != study.fingerprint():
                 raise ConfigError([f"{where} holds a sweep of another study or grid "
                                    f"({meta.get('study')!r}, fingerprint "
@@ -106,7 +139,6 @@ class SweepDir:
                                    "it or --force to replace it"])  # fmt: skip
             aside = self.root.with_name(f".{self.root.name}.old.{os.getpid()}")
             os.rename(self.root, aside)
-            shutil.rmtree(aside)
         for d in (self.root, self.tasks, self.failed, self.points):
             d.mkdir(parents=True, exist_ok=True)
         if not resume:
@@ -118,6 +150,39 @@ class SweepDir:
             _atomic_write(self.root / MARKER, lambda p: p.write_text(json.dumps(info, indent=2)))
             shutil.copyfile(study.source, self.root / "study.toml")
         self.write_points(study)
+        if aside is not None:  # the earlier sweep's folder goes once the new one is set up
+            shutil.rmtree(aside, ignore_errors=True)
+
+    def lock(self) -> None:
+        """Claim the folder for this process (``.ger-abm-sweep.lock``, its pid): a second
+        sweep on the same folder is refused while this one runs.  A lock whose process is
+        gone is taken over."""
+        path = self.root / LOCK
+        for _ in range(2):
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    pid = int(path.read_text().strip() or 0)
+                except (OSError, ValueError):
+                    pid = 0
+                if pid and _alive(pid):
+                    raise ConfigError([f"--out {self.root} is in use by another sweep "
+                                       f"(process {pid}, {path})"]) from None  # fmt: skip
+                path.unlink(missing_ok=True)
+                continue
+            with os.fdopen(fd, "w") as fh:
+                fh.write(f"{os.getpid()}\n")
+            return
+        raise ConfigError([f"--out {self.root}: cannot take {path}"])
+
+    def unlock(self) -> None:
+        path = self.root / LOCK
+        try:
+            if int(path.read_text().strip()) == os.getpid():
+                path.unlink()
+        except (OSError, ValueError):
+            pass
 
     def point_file(self, index: int) -> Path:
         return self.points / f"p{index:03d}.toml"
@@ -149,7 +214,7 @@ class SweepDir:
 
         params = study.points[task.point].params
         row: dict[str, Any] = {"task": task.key, "point": task.point, "seed": task.seed}
-        row.update({k: _param_value(v) for k, v in params.items()})
+        row.update({k: _column_value(study, k, v) for k, v in params.items()})
         row.update({"task_wall_s": result["task_wall_s"], "worker": result["worker"],
                     "ger_abm_version": __version__})  # fmt: skip
         for k, v in flatten(result["summary"]).items():
@@ -244,7 +309,7 @@ def aggregate(study: Study, table: Any, metrics: tuple[str, ...] | None = None) 
     """One row per point: its parameters, the seeds that finished, and per metric the mean,
     the 95 % confidence interval's half-width (Student's t over the seeds) and the count."""
     rows = table.to_pylist()
-    names = metrics or study.metrics or _numeric_columns(table)
+    names = metrics or study.metrics or _numeric_columns(table, study)
     out = []
     for pt in study.points:
         mine = [r for r in rows if r.get("point") == pt.index]
@@ -253,7 +318,7 @@ def aggregate(study: Study, table: Any, metrics: tuple[str, ...] | None = None) 
         agg["seeds"] = len(mine)
         for m in names:
             vals = [get_path(r, m) for r in mine]
-            x = np.array([float(v) for v in vals if _finite(v)])
+            x = np.array([float(v) for v in vals if _finite(v) or isinstance(v, bool)])
             n = x.size
             mean = float(x.mean()) if n else math.nan
             half = float(t_quantile(n) * x.std(ddof=1) / math.sqrt(n)) if n >= 2 else math.nan
@@ -266,13 +331,31 @@ def _finite(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _numeric_columns(table: Any) -> tuple[str, ...]:
+def _numeric_columns(table: Any, study: Study) -> tuple[str, ...]:
+    """Every numeric column that is a result: not the task's identity, a parameter or a
+    wall time."""
     import pyarrow as pa
 
-    skip = {"point", "seed", "task_wall_s"}
+    from ger_abm.sweep.task import is_wall_field
+
+    skip = {"point", "seed", "task_wall_s", *study.parameters}
     return tuple(f.name for f in table.schema
-                 if (pa.types.is_floating(f.type) or pa.types.is_integer(f.type))
-                 and f.name not in skip)  # fmt: skip
+                 if (pa.types.is_floating(f.type) or pa.types.is_integer(f.type)
+                     or pa.types.is_boolean(f.type))
+                 and f.name not in skip and not is_wall_field(f.name))  # fmt: skip
+
+
+def non_numeric(table: Any, metrics: tuple[str, ...]) -> list[str]:
+    """The metrics that are in the table but have no number (or bool) in any row."""
+    rows = table.to_pylist()
+    return [m for m in metrics if m in table.column_names
+            and not any(_finite(r.get(m)) or isinstance(r.get(m), bool) for r in rows)]  # fmt: skip
+
+
+def read_rows(root: str | Path) -> Any:
+    """A sweep folder's finished rows as one pyarrow Table, also while it runs (the tasks'
+    files one by one, their column types reconciled): ``read_rows(DIR).to_pandas()``."""
+    return SweepDir(Path(root)).read_table()
 
 
 def _fmt(v: Any) -> str:

@@ -242,14 +242,15 @@ def load_study(path: str | Path) -> Study:
             base = None
     seeds_v = st.get("seeds", 1)
     seeds: tuple[int, ...] = ()
-    if isinstance(seeds_v, int) and not isinstance(seeds_v, bool) and seeds_v >= 1:
+    if isinstance(seeds_v, int) and not isinstance(seeds_v, bool) and 1 <= seeds_v <= MAX_TASKS:
         seeds = tuple(range(seeds_v))
     elif (isinstance(seeds_v, list) and seeds_v
           and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds_v)
           and len(set(seeds_v)) == len(seeds_v)):  # fmt: skip
         seeds = tuple(seeds_v)
     else:
-        p.add("study.seeds", seeds_v, "must be a count >= 1 or a list of distinct seeds >= 0")
+        p.add("study.seeds", seeds_v, f"must be a count in [1, {MAX_TASKS:,}] or a list of "
+              "distinct seeds >= 0")  # fmt: skip
     combine = st.get("combine", "cross")
     if combine not in ("cross", "zip"):
         p.add("study.combine", combine, "must be 'cross' or 'zip'")
@@ -291,16 +292,22 @@ def load_study(path: str | Path) -> Study:
         lengths = {k: len(v) for k, v in grid.items()}
         p.add("grid", lengths, "with study.combine = 'zip' every list must have the same length")
     figures = _figures(p, raw.get("figure", []), grid, metrics_v)
+    if grid and seeds and not p.items:
+        n_points = (len(next(iter(grid.values()))) if combine == "zip"
+                    else math.prod(len(v) for v in grid.values()))  # fmt: skip
+        if n_points * len(seeds) > MAX_TASKS:
+            p.add("grid", f"{n_points:,} points x {len(seeds)} seeds",
+                  f"is more than {MAX_TASKS:,} tasks")
     p.raise_if_any()
     assert base is not None
     study = Study(name=name, title=title, source=path.resolve(), base=base.resolve(),
                   seeds=seeds, combine=combine, metrics=tuple(metrics_v), grid=grid,
                   fixed=fixed, figures=figures)  # fmt: skip
     _build_points(study, p)
+    if study.kind == "device" and len(seeds) > 1:
+        p.add("study.seeds", seeds_v, "must be 1 for a device case (it draws nothing random: "
+              "every seed would run the same task)")  # fmt: skip
     p.raise_if_any()
-    if len(study.points) * len(seeds) > MAX_TASKS:
-        raise ConfigError([Problem("grid", f"{len(study.points)} points x {len(seeds)} seeds",
-                                   f"is more than {MAX_TASKS:,} tasks")], src)  # fmt: skip
     return study
 
 
@@ -309,7 +316,7 @@ def _figures(p: Problems, value: Any, grid: dict[str, list[Any]],
     if not isinstance(value, list):
         p.add("figure", value, "must be an array of tables ([[figure]])")
         return ()
-    out = []
+    out: list[FigureSpec] = []
     for i, f in enumerate(value):
         where = f"figure[{i}]"
         if not isinstance(f, dict):
@@ -319,7 +326,7 @@ def _figures(p: Problems, value: Any, grid: dict[str, list[Any]],
             if key not in _FIGURE_KEYS:
                 p.add(f"{where}.{key}", f[key], f"is not a field of [[figure]] ({sorted(_FIGURE_KEYS)})")
         x = f.get("x")
-        if x not in grid:
+        if not isinstance(x, str) or x not in grid:
             p.add(f"{where}.x", x, f"must be one of the grid's parameters {sorted(grid)}")
         elif not all(_is_number(v) or isinstance(v, bool) for v in grid[x]):
             p.add(f"{where}.x", x, "must be a parameter whose values are numbers (the "
@@ -333,18 +340,27 @@ def _figures(p: Problems, value: Any, grid: dict[str, list[Any]],
         if ref is not None and not (isinstance(ref, str) and ref):
             p.add(f"{where}.reference", ref, "must be a metric")
         if metrics:
-            for m in [*ys, *([ref] if isinstance(ref, str) else [])]:
+            for m in ys:
                 if m not in metrics:
                     p.add(f"{where}.y", m, "must be one of study.metrics")
+            if isinstance(ref, str) and ref not in metrics:
+                p.add(f"{where}.reference", ref, "must be one of study.metrics")
         log_x = f.get("log_x", "auto")
         if log_x not in (True, False, "auto"):
             p.add(f"{where}.log_x", log_x, "must be true, false or 'auto'")
+        elif log_x is True and isinstance(x, str) and x in grid and any(
+            _is_number(v) and v < 0 for v in grid[x]
+        ):
+            p.add(f"{where}.log_x", log_x, f"cannot be true: {x} has negative values")
         for key in ("title", "file", "y_label"):
             if not isinstance(f.get(key, ""), str):
                 p.add(f"{where}.{key}", f.get(key), "must be a string")
         file = f.get("file", "")
         if isinstance(file, str) and file and not re.fullmatch(r"[A-Za-z0-9_.-]+\.(png|svg|pdf)", file):
             p.add(f"{where}.file", file, "must be a file name ending .png, .svg or .pdf")
+        name = str(file or f"figure_{i}.png")
+        if name in [o.file for o in out]:
+            p.add(f"{where}.file", name, "is another figure's file too")
         out.append(FigureSpec(x=str(x), y=tuple(str(m) for m in ys),
                               reference=ref if isinstance(ref, str) else None,
                               log_x=log_x if log_x in (True, False, "auto") else "auto",
@@ -361,10 +377,60 @@ def combinations(grid: dict[str, list[Any]], combine: str) -> list[dict[str, Any
     return [dict(zip(keys, vals, strict=True)) for vals in itertools.product(*grid.values())]
 
 
+def canonical(path: str, raw: dict[str, Any]) -> tuple[str | int, ...]:
+    """A dotted path as the field it names in ``raw``: ``ger[DER2].x`` and ``ger[1].x``
+    are both ``("ger", 1, "x")`` when DER2 is the second GER."""
+    out: list[str | int] = []
+    node: Any = raw
+    for name, index in parse_path(path):
+        out.append(name)
+        nxt = node.get(name) if isinstance(node, dict) else None
+        if index is None:
+            node = nxt
+            continue
+        k: str | int = index
+        if isinstance(nxt, list):
+            if index.isdigit():
+                k = int(index)
+            else:
+                k = next((i for i, e in enumerate(nxt)
+                          if isinstance(e, dict) and e.get("name") == index), index)  # fmt: skip
+        out.append(k)
+        node = nxt[k] if isinstance(nxt, list) and isinstance(k, int) and k < len(nxt) else None
+    return tuple(out)
+
+
+def _overlaps(a: tuple[str | int, ...], b: tuple[str | int, ...]) -> bool:
+    n = min(len(a), len(b))
+    return a[:n] == b[:n]
+
+
+def _check_paths(study: Study, base_raw: dict[str, Any], p: Problems) -> dict[str, tuple[str | int, ...]]:
+    """Each grid and set key's field; two keys that name the same field (or one a part of
+    the other's) are refused, and so is ``case.extends`` (a point's file is whole)."""
+    keys = [(f'set."{k}"', k) for k in study.fixed] + [(f'grid."{k}"', k) for k in study.grid]
+    canon: dict[str, tuple[str | int, ...]] = {}
+    for where, key in keys:
+        c = canonical(key, base_raw)
+        if c[:2] == ("case", "extends") or c == ("case",):
+            p.add(where, key, "cannot be set by a study (each point's file is written whole)")
+        for other_where, other in keys:
+            if other == key:
+                break
+            if _overlaps(c, canon[other]):
+                p.add(where, key, f"names the same field as {other_where} (or a part of it); "
+                      "give it once")  # fmt: skip
+        canon[key] = c
+    return canon
+
+
 def _build_points(study: Study, p: Problems) -> None:
     """Every point's scenario tables, built and validated; problems in the study's terms."""
     base_raw = read_toml(study.base)
     base_src = str(study.base)
+    canon = _check_paths(study, base_raw, p)
+    if p.items:
+        return
     for key, value in study.fixed.items():
         try:
             set_path(base_raw, key, value)
@@ -387,7 +453,7 @@ def _build_points(study: Study, p: Problems) -> None:
             kind, _ = scenario_from_dict(raw, base_src)
         except ConfigError as exc:
             for rec in exc.records:
-                where = _which_parameter(rec.field, params, study.fixed)
+                where = _which_parameter(rec.field, raw, canon, study)
                 if where.startswith("grid."):
                     key = where.split('"')[1]
                     head = f"{where}{_position(study.grid[key], params[key])} = {_show(params[key])}"
@@ -407,21 +473,20 @@ def _show(value: Any) -> str:
     return json.dumps(value, default=str)
 
 
-def _which_parameter(fieldname: str, params: dict[str, Any], fixed: dict[str, Any]) -> str:
-    """The grid or set key whose path a scenario problem's field falls under, or ""."""
-    def norm(path: str) -> str:
-        return re.sub(r"\[[^\]]*\]", "", path)
-
-    f = norm(fieldname)
-    for key in sorted(params, key=len, reverse=True):
-        k = norm(key)
-        if f == k or f.startswith(k + ".") or k.startswith(f + "."):
-            return f'grid."{key}"'
-    for key in sorted(fixed, key=len, reverse=True):
-        k = norm(key)
-        if f == k or f.startswith(k + ".") or k.startswith(f + "."):
-            return f'set."{key}"'
-    return ""
+def _which_parameter(fieldname: str, raw: dict[str, Any],
+                     canon: dict[str, tuple[str | int, ...]], study: Study) -> str:  # fmt: skip
+    """The grid or set key whose field a scenario problem's field falls under (the
+    longest), or ""."""
+    try:
+        f = canonical(fieldname.split(" ", 1)[0], raw)
+    except ValueError:
+        return ""
+    best, best_len = "", -1
+    for key, c in canon.items():
+        if _overlaps(f, c) and len(c) > best_len:
+            where = "grid" if key in study.grid else "set"
+            best, best_len = f'{where}."{key}"', len(c)
+    return best
 
 
 def _position(values: list[Any], value: Any) -> str:

@@ -59,6 +59,10 @@ def is_wall_field(name: str) -> bool:
     return last.endswith("wall_s") or last == "solve_time_s" or ".timings_s." in f".{name}."
 
 
+#: The longest list of tables that :func:`flatten` spreads into columns by position.
+MAX_LISTED = 32
+
+
 def _named_tables(value: list[Any]) -> bool:
     """A list of tables each with its own distinct ``name`` (a device case's sub-cases)."""
     names = [v.get("name") for v in value if isinstance(v, dict)]
@@ -68,7 +72,8 @@ def _named_tables(value: list[Any]) -> bool:
 
 def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested dicts as dotted keys; a list of tables with distinct names as
-    ``key.<name>.field``; a non-empty list of numbers stays a list (a Parquet list column);
+    ``key.<name>.field``, other lists of up to :data:`MAX_LISTED` tables as
+    ``key.<i>.field``; a non-empty list of numbers stays a list (a Parquet list column);
     any other list as JSON text, an empty one as null (so that a column keeps one type
     whether a run's list is empty or not)."""
     out: dict[str, Any] = {}
@@ -86,6 +91,10 @@ def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
                 for v in value:
                     out.update(flatten({k: x for k, x in v.items() if k != "name"},
                                        f"{name}.{v['name']}."))  # fmt: skip
+            elif len(value) <= MAX_LISTED and all(isinstance(v, dict) for v in value):
+                # A short list of tables (an MMPC case's sub-case solves): by position.
+                for i, v in enumerate(value):
+                    out.update(flatten(v, f"{name}.{i}."))
             elif all(v is None or (isinstance(v, int | float) and not isinstance(v, bool))
                      for v in value):  # fmt: skip
                 out[name] = [None if v is None else float(v) for v in value]
