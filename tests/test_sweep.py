@@ -385,6 +385,9 @@ def test_named_subcases_flatten_by_name() -> None:
      'grid."ger[DER1].sigma_kw" = \'ger[DER1].sigma_kw\' names the same field as grid."ger[0].sigma_kw"'),
     (("[set]", "[set]\n\"edge_defaults.jitter_ms\" = 3.0\n\"edge_defaults\" = { latency_ms = 1 }"),
      'set."edge_defaults" = \'edge_defaults\' names the same field as set."edge_defaults.jitter_ms"'),
+    (('"run.duration_min" = 30\n[grid]', '"run.duration_min" = 30\n"edge_defaults.jitter_ms" = 3.0\n'
+      '[grid]\n"edge_defaults" = [{ latency_ms = 1 }]'),
+     'grid."edge_defaults" = \'edge_defaults\' names the same field as set."edge_defaults.jitter_ms"'),
     (("[grid]", "[grid]\n\"ger[0].sigma_kw\" = [1.0]\n\"ger[1].sigma_kw\" = [-5.0]"),
      'grid."ger[1].sigma_kw"[0] = -5.0 (point 0): ger[1].sigma_kw = -5.0'),
     (('y = "rms_delta_e_kwh"', 'y = "rms_delta_e_kwh"\nreference = "nope"'),
@@ -468,3 +471,15 @@ def test_aggregate_without_metrics_leaves_out_parameters_and_counts_bools(tmp_pa
     keys = {k.split(":")[0] for k in agg[0] if ":" in k}
     assert keys == {"success", "x"}  # not the parameter, not the wall times
     assert agg[0]["success:mean"] == 0.5
+
+
+def test_a_later_key_may_set_a_field_inside_an_earlier_table(tmp_path: Path) -> None:
+    """[set] replaces a table, then the grid varies a field in it (the loss and deadlines
+    studies do this): allowed, and the point has both."""
+    path = write_study(tmp_path)
+    path.write_text(path.read_text().replace(
+        "[set]", '[set]\n"edge_defaults" = { p_rn_kw = 150.0, alpha = 0.2 }'))
+    study = load_study(path)
+    ed = study.points[1].raw["edge_defaults"]
+    assert ed == {"p_rn_kw": 150.0, "alpha": 0.2, "latency_ms": 500}
+

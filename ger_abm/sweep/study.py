@@ -406,8 +406,11 @@ def _overlaps(a: tuple[str | int, ...], b: tuple[str | int, ...]) -> bool:
 
 
 def _check_paths(study: Study, base_raw: dict[str, Any], p: Problems) -> dict[str, tuple[str | int, ...]]:
-    """Each grid and set key's field; two keys that name the same field (or one a part of
-    the other's) are refused, and so is ``case.extends`` (a point's file is whole)."""
+    """Each grid and set key's field.  Keys are applied in order, [set] first: a key may
+    set a field inside a table an earlier key gave (``[set] edge_defaults = {...}``, then
+    ``[grid] "edge_defaults.link"``), but one that names the same field as an earlier key,
+    or a table holding it, is refused (it would silently replace that value); so is
+    ``case.extends`` (a point's file is written whole)."""
     keys = [(f'set."{k}"', k) for k in study.fixed] + [(f'grid."{k}"', k) for k in study.grid]
     canon: dict[str, tuple[str | int, ...]] = {}
     for where, key in keys:
@@ -417,9 +420,11 @@ def _check_paths(study: Study, base_raw: dict[str, Any], p: Problems) -> dict[st
         for other_where, other in keys:
             if other == key:
                 break
-            if _overlaps(c, canon[other]):
-                p.add(where, key, f"names the same field as {other_where} (or a part of it); "
-                      "give it once")  # fmt: skip
+            o = canon[other]
+            if len(c) <= len(o) and o[: len(c)] == c:  # it would replace the earlier value
+                p.add(where, key, f"names the same field as {other_where}, or a table that "
+                      "holds it, which it would replace; give it once (a later key may set "
+                      "a field inside an earlier table)")  # fmt: skip
         canon[key] = c
     return canon
 
