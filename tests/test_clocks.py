@@ -149,3 +149,33 @@ def test_an_agents_mmpc_seeds_do_not_depend_on_the_others_solve_order() -> None:
     synced, offset = seeds(0), seeds(700)
     assert all(len(v) >= 4 for v in synced.values())
     assert synced == offset
+
+
+@pytest.mark.parametrize(("offset_ms", "drift_ppm"), [(0, 0.0), (170_000, 0.0), (179_000, 0.0),
+                                                      (0, -1000.0)])  # fmt: skip
+def test_compensation_is_recorded_for_the_exchange_that_carried_it(offset_ms: int,
+                                                                    drift_ppm: float) -> None:  # fmt: skip
+    """Two GERs whose exchanges end after the interval's boundary (an offset of 179 s, the
+    rounds over 500-ms links): the compensation carried out is recorded in its interval's
+    row and in the energy agreed, as it is with the exchanges inside the interval (it was
+    read at the boundary, after the reset of the next period: 0).  A fast clock (-1000 ppm)
+    ends its periods just before the boundaries: the row read the next period's."""
+    from ger_abm.engine import LinkSpec
+    from ger_abm.engine.kernel import TRACKING_PERIOD_MS
+    from ger_abm.engine.protocol import FcsTimings
+    from tests.engine_helpers import FixedPc
+
+    sc = random_scenario(3, n=2, tracking="fixed", duration_ms=5 * TRACKING_PERIOD_MS,
+                         sigma_kw=0.0)  # fmt: skip
+    link = LinkSpec(latency_ms=500, jitter="none")
+    sc = dataclasses.replace(
+        sc, gers=tuple(dataclasses.replace(g, clock_offset_ms=offset_ms, clock_drift_ppm=drift_ppm)
+                       for g in sc.gers),
+        edges=tuple(dataclasses.replace(e, link=link) for e in sc.edges),
+        timings=FcsTimings(2000, 4000, 6000))  # fmt: skip
+    res = GridModel(sc, tracking={"fixed": FixedPc((10.0, -10.0))}).run()
+    assert res.network is not None
+    carried = res.edge_kw - res.edge_sched_kw  # the mean compensation on the edge
+    assert np.abs(carried[1:4]).max() > 5.0  # it was carried out
+    np.testing.assert_allclose(np.abs(res.mp_c_kw[1:4]), 10.0)
+    assert res.network["compensation_kwh"]["agreed"] > 1.0

@@ -47,6 +47,7 @@ from ger_abm.control import (
     FuzzyTracker,
     MmpcProblem,
     MmpcResult,
+    compensation_balance,
     delta_e_ref,
     nominal_plan,
     shifted_plan,
@@ -425,6 +426,12 @@ class GridModel(mesa.Model):
         self.tracking_in = {k: np.zeros(n) for k in ("delta_e_ref", "m_a", "np_c", "p_c",
                                                      "me_ref")}  # fmt: skip
         self._tracking_ticks: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
+        # Compensation per edge ([giver a -> b, b -> a] transfers): as recorded at each row's
+        # boundary, and as kept when each controller's period ended (_keep_compensation).
+        self._edge_a = np.array([e[0] for e in self.edge_list], dtype=int)
+        self._edge_b = np.array([e[1] for e in self.edge_list], dtype=int)
+        self._row_comp: dict[int, np.ndarray] = {}
+        self._kept_comp: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.edge_acc = np.zeros(m)
         self.ext_acc = np.zeros(n)
         self.edge_acc_ms = 0
@@ -767,6 +774,7 @@ class GridModel(mesa.Model):
         if ks is None:
             ks = np.full(agents.size, now // TRACKING_PERIOD_MS)
         self.advance_to_now()
+        self._keep_compensation(agents, ks)
         self.ports.start_exchange_period(agents)
         # Only the agents that tick now: work proportional to them, not to the fleet.
         me_ref = self.plans.points_now(now, rows=agents)
@@ -794,6 +802,44 @@ class GridModel(mesa.Model):
                 self.kernel.call_at(now + c, Priority.TRACKING, functools.partial(
                     self._start_exchange, int(i), int(k), float(p_c[pos])))  # fmt: skip
 
+    def _keep_compensation(self, agents: np.ndarray, ks: np.ndarray) -> None:
+        """Before the ports that ``agents`` control end their period (tick ``ks``): the
+        compensation they carried in period ``ks - 1`` goes to that interval's row.  The
+        row took the compensation in force at its boundary; where a controller's period
+        ends after it (a clock offset, an exchange still running at the boundary), the
+        row is completed now, so that every row holds its own exchanges' compensation.
+        With synchronised clocks the periods end at the boundaries: nothing changes."""
+        ports = self.ports
+        tick = np.full(self.n_agents, -1)
+        tick[agents] = ks
+        row_of = tick[ports.controller] - 1  # per edge: the row its period now ends
+        ending = row_of >= 0
+        if not ending.any():
+            return
+        a, b = self._edge_a, self._edge_b
+        m = len(self.edge_list)
+        for row in np.unique(row_of[ending]):
+            sel = ending & (row_of == row)
+            vals, mask = self._kept_comp.setdefault(int(row), (np.zeros((2, m)), np.zeros(m, bool)))
+            vals[0, sel] = ports.transfers[a[sel], b[sel]]
+            vals[1, sel] = ports.transfers[b[sel], a[sel]]
+            mask |= sel
+            if row < len(self.recorder.rows):  # recorded at its boundary: complete it
+                self._complete_row(int(row))
+
+    def _complete_row(self, row: int) -> None:
+        """Row ``row``'s compensation: each edge as kept at its period's end, where that
+        came, the others as in force at the row's boundary."""
+        base, kept = self._row_comp.get(row), self._kept_comp.get(row)
+        if base is None or kept is None:
+            return
+        vals, mask = kept
+        base[:, mask] = vals[:, mask]
+        mat = np.zeros((self.n_agents, self.n_agents))
+        mat[self._edge_a, self._edge_b] = base[0]
+        mat[self._edge_b, self._edge_a] = base[1]
+        self.recorder.rows[row]["mp_c_kw"] = compensation_balance(mat)
+
     def _start_exchange(self, i: int, k: int, p_c: float) -> None:
         """Agent i's FCS exchange k begins, unless a later one already has (a compute time
         with jitter can overtake): then it is skipped and counted."""
@@ -807,11 +853,19 @@ class GridModel(mesa.Model):
         """Record the interval that ends now (before the MMPC may replace the plans)."""
         if not self.recorder.is_open:
             return
-        self._tracking_row(len(self.recorder.rows))
+        row = len(self.recorder.rows)
+        self._tracking_row(row)
+        # The compensation in force now, per edge, which later period ends may complete.
+        t = self.ports.transfers
+        self._row_comp[row] = np.array([t[self._edge_a, self._edge_b], t[self._edge_b, self._edge_a]])
+        self._row_comp.pop(row - 8, None)  # a period ends within one interval (or a few)
+        self._kept_comp.pop(row - 8, None)
         p_b, dp = self.fleet.take_averages()
         span = max(self.edge_acc_ms, 1)
         means = {"p_b": p_b, "dp": dp, "edge": self.edge_acc / span, "ext": self.ext_acc / span}
         self.recorder.end(self, means)
+        if row in self._kept_comp:  # periods that ended before the boundary (fast clocks)
+            self._complete_row(row)
         self.edge_acc = np.zeros(len(self.edge_list))
         self.ext_acc = np.zeros(self.n_agents)
         self.edge_acc_ms = 0
