@@ -370,7 +370,8 @@ def markdown(study: Study, agg: list[dict[str, Any]], metrics: tuple[str, ...] |
         k[: -len(":mean")] for k in (agg[0] if agg else {}) if k.endswith(":mean"))
     head = [*study.parameters, "seeds", *names]
     lines = [f"{study.title or study.name}: mean ± 95 % confidence interval over seeds "
-             f"(Student's t), {len(study.seeds)} seeds a point", "",
+             f"(Student's t), {len(study.seeds)} seed{'s' if len(study.seeds) != 1 else ''} "
+             "a point", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
     for a in agg:
         cells = [_fmt(a[p]) for p in study.parameters] + [str(a["seeds"])]
