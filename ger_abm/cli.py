@@ -711,9 +711,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             near = difflib.get_close_matches(m, table.column_names, n=3)
             _warn(f"study.metrics: {m!r} is in no task's summary"
                   + (f" (did you mean {', '.join(near)}?)" if near else ""))  # fmt: skip
+    where = (f" on {report.workers} workers ({report.scheduler})" if report.scheduler
+             else " (nothing left to run)")  # fmt: skip
     print(f"{len(report.done)} tasks run, {len(report.skipped)} finished before, "
-          f"{len(report.failed)} failed, in {report.wall_s:.1f} s on {report.workers} workers "
-          f"({report.scheduler})")  # fmt: skip
+          f"{len(report.failed)} failed, in {report.wall_s:.1f} s{where}")  # fmt: skip
     for key, err in report.failed:
         print(f"failed: {key}: {err}", file=sys.stderr)
     print(f"wrote {sdir.root}/ (results.parquet, summary.md, tasks/, points/)")
