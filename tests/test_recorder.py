@@ -126,3 +126,41 @@ def test_delays_per_link_are_named_as_the_edges_are() -> None:
     assert list(links) == ["C-A", "B-A"]  # B-C carried nothing
     assert (links["C-A"]["count"], links["C-A"]["max"]) == (3, 50.0)
     assert (links["B-A"]["count"], links["B-A"]["max"]) == (2, 20.0)
+
+
+def _naive_per_link(log: dict[str, np.ndarray], names: tuple[str, ...],
+                    edges: list[tuple[int, int]]) -> dict[str, dict[str, float]]:  # fmt: skip
+    """The reference: each link's delays picked by a mask over every message."""
+    from ger_abm.engine.recorder import _quantiles
+
+    ok = log["status"] == "delivered"
+    lo, hi = np.minimum(log["src"], log["dst"])[ok], np.maximum(log["src"], log["dst"])[ok]
+    out = {}
+    for a, b in edges:
+        mine = (lo == min(a, b)) & (hi == max(a, b))
+        if mine.any():
+            out[f"{names[a]}-{names[b]}"] = _quantiles(log["delay_ms"][ok][mine])
+    return out
+
+
+def test_per_link_delays_grouped_once_equal_the_masked_reference() -> None:
+    """Delays grouped by a sort (work ~ messages) against a mask per link (~ links x
+    messages): the same quantiles, the same links, in the edges' order."""
+    from ger_abm.engine.recorder import message_report
+
+    rng = np.random.default_rng(3)
+    n, m, k = 40, 70, 5000
+    edges = [(int(a), int(b)) for a, b in zip(rng.integers(0, n, m), rng.integers(0, n, m),
+                                               strict=True) if a != b]  # fmt: skip
+    pick = rng.integers(0, len(edges), k)
+    flip = rng.random(k) < 0.5
+    src = np.array([edges[i][1] if f else edges[i][0] for i, f in zip(pick, flip, strict=True)])
+    dst = np.array([edges[i][0] if f else edges[i][1] for i, f in zip(pick, flip, strict=True)])
+    status = rng.choice(np.array(["delivered", "lost", "down"]), k, p=[0.8, 0.15, 0.05])
+    log = {"kind": np.full(k, "pc"), "src": src, "dst": dst, "sent_ms": np.arange(k),
+           "delay_ms": np.where(status == "delivered", rng.integers(1, 500, k), -1),
+           "status": status}  # fmt: skip
+    names = tuple(f"G{i}" for i in range(n))
+    got = message_report(log, names, edges=edges)["delay_ms_per_link"]
+    want = _naive_per_link(log, names, edges)
+    assert list(got) == list(want) and got == want

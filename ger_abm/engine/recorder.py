@@ -196,13 +196,19 @@ def message_report(
     delays = log["delay_ms"][ok]
     lo = np.minimum(log["src"], log["dst"])[ok]
     hi = np.maximum(log["src"], log["dst"])[ok]
-    used = set(zip(lo.tolist(), hi.tolist(), strict=True))
-    named = sorted(used) if edges is None else [
-        (a, b) for a, b in edges if (min(a, b), max(a, b)) in used]  # fmt: skip
+    # Group the delays by link once (a stable sort on the link's key): work ~ messages,
+    # not links x messages.
+    n = len(names)
+    key = lo.astype(np.int64) * n + hi
+    order = np.argsort(key, kind="stable")
+    keys, starts = np.unique(key[order], return_index=True)
+    bounds = np.append(starts, order.size)
+    group = {int(k): order[bounds[i]:bounds[i + 1]] for i, k in enumerate(keys)}
+    named = [(int(k) // n, int(k) % n) for k in keys] if edges is None else [
+        (a, b) for a, b in edges if min(a, b) * n + max(a, b) in group]  # fmt: skip
     links: dict[str, dict[str, float]] = {}
     for a, b in named:
-        mine = (lo == min(a, b)) & (hi == max(a, b))
-        links[f"{names[a]}-{names[b]}"] = _quantiles(delays[mine])
+        links[f"{names[a]}-{names[b]}"] = _quantiles(delays[group[min(a, b) * n + max(a, b)]])
     return {"per_kind": per_kind, "delay_ms": _quantiles(delays), "delay_ms_per_link": links}
 
 
