@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import math
 import os
@@ -211,7 +212,7 @@ def run_child(n: int, hours: float, args: argparse.Namespace, profile: str | Non
     if proc.returncode or not lines:
         sys.stderr.write(proc.stderr)
         raise SystemExit(f"N = {n}: the child failed (exit {proc.returncode})")
-    out = json.loads(lines[-1][len("RESULT "):])
+    out = json.loads(lines[-1][len("RESULT ") :])
     out["process_s"] = process_s  # interpreter start, imports, generation, build, run
     return out
 
@@ -242,8 +243,7 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "sim_h": round(r["hours"], 3),
             "runs": r["runs"],
             "wall_s": round(r["wall_s"], 2),
-            "wall_range_s": (f"{r['wall_min']:.2f}-{r['wall_max']:.2f}" if r["runs"] > 1
-                             else ""),  # fmt: skip
+            "wall_range_s": f"{r['wall_min']:.2f}-{r['wall_max']:.2f}" if r["runs"] > 1 else "",
             "build_s": round(r["build_s"] + r["gen_s"], 2),
             "process_s": round(r["process_s"], 2),
             "events": r["events"],
@@ -348,14 +348,23 @@ def ints(text: str) -> list[int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="10,100,1000", help="N, comma-separated")
-    ap.add_argument("--hours", default="24",
-                    help="simulated hours: one for all sizes or one per size (24,24,2)")
+    ap.add_argument(
+        "--hours", default="24", help="simulated hours: one for all sizes or one per size (24,24,2)"
+    )
     ap.add_argument("--repeat", type=int, default=1, help="runs of a small size (median)")
-    ap.add_argument("--repeat-under", type=float, default=60.0,
-                    help="repeat a size only if its first run took under this, s (process)")
+    ap.add_argument(
+        "--repeat-under",
+        type=float,
+        default=60.0,
+        help="repeat a size only if its first run took under this, s (process)",
+    )
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--blas-threads", type=int, default=1,
-                    help="OPENBLAS/OMP/MKL_NUM_THREADS in the children (0: leave as they are)")
+    ap.add_argument(
+        "--blas-threads",
+        type=int,
+        default=1,
+        help="OPENBLAS/OMP/MKL_NUM_THREADS in the children (0: leave as they are)",
+    )
     ap.add_argument("--timeout", type=float, default=0, help="a child's limit, s (0: none)")
     ap.add_argument("--out", type=Path, help="the table: .md, .csv, or both (other names)")
     ap.add_argument("--figure", type=Path, help="log-log figure of wall per day against N")
@@ -414,7 +423,7 @@ def main() -> None:
     rows = rows_of(results)
     print_table(rows)
     print()
-    for r1, r2 in zip(results, results[1:], strict=False):
+    for r1, r2 in itertools.pairwise(results):
         same = r1["hours"] == r2["hours"]
         what = "wall" if same else "wall per simulated hour"
         parts = ", ".join(f"{p} {exponent(r1, r2, p):.2f}" for p in PARTS)
