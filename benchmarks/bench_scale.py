@@ -425,7 +425,8 @@ def main() -> None:
     print()
     for r1, r2 in itertools.pairwise(results):
         same = r1["hours"] == r2["hours"]
-        what = "wall" if same else "wall per simulated hour"
+        what = ("wall" if same else f"wall per simulated hour, {r1['hours']:g} h against "
+                f"{r2['hours']:g} h: the first hours' rate is not a day's")  # fmt: skip
         parts = ", ".join(f"{p} {exponent(r1, r2, p):.2f}" for p in PARTS)
         print(f"growth exponent N {r1['n']:,} -> {r2['n']:,} ({what}): "
               f"{exponent(r1, r2):.2f}; by part: {parts}")  # fmt: skip
