@@ -143,7 +143,22 @@ def _status_mb(key: str) -> float:
     return math.nan
 
 
-def child(n: int, hours: float, seed: int, profile: str | None) -> None:
+def big_arrays(model: Any, n: int, m: int) -> list[tuple[str, tuple[int, ...], float]]:
+    """The model's numpy arrays with two axes of n GERs or m edges each (n x n, n x m,
+    m x m), one level into its parts: (where, shape, MB), largest first."""
+    import numpy as np
+
+    found = []
+    for owner, obj in [("model", model), *((k, v) for k, v in vars(model).items()
+                                           if hasattr(v, "__dict__"))]:  # fmt: skip
+        for k, v in vars(obj).items():
+            if isinstance(v, np.ndarray) and v.ndim >= 2 and sum(d in (n, m) for d in v.shape) >= 2:
+                where = k if owner == "model" else f"{owner}.{k}"
+                found.append((where, tuple(v.shape), v.nbytes / 2**20))
+    return sorted(found, key=lambda x: -x[2])
+
+
+def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool) -> None:
     t_start = time.perf_counter()
     import resource
 
@@ -156,6 +171,15 @@ def child(n: int, hours: float, seed: int, profile: str | None) -> None:
     t0 = time.perf_counter()
     model = GridModel(sc)
     build_s = time.perf_counter() - t0
+    if build_only:
+        import resource
+
+        out = {"n": n, "edges": len(sc.edges), "gen_s": gen_s, "build_s": build_s,
+               "rss_imports_mb": rss_imports, "rss_built_mb": _status_mb("VmRSS"),
+               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+               "big": big_arrays(model, n, len(sc.edges))}  # fmt: skip
+        print("RESULT " + json.dumps(out), flush=True)
+        return
     if profile:
         import cProfile
 
@@ -188,6 +212,7 @@ def child(n: int, hours: float, seed: int, profile: str | None) -> None:
         "success": bool(res.success),
         "message": res.message,
         "blas": {v: os.environ.get(v) for v in BLAS_VARS},
+        "big": big_arrays(model, n, len(sc.edges)),
     }
     print("RESULT " + json.dumps(out), flush=True)
 
@@ -204,6 +229,8 @@ def run_child(n: int, hours: float, args: argparse.Namespace, profile: str | Non
            str(args.seed)]  # fmt: skip
     if profile:
         cmd += ["--profile-to", profile]
+    if args.build_only:
+        cmd += ["--build-only"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
                           timeout=args.timeout or None)  # fmt: skip
@@ -341,6 +368,13 @@ def print_profile(path: str, top: int) -> None:
     st.sort_stats("tottime").print_stats(top)
 
 
+def print_big(big: list) -> None:
+    if big:
+        total = sum(mb for _, _, mb in big)
+        print(f"  arrays of two axes of n or m (n x n, n x m), {total:.1f} MB in all: "
+              + ", ".join(f"{w} {tuple(sh)} {mb:.1f} MB" for w, sh, mb in big))  # fmt: skip
+
+
 def ints(text: str) -> list[int]:
     return [int(x.replace("_", "")) for x in text.split(",") if x.strip()]
 
@@ -372,10 +406,15 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=15, help="functions listed per profile")
     ap.add_argument("--child", nargs=3, metavar=("N", "HOURS", "SEED"), help=argparse.SUPPRESS)
     ap.add_argument("--profile-to", help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--build-only",
+        action="store_true",
+        help="generate and build each size, no run: time, RSS, n x n / n x m arrays",
+    )
     args = ap.parse_args()
     if args.child:
         n, h, s = args.child
-        child(int(n), float(h), int(s), args.profile_to)
+        child(int(n), float(h), int(s), args.profile_to, args.build_only)
         return
 
     sizes = ints(args.sizes)
@@ -390,6 +429,15 @@ def main() -> None:
                                                    for v in BLAS_VARS))  # fmt: skip
     print(f"BLAS threads: {blas}; {os.cpu_count()} CPUs; Python {sys.version.split()[0]}; "
           f"seed {args.seed}; each run in a fresh process")  # fmt: skip
+    if args.build_only:
+        for n, h in zip(sizes, hours, strict=True):
+            b = run_child(n, h, args, None)
+            print(f"N = {n:,} ({b['edges']:,} edges), built only: generation {b['gen_s']:.2f} s, "
+                  f"build {b['build_s']:.2f} s, process {b['process_s']:.2f} s; RSS after "
+                  f"imports {b['rss_imports_mb']:.0f} MB, after the build {b['rss_built_mb']:.0f} "
+                  f"MB, peak {b['peak_rss_mb']:.0f} MB", flush=True)  # fmt: skip
+            print_big(b["big"])
+        return
     results: list[dict] = []
     for n, h in zip(sizes, hours, strict=True):
         prof = None
@@ -414,6 +462,7 @@ def main() -> None:
               f"residual {med['residual_kwh']:.2e} kWh; {med['message']}", flush=True)  # fmt: skip
         print(f"  wall by part: {parts}; the rest (the kernel and the processes' plumbing) "
               f"{rest:.2f} s", flush=True)  # fmt: skip
+        print_big(med["big"])
         if not med["success"]:
             print("  NOTE: the run did not succeed (see the message above)")
         if prof:
