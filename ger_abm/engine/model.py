@@ -834,6 +834,8 @@ class GridModel(mesa.Model):
         if base is None or kept is None:
             return
         vals, mask = kept
+        if np.array_equal(base[:, mask], vals[:, mask]):
+            return  # as recorded (synchronised clocks: always): nothing to complete
         base[:, mask] = vals[:, mask]
         mat = np.zeros((self.n_agents, self.n_agents))
         mat[self._edge_a, self._edge_b] = base[0]
