@@ -61,9 +61,9 @@ class ProgressBar:
         finished = self.skipped + done + failed
         frac = finished / self.total if self.total else 1.0
         wall = time.perf_counter() - self.t0
-        eta = (wall / (done + failed) * (self.total - finished)) if done + failed else math_nan
+        ran = done + failed
+        eta_s = _clock(wall / ran * (self.total - finished)) if ran else "-"
         bar = "#" * int(30 * frac)
-        eta_s = "-" if eta != eta else _clock(eta)
         sys.stderr.write(f"\r[{bar:<30}] {finished}/{self.total} tasks"
                          + (f" ({self.skipped} before)" if self.skipped else "")
                          + (f", {failed} failed" if failed else "")
@@ -71,9 +71,6 @@ class ProgressBar:
         if finished >= self.total:
             sys.stderr.write("\n")
         sys.stderr.flush()
-
-
-math_nan = float("nan")
 
 
 def _clock(s: float) -> str:
