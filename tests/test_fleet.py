@@ -11,10 +11,7 @@ from ger_abm.engine.fleet import KWMS_PER_KWH, Fleet, Ledger
 
 def _fleet(seed: int, n: int = 4, m: int = 3) -> Fleet:
     rng = np.random.default_rng(seed)
-    inc = np.zeros((n, m))
-    for k in range(m):
-        a, b = rng.choice(n, 2, replace=False)
-        inc[a, k], inc[b, k] = 1.0, -1.0
+    edges = np.array([rng.choice(n, 2, replace=False) for _ in range(m)])
     f = Fleet(
         e_b=rng.uniform(11, 39, n),
         e_min=np.full(n, 10.0),
@@ -22,7 +19,7 @@ def _fleet(seed: int, n: int = 4, m: int = 3) -> Fleet:
         p_bn=np.full(n, 80.0),
         eta_ch=rng.uniform(0.85, 1.0, n),
         eta_dis=rng.uniform(0.85, 1.0, n),
-        incidence=inc,
+        edges=edges,
         sample_ms=1_000,
     )
     f.port_sched = rng.normal(0, 20, m)
@@ -76,3 +73,20 @@ def test_bounds_are_held() -> None:
     f.advance(180_000)
     assert f.e_b[0] == 10.0 and f.e_b[1] == 40.0
     assert np.max(np.abs(f.ledger.residual(f.e_b))) < 1e-9
+
+
+@given(st.integers(0, 1000))
+@settings(max_examples=30, deadline=None)
+def test_port_in_per_edge_equals_the_incidence_product(seed: int) -> None:
+    """The per-edge sum (bincount over edge ends) is the (n, m) incidence matrix times the
+    edge powers, without the matrix: equal up to summation order (1e-12 kW)."""
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(2, 30)), int(rng.integers(0, 60))
+    f = _fleet(seed, n=n, m=m)
+    f.port_comp = rng.normal(0, 5, m)
+    inc = np.zeros((n, m))
+    inc[f.edges[:, 0], np.arange(m)] = 1.0
+    inc[f.edges[:, 1], np.arange(m)] = -1.0
+    got = f.port_in()
+    assert got.shape == (n,)
+    np.testing.assert_allclose(got, inc @ (f.port_sched + f.port_comp), rtol=0, atol=1e-12)

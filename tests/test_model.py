@@ -589,8 +589,11 @@ def test_clock_offsets_up_to_ten_seconds_every_value_used_is_of_its_own_exchange
 def test_with_the_timing_model_off_a_run_equals_the_engine_before_it() -> None:
     """Zero latency, jitter, loss, compute time and offsets: the same run as the engine
     before the timing model (commit cb26012).  The figures were printed by that commit's
-    code for this scenario (sums of |array|; the arrays matched bit for bit there and here,
-    and so did the ten-GER day's); rtol 1e-13 leaves room for another numpy's summation."""
+    code for this scenario (sums of |array|; the arrays matched bit for bit there and up to
+    the per-edge port sums, and so did the ten-GER day's).  Since the fleet sums each GER's
+    port powers per edge (a bincount in edge order) rather than by a dense BLAS product, the
+    same terms add in another order: the last bits move and the MMPC's solves carry that on
+    (mp_c_kw's sum by 2.0e-13 relative, the others <= 5e-14); rtol 1e-12 covers it."""
     sc = random_scenario(21, n=6, duration_ms=2 * 3_600_000, sigma_kw=40.0)
     instant = LinkSpec(latency_ms=0, jitter="none")
     sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, link=instant) for e in sc.edges))
@@ -599,7 +602,7 @@ def test_with_the_timing_model_off_a_run_equals_the_engine_before_it() -> None:
               "mp_c_kw": 38.226559298075166, "edge_kw": 4454.010133385713,
               "p_c_kw": 426.481266435712, "delta_e_ref_kwh": 553.6648835587292}  # fmt: skip
     for name, total in before.items():
-        np.testing.assert_allclose(np.abs(getattr(res, name)).sum(), total, rtol=1e-13, err_msg=name)
+        np.testing.assert_allclose(np.abs(getattr(res, name)).sum(), total, rtol=1e-12, err_msg=name)
 
 
 def test_a_link_down_for_an_hour_carries_nothing_and_the_ledger_closes() -> None:

@@ -10,10 +10,9 @@ from ger_abm.engine.ports import Ports
 
 def _ports() -> tuple[Ports, Fleet, list[int]]:
     # 0 (master, grid port) - 1 - 2; edges (0, 1) and (1, 2).
-    inc = np.array([[1.0, 0.0], [-1.0, 1.0], [0.0, -1.0]])
     z = np.zeros(3)
     fleet = Fleet(e_b=z + 20, e_min=z + 10, e_max=z + 40, p_bn=z + 80, eta_ch=z + 0.9,
-                  eta_dis=z + 0.9, incidence=inc, sample_ms=1000)  # fmt: skip
+                  eta_dis=z + 0.9, edges=np.array([(0, 1), (1, 2)]), sample_ms=1000)  # fmt: skip
     calls: list[int] = []
     ports = Ports(fleet, [(0, 1), (1, 2)], masters=[True, False, False],
                   has_grid=[True, False, False], p_rn_kw=np.array([30.0, 20.0]), horizon=2,

@@ -75,10 +75,10 @@ class DeviceLevelFleet(Fleet):
         wall0 = time.perf_counter()
         dt = self.sample_ms
         starts, ends, w, dp = self._pieces(t_ms)
-        demand = self.buffer_demand(dp)
+        ports, ext = self.port_in(), self.ext
+        demand = self.buffer_demand(dp, ports)
         p_b = self._deliverable(demand, w)
         curtail = p_b - demand  # (S, n) kW, > 0 spilled
-        ports, ext = self.port_in(), self.ext
         dev = self.device
         if not self._started:  # the run starts in the steady state of its first dispatch
             dev.set_steady(ports, ext, self.p_u_plan + dp[0] - curtail[0])

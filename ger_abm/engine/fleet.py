@@ -59,7 +59,9 @@ class Fleet:
 
     Attributes:
         e_b: (n,) kWh buffer energy.
-        incidence: (n, m) +1 at edge (u, v)'s u, -1 at its v: edge powers are "into u".
+        edges: (m, 2) the GERs (u, v) of each edge: edge powers are "into u" (so out of
+            v); the port powers into each GER are summed per edge end (``np.bincount``,
+            work proportional to m, nothing of size n x m).
         port_sched: (m,) kW, MMPC port powers on the edges, into u.
         port_comp: (m,) kW, compensation (FCS) powers on the edges, into u.
         ext: (n,) kW, external (grid) port power into each GER.
@@ -73,7 +75,7 @@ class Fleet:
     p_bn: FloatArray
     eta_ch: FloatArray
     eta_dis: FloatArray
-    incidence: FloatArray
+    edges: np.ndarray
     sample_ms: int
     port_sched: FloatArray = field(init=False)
     port_comp: FloatArray = field(init=False)
@@ -86,9 +88,15 @@ class Fleet:
     acc_p_b: FloatArray = field(init=False)  # kW*ms since the last reset
     acc_dp: FloatArray = field(init=False)
     acc_ms: int = 0
+    _ends: np.ndarray = field(init=False, repr=False)  # (2m,) u0, v0, u1, v1, ...
 
     def __post_init__(self) -> None:
-        n, m = self.incidence.shape
+        n = self.e_b.size
+        self.edges = np.asarray(self.edges, dtype=np.intp).reshape(-1, 2)
+        m = self.edges.shape[0]
+        if m and (self.edges.min() < 0 or self.edges.max() >= n):
+            raise ValueError(f"edges name GERs outside 0..{n - 1}")
+        self._ends = self.edges.ravel()
         self.port_sched = np.zeros(m)
         self.port_comp = np.zeros(m)
         self.ext = np.zeros(n)
@@ -102,13 +110,25 @@ class Fleet:
     def n(self) -> int:
         return int(self.e_b.size)
 
-    def port_in(self) -> FloatArray:
-        """(n,) kW, total port power into each GER."""
-        return np.asarray(self.incidence @ (self.port_sched + self.port_comp))
+    @property
+    def m(self) -> int:
+        return int(self.edges.shape[0])
 
-    def buffer_demand(self, dp: FloatArray) -> FloatArray:
-        """P_B the bus asks of the buffer for U-layer variation(s) ``dp`` (..., n), kW."""
-        return -(self.p_u_plan + dp + self.port_in() + self.ext)
+    def port_in(self) -> FloatArray:
+        """(n,) kW, total port power into each GER: each GER's edges summed in edge order
+        (+ at the first end, - at the second), as a sparse incidence matrix times the edge
+        powers would, in O(m)."""
+        flow = self.port_sched + self.port_comp
+        signed = np.empty(2 * flow.size)
+        signed[0::2] = flow
+        signed[1::2] = -flow
+        return np.asarray(np.bincount(self._ends, weights=signed, minlength=self.n), dtype=float)
+
+    def buffer_demand(self, dp: FloatArray, port_in: FloatArray | None = None) -> FloatArray:
+        """P_B the bus asks of the buffer for U-layer variation(s) ``dp`` (..., n), kW
+        (``port_in``: :meth:`port_in`, if the caller has it already)."""
+        ports = self.port_in() if port_in is None else port_in
+        return -(self.p_u_plan + dp + ports + self.ext)
 
     def new_block(self, t0_ms: int, dp: FloatArray) -> None:
         """Start a block of variation samples at ``t0_ms`` (the fleet must be advanced to it)."""
@@ -127,7 +147,8 @@ class Fleet:
         if not self._moves_to(t_ms):
             return
         _, _, w, dp = self._pieces(t_ms)
-        demand = self.buffer_demand(dp)  # (S, n)
+        ports = self.port_in()
+        demand = self.buffer_demand(dp, ports)  # (S, n)
         p_b = self._deliverable(demand, w)
         wcol = w[:, None]
         drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch)
@@ -137,7 +158,7 @@ class Fleet:
         led = self.ledger
         led.u_in += (wcol * (self.p_u_plan + dp)).sum(axis=0) / KWMS_PER_KWH
         span = float(w.sum())
-        led.port_in += span * self.port_in() / KWMS_PER_KWH
+        led.port_in += span * ports / KWMS_PER_KWH
         led.ext_in += span * self.ext / KWMS_PER_KWH
         led.losses += (wcol * (drain - p_b)).sum(axis=0) / KWMS_PER_KWH
         led.curtailed += (wcol * (p_b - demand)).sum(axis=0) / KWMS_PER_KWH

@@ -358,9 +358,6 @@ class GridModel(mesa.Model):
         kids = s_compute.spawn(2 * n)
         self.mmpc_compute_rngs = [np.random.default_rng(s) for s in kids[0::2]]
         self.flc_compute_rngs = [np.random.default_rng(s) for s in kids[1::2]]
-        incidence = np.zeros((n, m))
-        for k, (a, b) in enumerate(self.edge_list):
-            incidence[a, k], incidence[b, k] = 1.0, -1.0
         arr = lambda f: np.array([getattr(g, f) for g in gers], dtype=float)  # noqa: E731
         fleet_kwargs: dict[str, Any] = {}
         fleet_cls: type[Fleet] = Fleet
@@ -373,7 +370,7 @@ class GridModel(mesa.Model):
             p_bn=arr("p_bn_kw"),
             eta_ch=arr("eta_ch"),
             eta_dis=arr("eta_dis"),
-            incidence=incidence,
+            edges=np.array(self.edge_list, dtype=np.intp).reshape(m, 2),
             sample_ms=scenario.sample_ms,
             **fleet_kwargs,
         )
