@@ -8,7 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from ger_abm.control import clip_compensation, fast_compensation
+from ger_abm.control import (
+    clip_compensation,
+    compensation_balance,
+    edge_compensation_balance,
+    fast_compensation,
+)
 from ger_abm.errors import ConfigError
 
 
@@ -92,3 +97,22 @@ def test_bad_adjacency(adjacency: list[list[float]], needle: str) -> None:
 def test_pc_shape_must_match() -> None:
     with pytest.raises(ConfigError, match=r"p_c.shape = \(3,\) must be \(2,\)"):
         fast_compensation(np.zeros((2, 2)), [1.0, 2.0, 3.0])
+
+
+@given(st.integers(0, 10_000))
+@settings(max_examples=50, deadline=None)
+def test_per_edge_balance_equals_the_matrix_one(seed: int) -> None:
+    """(22) from per-edge transfers (2, m) equals it from the (n, n) matrix (1e-12 kW: the
+    same terms, summed in edge order instead of index order)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 25))
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < 0.3]
+    edges = np.array(pairs, dtype=int).reshape(-1, 2)
+    t = np.where(rng.random((2, len(pairs))) < 0.5, rng.uniform(0, 50, (2, len(pairs))), 0.0)
+    mat = np.zeros((n, n))
+    mat[edges[:, 0], edges[:, 1]] = t[0]
+    mat[edges[:, 1], edges[:, 0]] = t[1]
+    got = edge_compensation_balance(edges, t, n)
+    assert got.shape == (n,)
+    np.testing.assert_allclose(got, compensation_balance(mat), rtol=0, atol=1e-12)
+    assert abs(got.sum()) < 1e-9

@@ -46,6 +46,13 @@ def test_headroom_and_agreements_never_pass_the_rating() -> None:
     assert fleet.port_comp[0] == 0.0 and not calls
     ports.agreed(by=0, giver=1, receiver=0, kw=12.0)  # the master does: trimmed to 5 kW
     assert fleet.port_comp[0] == 5.0 and ports.transfers[0, 1] == 5.0 and calls == [1]
+    np.testing.assert_array_equal(ports.transfer_kw, [[5.0, 0.0], [0.0, 0.0]])  # b -> a on edge 0
+    ports.agreed(by=1, giver=1, receiver=2, kw=4.0)  # GER 1 controls edge 1: a -> b
+    np.testing.assert_array_equal(ports.transfer_kw, [[5.0, 0.0], [0.0, 4.0]])
+    np.testing.assert_array_equal(ports.balance(), [-5.0, 5.0 + 4.0, -4.0])  # sent - received
+    np.testing.assert_array_equal(ports.transfers, [[0, 5, 0], [0, 0, 0], [0, 4, 0]])
+    assert fleet.port_comp[1] == -4.0  # into the edge's first GER
     fleet.port_comp[1] = 3.0
     ports.start_exchange_period(np.array([0]))  # GER 0's new period ends what it controls
-    assert fleet.port_comp[0] == 0.0 and not ports.transfers.any() and fleet.port_comp[1] == 3.0
+    assert fleet.port_comp[0] == 0.0 and fleet.port_comp[1] == 3.0
+    np.testing.assert_array_equal(ports.transfer_kw, [[0.0, 0.0], [0.0, 4.0]])  # edge 1 holds

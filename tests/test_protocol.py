@@ -30,7 +30,9 @@ def test_distributed_equals_centralised_exactly(seed: int, n: int) -> None:
     ref = fast_compensation(model.adjacency, p_c)
     np.testing.assert_array_equal(model.transfers, ref.transfer)
     rec = model.recorder.rows[-1]
-    np.testing.assert_array_equal(rec["mp_c_kw"], ref.mp_c)
+    # (22) sums each GER's transfers per edge (in edge order), the centralised one sums the
+    # (n, n) matrix (in index order): the same terms, equal up to the last bits.
+    np.testing.assert_allclose(rec["mp_c_kw"], ref.mp_c, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -169,6 +169,28 @@ def compensation_balance(transfer: FloatArray) -> FloatArray:
     return np.asarray(transfer.sum(axis=0) - transfer.sum(axis=1))
 
 
+def edge_compensation_balance(
+    edges: np.ndarray, transfer_kw: FloatArray, n: int
+) -> FloatArray:
+    """(22) from per-edge transfers, without an (n, n) matrix: ``MP_c`` (n,) kW.
+
+    Args:
+        edges: (m, 2) the GERs (a, b) of each edge.
+        transfer_kw: (2, m) kW, row 0 the power sent from b into a (``transfer[a, b]``),
+            row 1 from a into b (``transfer[b, a]``).
+        n: how many GERs.
+
+    Equals :func:`compensation_balance` of the matrix with those entries, each sum in edge
+    order (the matrix sums in index order: up to the last bits the same).
+    """
+    edges = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
+    t = np.asarray(transfer_kw, dtype=float).reshape(2, -1)
+    ends = edges.T.ravel()  # a_0 .. a_m-1, b_0 .. b_m-1
+    sent = np.bincount(ends, weights=np.concatenate([t[1], t[0]]), minlength=n)
+    received = np.bincount(ends, weights=t.ravel(), minlength=n)
+    return np.asarray(sent - received, dtype=float)
+
+
 def fast_compensation(
     adjacency: ArrayLike, p_c: ArrayLike, headroom: ArrayLike | None = None
 ) -> FcsResult:

@@ -47,8 +47,8 @@ from ger_abm.control import (
     FuzzyTracker,
     MmpcProblem,
     MmpcResult,
-    compensation_balance,
     delta_e_ref,
+    edge_compensation_balance,
     nominal_plan,
     shifted_plan,
     solve_mmpc,
@@ -341,7 +341,6 @@ class GridModel(mesa.Model):
         self.graph.add_nodes_from(range(n))
         self.graph.add_edges_from(self.edge_list)
         self.grid = Network(self.graph, random=self.random)
-        self.adjacency = nx.to_numpy_array(self.graph, nodelist=range(n), dtype=float)
         self.kernel = Kernel()
         self.net = MessageNetwork(
             self.kernel,
@@ -423,10 +422,9 @@ class GridModel(mesa.Model):
         self.tracking_in = {k: np.zeros(n) for k in ("delta_e_ref", "m_a", "np_c", "p_c",
                                                      "me_ref")}  # fmt: skip
         self._tracking_ticks: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
-        # Compensation per edge ([giver a -> b, b -> a] transfers): as recorded at each row's
-        # boundary, and as kept when each controller's period ended (_keep_compensation).
-        self._edge_a = np.array([e[0] for e in self.edge_list], dtype=int)
-        self._edge_b = np.array([e[1] for e in self.edge_list], dtype=int)
+        # Compensation per edge (ports.transfer_kw: [from b into a, from a into b]): as
+        # recorded at each row's boundary, and as kept when each controller's period ended
+        # (_keep_compensation).
         self._row_comp: dict[int, np.ndarray] = {}
         self._kept_comp: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.edge_acc = np.zeros(m)
@@ -474,8 +472,16 @@ class GridModel(mesa.Model):
 
     @property
     def transfers(self) -> np.ndarray:
-        """(n, n) kW, ``[i, j]`` compensation from j to i carried out this period."""
+        """(n, n) kW, ``[i, j]`` compensation from j to i carried out this period (built when
+        asked, for tests and small networks; the run keeps it per edge,
+        ``ports.transfer_kw``)."""
         return self.ports.transfers
+
+    @property
+    def adjacency(self) -> FloatArray:
+        """(n, n) the graph's adjacency matrix, built when asked (for comparing with the
+        centralised FCS; the run never builds it)."""
+        return np.asarray(nx.to_numpy_array(self.graph, nodelist=range(self.n_agents), dtype=float))
 
     def ports_of(self, i: int) -> list[Port]:
         """The R-ports of GER i: ("edge", k, sign into i) per incident edge, then its grid port."""
@@ -813,13 +819,11 @@ class GridModel(mesa.Model):
         ending = row_of >= 0
         if not ending.any():
             return
-        a, b = self._edge_a, self._edge_b
         m = len(self.edge_list)
         for row in np.unique(row_of[ending]):
             sel = ending & (row_of == row)
             vals, mask = self._kept_comp.setdefault(int(row), (np.zeros((2, m)), np.zeros(m, bool)))
-            vals[0, sel] = ports.transfers[a[sel], b[sel]]
-            vals[1, sel] = ports.transfers[b[sel], a[sel]]
+            vals[:, sel] = ports.transfer_kw[:, sel]
             mask |= sel
             if row < len(self.recorder.rows):  # recorded at its boundary: complete it
                 self._complete_row(int(row))
@@ -834,10 +838,9 @@ class GridModel(mesa.Model):
         if np.array_equal(base[:, mask], vals[:, mask]):
             return  # as recorded (synchronised clocks: always): nothing to complete
         base[:, mask] = vals[:, mask]
-        mat = np.zeros((self.n_agents, self.n_agents))
-        mat[self._edge_a, self._edge_b] = base[0]
-        mat[self._edge_b, self._edge_a] = base[1]
-        self.recorder.rows[row]["mp_c_kw"] = compensation_balance(mat)
+        self.recorder.rows[row]["mp_c_kw"] = edge_compensation_balance(
+            self.ports.edge_array, base, self.n_agents
+        )
 
     def _start_exchange(self, i: int, k: int, p_c: float) -> None:
         """Agent i's FCS exchange k begins, unless a later one already has (a compute time
@@ -855,8 +858,7 @@ class GridModel(mesa.Model):
         row = len(self.recorder.rows)
         self._tracking_row(row)
         # The compensation in force now, per edge, which later period ends may complete.
-        t = self.ports.transfers
-        self._row_comp[row] = np.array([t[self._edge_a, self._edge_b], t[self._edge_b, self._edge_a]])
+        self._row_comp[row] = self.ports.transfer_kw.copy()
         self._row_comp.pop(row - 8, None)  # a period ends within one interval (or a few)
         self._kept_comp.pop(row - 8, None)
         p_b, dp = self.fleet.take_averages()

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ger_abm.control._checks import FloatArray
+from ger_abm.control.compensation import edge_compensation_balance
 from ger_abm.engine.fleet import Fleet
 
 #: ("edge", edge index, +1 if the GER is the edge's first end else -1) or ("grid", -1, 1.0)
@@ -38,8 +39,9 @@ class Ports:
         controller: (m,) the agent controlling each edge.
         of_ger: each agent's R-ports, its edges in ascending neighbour order, then its grid
             port.
-        transfers: (n, n) kW, ``[i, j]`` compensation from j to i agreed in this exchange
-            period and carried out.
+        transfer_kw: (2, m) kW, the compensation agreed in this exchange period and carried
+            out on each edge (a, b): row 0 from b into a, row 1 from a into b (nothing of
+            size n x n: :attr:`transfers` builds that matrix for small networks and tests).
     """
 
     def __init__(
@@ -77,8 +79,23 @@ class Ports:
             self.of_ger.append(ports)
         self.plan_sched = np.zeros((m, horizon))  # kW into each edge's first GER, per slot
         self.plan_ext = np.zeros((n, horizon))  # kW into each GER from its grid port
-        self.transfers = np.zeros((n, n))
+        self.edge_array = np.array(self.edges, dtype=np.intp).reshape(m, 2)
+        self.transfer_kw = np.zeros((2, m))
         self._before_change = before_change
+
+    @property
+    def transfers(self) -> FloatArray:
+        """(n, n) kW, ``[i, j]`` the compensation from j into i in this period, built from
+        :attr:`transfer_kw` when asked (tests, small networks; the run never builds it)."""
+        out = np.zeros((self.n, self.n))
+        a, b = self.edge_array[:, 0], self.edge_array[:, 1]
+        out[a, b] = self.transfer_kw[0]
+        out[b, a] = self.transfer_kw[1]
+        return out
+
+    def balance(self) -> FloatArray:
+        """(n,) kW, (22) ``MP_c``: compensation sent minus received in this period."""
+        return edge_compensation_balance(self.edge_array, self.transfer_kw, self.n)
 
     def other_end(self, k: int, i: int) -> int:
         """The GER at the other end of edge k from GER i."""
@@ -108,9 +125,7 @@ class Ports:
         for k in np.flatnonzero(np.abs(sched + comp) > self.p_rn):  # only where it is past
             trimmed = np.copysign(self.p_rn[k], sched[k] + comp[k]) - sched[k]
             factor = trimmed / comp[k]  # in [0, 1): the same direction, less of it
-            a, b = self.edges[k]
-            self.transfers[a, b] *= factor
-            self.transfers[b, a] *= factor
+            self.transfer_kw[:, k] *= factor
             comp[k] = trimmed
 
     # ------------------------------------------------------------------ compensation
@@ -120,13 +135,11 @@ class Ports:
         ends (it held until the controller's next period)."""
         if agents.size == self.n:  # everyone (synchronised clocks): all of it
             self.fleet.port_comp[:] = 0.0
-            self.transfers[:] = 0.0
+            self.transfer_kw[:] = 0.0
             return
         mine = np.isin(self.controller, agents)
         self.fleet.port_comp[mine] = 0.0
-        for k in np.flatnonzero(mine):
-            a, b = self.edges[k]
-            self.transfers[a, b] = self.transfers[b, a] = 0.0
+        self.transfer_kw[:, mine] = 0.0
 
     def headroom_kw(self, giver: int, receiver: int) -> float:
         """How much more the port between ``giver`` and ``receiver`` may carry from the giver
@@ -138,7 +151,8 @@ class Ports:
 
     def headroom_matrix(self, port_comp: np.ndarray) -> FloatArray:
         """(n, n) kW: ``[i, j]`` the headroom from j into i (as :meth:`headroom_kw`) with
-        the schedules in force and compensation ``port_comp`` (m,); 0 off the edges."""
+        the schedules in force and compensation ``port_comp`` (m,); 0 off the edges (for
+        comparing with the centralised FCS in tests: the run never builds it)."""
         out = np.zeros((self.n, self.n))
         flow = self.fleet.port_sched + port_comp
         for k, (a, b) in enumerate(self.edges):
@@ -156,5 +170,6 @@ class Ports:
             return
         self._before_change()
         kw = min(kw, self.headroom_kw(giver, receiver))
-        self.fleet.port_comp[k] += kw if self.edges[k][0] == receiver else -kw
-        self.transfers[receiver, giver] += kw
+        into_first = self.edges[k][0] == receiver
+        self.fleet.port_comp[k] += kw if into_first else -kw
+        self.transfer_kw[0 if into_first else 1, k] += kw

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ger_abm.control import compensation_balance, delta_e_ref
+from ger_abm.control import delta_e_ref
 from ger_abm.engine.network import Message
 
 
@@ -67,7 +67,7 @@ COLUMNS: tuple[Column, ...] = (
     Column("p_c_kw", "ger", "kW", "tracking", "(18) P_c, NP_c clipped to the buffer's rating",
            lambda m, _: m.tracking_in["p_c"]),
     Column("mp_c_kw", "ger", "kW", "end", "(22) compensation carried out, sent - received",
-           lambda m, _: compensation_balance(m.ports.transfers)),
+           lambda m, _: m.ports.balance()),
     Column("edge_kw", "edge", "kW", "end", "mean power on the edge",
            lambda _, mean: mean["edge"]),
     Column("edge_sched_kw", "edge", "kW", "start", "the MMPC schedule on the edge",
