@@ -90,13 +90,15 @@ class FakeHost:
         self.agreements.append((giver, receiver, kw))
 
 
-def test_protocol_against_a_fake_host() -> None:
+@pytest.mark.parametrize("n_agents", [3, 10**12])
+def test_protocol_against_a_fake_host(n_agents: int) -> None:
     """A receiver with two givers, driven by hand: it accepts in proportion, trims the
-    offer of the port that has only 12 kW of headroom, and reports the agreements."""
+    offer of the port that has only 12 kW of headroom, and reports the agreements.  Its
+    vectors are degree-sized: a trillion agents in the network change nothing."""
     from ger_abm.engine import SharingProtocol
     from ger_abm.engine.network import Message
 
-    host = FakeHost(0, [1, 2], 3)
+    host = FakeHost(0, [1, 2], n_agents)
     proto = SharingProtocol()
     proto.bind(host)
     proto.start(period=7, p_c_kw=-30.0)
@@ -114,8 +116,9 @@ def test_protocol_against_a_fake_host() -> None:
 
 
 def _giver_with_an_offer_out(period: int = 7) -> tuple[FakeHost, SharingProtocol]:
-    """A giver (P_c = 30 kW) whose neighbour asked for 30 kW: its offer is out at 20 ms."""
-    host = FakeHost(0, [1], 2)
+    """A giver (P_c = 30 kW) whose neighbour asked for 30 kW: its offer is out at 20 ms (in
+    a network of a trillion agents: the giver's vectors are degree-sized)."""
+    host = FakeHost(0, [1], 10**12)
     proto = SharingProtocol()
     proto.bind(host)
     host.t = period * 180_000

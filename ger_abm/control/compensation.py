@@ -97,15 +97,16 @@ def check_adjacency(adjacency: ArrayLike, field: str = "adjacency") -> FloatArra
 
 
 def fcs_offers_column(a_row: FloatArray, need: FloatArray, surplus: float) -> FloatArray:
-    """(20) for one giver j: its offers to every GER, (s,) kW.
+    """(20) for one giver j: its offers to the GERs it knows, (d,) kW.
 
     Args:
-        a_row: (s,) row j of the adjacency.
-        need: (s,) every GER's need ``max(-P_c, 0)`` as j knows it (0 where unknown).
+        a_row: (d,) row j of the adjacency over those GERs (j's neighbours, in ascending
+            order: the giver's own view, degree-sized).
+        need: (d,) their needs ``max(-P_c, 0)`` as j knows them (0 where unknown).
         surplus: j's own ``max(P_c, 0)``.
 
-    :func:`fcs_offers` calls this for each column, so the distributed protocol reproduces
-    the centralised matrix exactly.
+    :func:`fcs_offers` calls this for each column on the same neighbour-sized vectors, so
+    the distributed protocol reproduces the centralised matrix exactly.
     """
     weighted = a_row * need  # a[j, i] need_i <= denom
     denom = float(weighted.sum())
@@ -118,7 +119,8 @@ def fcs_offers_column(a_row: FloatArray, need: FloatArray, surplus: float) -> Fl
 def fcs_accept_row(
     offers_row: FloatArray, need: float, headroom_row: FloatArray | None = None
 ) -> FloatArray:
-    """(21) for one receiver i: its accepted share of each offer, (s,) kW.
+    """(21) for one receiver i: its accepted share of each offer, (d,) kW, over the givers
+    whose offers it has (in ascending order: the receiver's own view, degree-sized).
 
     With ``headroom_row`` (kW, how much more each port may carry towards i before it reaches
     its rating P_RN), each acceptance is trimmed to it: the paper's master enforces its port
@@ -138,13 +140,15 @@ def fcs_offers(adjacency: FloatArray, p_c: FloatArray) -> FloatArray:
     """(20): ``b[i, j] = surplus_j a[j, i] need_i / sum_g a[j, g] need_g`` (0 if the sum is 0).
 
     Each giver j splits its surplus over its needy neighbours in proportion to their need.
-    Column by column through :func:`fcs_offers_column`, the giver's own computation.
+    Column by column through :func:`fcs_offers_column` over j's neighbours, the giver's own
+    computation.
     """
     need = np.maximum(-p_c, 0.0)
     surplus = np.maximum(p_c, 0.0)
     offers = np.zeros_like(adjacency)
     for j in np.flatnonzero(surplus > 0):
-        offers[:, j] = fcs_offers_column(adjacency[j], need, float(surplus[j]))
+        nb = np.flatnonzero(adjacency[j])
+        offers[nb, j] = fcs_offers_column(adjacency[j, nb], need[nb], float(surplus[j]))
     return offers
 
 
@@ -154,13 +158,17 @@ def fcs_accept(
     """(21): receiver i scales its offers down to its need when they exceed it, then trims
     each to its port's headroom ``headroom[i, j]`` (kW from j into i), if given.
 
-    Row by row through :func:`fcs_accept_row`, the receiver's own computation.
+    Row by row through :func:`fcs_accept_row` over the givers with an offer for i, the
+    receiver's own computation.
     """
     need = np.maximum(-p_c, 0.0)
     out = np.zeros_like(offers)
     for i in range(offers.shape[0]):
-        row = None if headroom is None else headroom[i]
-        out[i] = fcs_accept_row(offers[i], float(need[i]), row)
+        givers = np.flatnonzero(offers[i])
+        if givers.size == 0:
+            continue
+        row = None if headroom is None else headroom[i, givers]
+        out[i, givers] = fcs_accept_row(offers[i, givers], float(need[i]), row)
     return out
 
 

@@ -16,8 +16,9 @@ missing message counts as zero; a lost or late acceptance leaves the other side'
 absorb the difference through the physical port (energy is conserved, tracking suffers).
 
 Every computation calls the same helpers as :func:`ger_abm.control.fast_compensation`, on
-full-length vectors, so that without loss and within the deadlines the outcome equals the
-centralised one bit for bit.
+the same vectors over the agent's neighbours (degree-sized: a giver's over its neighbours, a
+receiver's over the givers whose offers it has, in ascending order), so that without loss
+and within the deadlines the outcome equals the centralised one bit for bit.
 """
 
 from __future__ import annotations
@@ -89,7 +90,8 @@ class Host(Protocol):
 
     Attributes:
         index: the agent this view belongs to.
-        n_agents: how many agents there are (the length of the FCS vectors).
+        n_agents: how many agents there are (the protocol's vectors are degree-sized and
+            do not use it).
     """
 
     index: int
@@ -287,16 +289,12 @@ class SharingProtocol:
         st = self.state
         assert st is not None
         st.offers_sent = True
-        n = self.host.n_agents
-        need = np.zeros(n)
-        for j, v in st.pc_of.items():
-            need[j] = max(-v, 0.0)
-        a_row = np.zeros(n)  # this agent's row of the adjacency
-        a_row[list(self.neighbours)] = 1.0
-        offers = fcs_offers_column(a_row, need, max(st.p_c, 0.0))
-        for i in self.neighbours:
-            if offers[i] > 0:
-                self.send("offer", i, offers[i])
+        nb = self.neighbours
+        need = np.array([max(-st.pc_of.get(j, 0.0), 0.0) for j in nb])  # 0 where unknown
+        offers = fcs_offers_column(np.ones(len(nb)), need, max(st.p_c, 0.0))
+        for i, offer in zip(nb, offers, strict=True):
+            if offer > 0:
+                self.send("offer", i, offer)
 
     # round (c)
     def _expected_givers(self) -> list[int]:
@@ -324,20 +322,18 @@ class SharingProtocol:
         st = self.state
         assert st is not None
         st.accepted = True
-        row = np.zeros(self.host.n_agents)
-        for j, v in st.offers_in.items():
-            row[j] = v
+        givers = sorted(st.offers_in)
+        row = np.array([st.offers_in[j] for j in givers], dtype=float)
         # Trimmed to each port's headroom (both ends know the port's schedule), so that the
         # end controlling the port can carry out what was agreed within its rating P_RN.
-        head = np.zeros(self.host.n_agents)
-        for j in self.neighbours:
-            head[j] = self.host.headroom_kw(giver=j, receiver=self.index)
+        head = np.array([self.host.headroom_kw(giver=j, receiver=self.index) for j in givers],
+                        dtype=float)  # fmt: skip
         accepted = fcs_accept_row(row, max(-st.p_c, 0.0), head)
-        for jj in np.flatnonzero(accepted > 0):
-            j, kw = int(jj), float(accepted[jj])
-            st.accepted_out[j] = kw
-            self.send("accept", j, kw)
-            self.host.agreed(giver=j, receiver=self.index, kw=kw)
+        for j, kw in zip(givers, accepted.tolist(), strict=True):
+            if kw > 0:
+                st.accepted_out[j] = kw
+                self.send("accept", j, kw)
+                self.host.agreed(giver=j, receiver=self.index, kw=kw)
 
     def _done(self, tag: tuple[int, int]) -> None:
         if self._current(tag):
