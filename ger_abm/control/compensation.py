@@ -177,9 +177,7 @@ def compensation_balance(transfer: FloatArray) -> FloatArray:
     return np.asarray(transfer.sum(axis=0) - transfer.sum(axis=1))
 
 
-def edge_compensation_balance(
-    edges: np.ndarray, transfer_kw: FloatArray, n: int
-) -> FloatArray:
+def edge_compensation_balance(edges: np.ndarray, transfer_kw: FloatArray, n: int) -> FloatArray:
     """(22) from per-edge transfers, without an (n, n) matrix: ``MP_c`` (n,) kW.
 
     Args:
