@@ -354,3 +354,73 @@ def test_models_are_built_as_scipy_would_and_p_is_upper(seed: int) -> None:
     for model in models:
         upper = sparse.triu(model.p_mat, format="csc")
         _same_arrays(model.p_mat, upper)
+
+
+def _same_structure_variants(seed: int, k: int = 4) -> list[MmpcProblem]:
+    """A wide instance and ``k - 1`` more with new data (references, ratings, P_U, E_init,
+    bounds, given ports) and its structure (sizes, efficiencies, dt, and a master's weights
+    omega = 1 / alpha: a GER's ports keep their alpha from period to period)."""
+    base = _wide_instance(seed)
+    rng = np.random.default_rng(1000 + seed)
+    out = [base]
+    ns, t = base.n_ports, base.horizon
+    for _ in range(k - 1):
+        p_ref = rng.uniform(-100, 120, (ns, t))
+        e_min = float(rng.uniform(0, 20))
+        e_max = e_min + float(rng.uniform(2, 40))
+        kw: dict[str, object] = dict(
+            p_ref=p_ref,
+            p_rn=np.maximum(rng.uniform(40, 200, ns), np.abs(p_ref).max(axis=1) * 1.01),
+            p_u_var=rng.normal(0, rng.uniform(20, 120), t), e_min=e_min, e_max=e_max,
+            e_init=float(rng.choice([e_min, e_max, rng.uniform(e_min, e_max)])),
+            p_bn=float(rng.uniform(10, 120)),
+        )  # fmt: skip
+        if base.role == "slave":
+            kw["p_r_given"] = p_ref + rng.normal(0, 20, (ns, t))
+        out.append(dataclasses.replace(base, **kw))  # type: ignore[arg-type]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(0, 40, 3))
+def test_a_cached_model_has_the_matrices_of_a_fresh_one(seed: int) -> None:
+    """Where the cache reuses a model's matrices, a fresh build has those very matrices and
+    the same q, b and caps: the structure key holds everything the matrices depend on."""
+    from ger_abm.control.exact import _master_model, _slave_model, _structure
+
+    probs = _same_structure_variants(seed)
+    builders = [(0, lambda p, like: _slave_model(p, like))] if probs[0].role == "slave" else [
+        (1, lambda p, like: _master_model(p, like=like)),
+        (2, lambda p, like: _master_model(p, j_fixed=np.ones((p.n_ports, p.horizon)), like=like)),
+    ]  # fmt: skip
+    for stage, build in builders:
+        first = build(probs[0], None)
+        for p in probs[1:]:
+            assert _structure(p, stage, 200) == _structure(probs[0], stage, 200)
+            fresh, like = build(p, None), build(p, first)
+            _same_arrays(fresh.a, first.a)
+            _same_arrays(fresh.p_mat, first.p_mat)
+            for name in ("q", "b", "cap_d", "cap_c", "d", "c"):
+                np.testing.assert_array_equal(getattr(like, name), getattr(fresh, name), name)
+            assert like.const == fresh.const
+
+
+@pytest.mark.parametrize("seed", range(0, 60, 4))
+def test_reused_solvers_prove_the_same_optimum_as_fresh_ones(seed: int) -> None:
+    """A differential test of the cache against fresh solvers on random instances that
+    share a structure: each solved and proven alike, within the gap of the enumerated
+    optimum, the plans equal to the solver's accuracy where the optimum is unique."""
+    from ger_abm.control.exact import SolverCache
+
+    cache = SolverCache()
+    for prob in _same_structure_variants(seed):
+        fresh = solve_mmpc(prob, "exact")
+        reused = solve_mmpc(prob, "exact", cache=cache)
+        assert reused.success == fresh.success
+        assert reused.extras["proven_optimal"] == fresh.extras["proven_optimal"]
+        if not fresh.success:
+            continue
+        best = _enumerated_optimum(prob)
+        assert reused.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)  # type: ignore[operator]
+        assert reused.objective <= best + max(1e-4 * best, 1e-3)
+        assert abs(reused.objective - fresh.objective) <= max(1e-4 * best, 1e-3)
+    assert cache.builds <= 3 and cache.reuses >= 3  # one structure: set up once a stage

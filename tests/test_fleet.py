@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ger_abm.engine.fleet import KWMS_PER_KWH, Fleet, Ledger
+from ger_abm.engine.fleet import KWMS_PER_KWH, Fleet, Ledger, ar1_filter
 
 
 def _fleet(seed: int, n: int = 4, m: int = 3) -> Fleet:
@@ -90,3 +90,20 @@ def test_port_in_per_edge_equals_the_incidence_product(seed: int) -> None:
     got = f.port_in()
     assert got.shape == (n,)
     np.testing.assert_allclose(got, inc @ (f.port_sched + f.port_comp), rtol=0, atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12), samples=st.integers(1, 300))
+def test_ar1_filter_equals_lfilter_bit_for_bit(seed: int, n: int, samples: int) -> None:
+    """The fleet-wide filter against scipy's, one agent at a time (its reference)."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0.0, 1.0, n)
+    a[rng.random(n) < 0.3] = 0.0  # tau = 0: white noise
+    x = rng.standard_normal((samples, n)) * rng.uniform(0.0, 5.0, n)
+    state = rng.standard_normal(n)
+    ref = np.column_stack(
+        [lfilter([1.0], [1.0, -a[i]], x[:, i], zi=[a[i] * state[i]])[0] for i in range(n)]
+    )
+    np.testing.assert_array_equal(ar1_filter(x, a, state), ref)

@@ -593,16 +593,38 @@ def test_with_the_timing_model_off_a_run_equals_the_engine_before_it() -> None:
     the per-edge port sums, and so did the ten-GER day's).  Since the fleet sums each GER's
     port powers per edge (a bincount in edge order) rather than by a dense BLAS product, the
     same terms add in another order: the last bits move and the MMPC's solves carry that on
-    (mp_c_kw's sum by 2.0e-13 relative, the others <= 5e-14); rtol 1e-12 covers it."""
+    (mp_c_kw's sum by 2.0e-13 relative, the others <= 5e-14); rtol 1e-12 covers it.  That
+    engine built every MMPC solver afresh: so does this run (``reuse_solvers = false``; the
+    reuse's own effect is bounded by ``test_reusing_solvers_moves_a_run_within_the_solver_s_accuracy``)."""
     sc = random_scenario(21, n=6, duration_ms=2 * 3_600_000, sigma_kw=40.0)
     instant = LinkSpec(latency_ms=0, jitter="none")
-    sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, link=instant) for e in sc.edges))
+    sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, link=instant) for e in sc.edges),
+                             mmpc_options={**sc.mmpc_options, "reuse_solvers": False})  # fmt: skip
     res = GridModel(sc).run()
     before = {"e_b_kwh": 7716.738404861655, "p_b_kw": 4300.775994473046,
               "mp_c_kw": 38.226559298075166, "edge_kw": 4454.010133385713,
               "p_c_kw": 426.481266435712, "delta_e_ref_kwh": 553.6648835587292}  # fmt: skip
     for name, total in before.items():
         np.testing.assert_allclose(np.abs(getattr(res, name)).sum(), total, rtol=1e-12, err_msg=name)
+
+
+def test_reusing_solvers_moves_a_run_within_the_solver_s_accuracy() -> None:
+    """Each GER re-solves its own MMPC solvers with new data (the default) or builds them
+    afresh (``reuse_solvers = false``): the same events, messages and plans' proofs; the
+    powers and energies equal to Clarabel's accuracy in the plans (its 1e-10 gap leaves
+    a plan's flat directions to ~1e-5 per unit: the ten-GER day moves by <= 8.7e-5 kW)."""
+    sc = random_scenario(21, n=6, duration_ms=2 * 3_600_000, sigma_kw=40.0)
+    fresh_sc = dataclasses.replace(sc, mmpc_options={**sc.mmpc_options, "reuse_solvers": False})
+    reused_model, fresh_model = GridModel(sc), GridModel(fresh_sc)
+    reused, fresh = reused_model.run(), fresh_model.run()
+    caches = [a.solver_cache for a in reused_model.ger_agents]
+    assert all(c is not None and c.reuses > 0 for c in caches)
+    assert all(a.solver_cache is None for a in fresh_model.ger_agents)
+    assert reused.events == fresh.events and reused.messages == fresh.messages
+    for name in ("e_b_kwh", "p_b_kw", "edge_kw", "mp_c_kw", "p_c_kw"):
+        np.testing.assert_allclose(getattr(reused, name), getattr(fresh, name), rtol=0,
+                                   atol=1e-3, err_msg=name)  # fmt: skip
+    assert reused.energy_residual_kwh < 1e-9
 
 
 def test_a_link_down_for_an_hour_carries_nothing_and_the_ledger_closes() -> None:

@@ -96,9 +96,13 @@ def _settings(max_iter: int) -> clarabel.DefaultSettings:
 
 
 class _Rows:
-    """Constraint rows ``A x + s = b`` gathered as COO triplets (fast to assemble)."""
+    """Constraint rows ``A x + s = b`` gathered as COO triplets (fast to assemble).
 
-    def __init__(self) -> None:
+    With ``terms=False`` only the right-hand sides are kept (a model whose matrices a
+    :class:`SolverCache` already holds needs only its new ``b``)."""
+
+    def __init__(self, terms: bool = True) -> None:
+        self.terms = terms
         self.rows: list[np.ndarray] = []
         self.cols: list[np.ndarray] = []
         self.vals: list[np.ndarray] = []
@@ -113,13 +117,20 @@ class _Rows:
         """
         rhs = np.asarray(rhs, dtype=float)
         idx = self.m + np.arange(rhs.size)
-        for cols, coef in terms:
+        for cols, coef in terms if self.terms else ():
             self.rows.append(idx)
             self.cols.append(np.asarray(cols))
             self.vals.append(np.broadcast_to(np.asarray(coef, dtype=float), rhs.shape))
         self.rhs.append(rhs)
         self.m += rhs.size
         return idx
+
+    def add_terms(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> None:
+        """Terms of rows already added (rows' indices as :meth:`add` returned them)."""
+        if self.terms:
+            self.rows.append(rows)
+            self.cols.append(cols)
+            self.vals.append(vals)
 
     def triplets(self, offset: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rows, cols, vals) of every term, rows shifted by ``offset``."""
@@ -208,9 +219,7 @@ def _buffer_rows(
         (d, problem.dt_h / problem.eta_dis),
         (c, -problem.dt_h * problem.eta_ch),
     )
-    eq.rows.append(eq.m - t + np.arange(1, t))
-    eq.cols.append(e[:-1])
-    eq.vals.append(np.full(t - 1, -1.0))
+    eq.add_terms(eq.m - t + np.arange(1, t), e[:-1], np.full(t - 1, -1.0))
     ineq.add(np.full(t, problem.e_max / base), (e, 1.0))
     ineq.add(np.full(t, -problem.e_min / base), (e, -1.0))
     ineq.add(np.zeros(2 * t), (np.concatenate([d, c]), -1.0))
@@ -220,7 +229,7 @@ def _buffer_rows(
 
 def _qp_model(
     problem: MmpcProblem,
-    p_mat: sparse.csc_matrix,
+    p_mat: sparse.csc_matrix | None,
     q: np.ndarray,
     const: float,
     eq: _Rows,
@@ -228,11 +237,20 @@ def _qp_model(
     d: np.ndarray,
     c: np.ndarray,
     e: np.ndarray,
+    like: _Model | None = None,
 ) -> _Model:
-    """A split QP: the role's rows ``eq``/``ineq`` plus the buffer's, caps last."""
+    """A split QP: the role's rows ``eq``/``ineq`` plus the buffer's, caps last.
+
+    With ``like`` (a model of the same structure, :func:`_structure`), ``eq``/``ineq``
+    hold only right-hand sides and the matrices are ``like``'s."""
     n_vars = q.size
     cap_d, cap_c = _buffer_rows(problem, eq, ineq, d, c, e)
-    a, b = _stacked(n_vars, eq, ineq)
+    if like is None:
+        a, b = _stacked(n_vars, eq, ineq)
+    else:
+        a, b = like.a, np.concatenate(eq.rhs + ineq.rhs)
+        p_mat = like.p_mat
+    assert p_mat is not None
     return _Model(
         p_mat,
         q,
@@ -247,12 +265,15 @@ def _qp_model(
     )
 
 
-def _master_model(problem: MmpcProblem, *, j_fixed: np.ndarray | None = None) -> _Model:
+def _master_model(
+    problem: MmpcProblem, *, j_fixed: np.ndarray | None = None, like: _Model | None = None
+) -> _Model:
     """The master's split QP.
 
     Stage 1 (``j_fixed`` None): (2), ``sum omega (P_R - y)^2``.  Stage 2: the tie-break
     ``sum omega (P_R - P_ref)^2`` (without its weight eps: it is the only objective there)
     with ``J = P_R - y`` held at ``j_fixed`` (Ns, T) kW, so (2) keeps stage 1's value.
+    ``like``: see :func:`_qp_model`.
     """
 
     ns, t = problem.n_ports, problem.horizon
@@ -275,9 +296,9 @@ def _master_model(problem: MmpcProblem, *, j_fixed: np.ndarray | None = None) ->
         rows, cols, vals = p_r, p_r, 2 * w
         q[p_r] = -2 * w * ref
         const = float(np.sum(w * ref**2))
-    p_mat = _csc(rows, cols, vals, (n_vars, n_vars))
+    p_mat = None if like is not None else _csc(rows, cols, vals, (n_vars, n_vars))
 
-    eq, ineq = _Rows(), _Rows()
+    eq, ineq = _Rows(like is None), _Rows(like is None)
     p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
     port_terms = [(p_r[i * t : (i + 1) * t], 1.0) for i in range(ns)]
     eq.add(-p_u, *port_terms, (d, 1.0), (c, -1.0))  # balance (4)
@@ -287,11 +308,12 @@ def _master_model(problem: MmpcProblem, *, j_fixed: np.ndarray | None = None) ->
     ineq.add(-lo, (y, -1.0))
     ineq.add(rn, (p_r, 1.0))
     ineq.add(rn, (p_r, -1.0))
-    return _qp_model(problem, p_mat, q, const, eq, ineq, d, c, e)
+    return _qp_model(problem, p_mat, q, const, eq, ineq, d, c, e, like)
 
 
-def _slave_model(problem: MmpcProblem) -> _Model:
-    """The slave's split QP: the mismatch of its given ports, (2) with omega = 0, gamma = 1."""
+def _slave_model(problem: MmpcProblem, like: _Model | None = None) -> _Model:
+    """The slave's split QP: the mismatch of its given ports, (2) with omega = 0, gamma = 1.
+    ``like``: see :func:`_qp_model`."""
 
     assert problem.p_r_given is not None
     t = problem.horizon
@@ -300,15 +322,15 @@ def _slave_model(problem: MmpcProblem) -> _Model:
     d, c, e = (np.arange(i * t, (i + 1) * t) for i in range(3))
     n_vars = 3 * t
     two = np.full(t, 2.0)
-    p_mat = _csc(
+    p_mat = None if like is not None else _csc(
         np.concatenate([d, c, d]), np.concatenate([d, c, c]), np.concatenate([two, two, -two]),
         (n_vars, n_vars),
     )  # fmt: skip
     q = np.zeros(n_vars)
     q[d] = 2 * r
     q[c] = -2 * r
-    eq, ineq = _Rows(), _Rows()
-    return _qp_model(problem, p_mat, q, float(np.sum(r**2)), eq, ineq, d, c, e)
+    eq, ineq = _Rows(like is None), _Rows(like is None)
+    return _qp_model(problem, p_mat, q, float(np.sum(r**2)), eq, ineq, d, c, e, like)
 
 
 def _mu(problem: MmpcProblem) -> float:
@@ -452,6 +474,7 @@ def solve_exact(
     max_nodes: int = 400,
     gap_rel: float = 1e-4,
     gap_abs: float = 1e-3,
+    cache: SolverCache | None = None,
 ) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]]:
     """Solve the problem to its proven optimum (see the module's docstring).
 
@@ -463,6 +486,11 @@ def solve_exact(
             fixed to the sign of its net power, with no proof.
         gap_rel: relative optimality gap of the proofs.
         gap_abs: kW^2, absolute optimality gap of the proofs.
+        cache: a :class:`SolverCache` holding the split QPs of earlier problems of the
+            same GER (their matrices and Clarabel solvers, updated with this problem's
+            ``q`` and ``b``); None builds them afresh.  Either way the optimum is proven
+            within the same gaps; the iterates, and so the last bits of a plan (or a
+            choice between equally good plans), may differ.
 
     Returns:
         (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras
@@ -474,18 +502,22 @@ def solve_exact(
     ns, t = problem.n_ports, problem.horizon
     n = ns * t
     base = _base(problem)
+    if cache is None:
+        cache = SolverCache(keep=False)
     if problem.role == "slave":
-        model = _slave_model(problem)
+        model, qp = cache.split(problem, 0, max_iter, lambda like: _slave_model(problem, like))
         x, ok, msg, n_it, info = _branch_and_bound(
-            problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs
-        )
+            problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs,
+            qp=qp,
+        )  # fmt: skip
         assert problem.p_r_given is not None
         return problem.p_r_given.copy(), (x[model.d] - x[model.c]) * base, ok, msg, n_it, info
 
-    model = _master_model(problem)
+    model, qp = cache.split(problem, 1, max_iter, lambda like: _master_model(problem, like=like))
     x, ok, msg, n_it, info = _branch_and_bound(
-        problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs
-    )
+        problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs,
+        qp=qp,
+    )  # fmt: skip
     p_r = x[:n].reshape(ns, t) * base
     p_b = (x[model.d] - x[model.c]) * base
     if not ok or problem.tie_break == 0.0:
@@ -497,10 +529,16 @@ def solve_exact(
     # it; if that leaves no plan (a J of 1e-6 kW that was real), hold the exact values.
     j_clean = np.where(np.abs(j_exact) <= _J_ZERO_KW, 0.0, j_exact)
     for j_star in (j_clean, j_exact):
-        tie = _master_model(problem, j_fixed=j_star)
-        x2, ok2, msg2, it2, info2 = _branch_and_bound(
-            problem, tie, None, max_iter, max_nodes, gap_rel, gap_abs, start=(p_b >= 0).astype(int)
+        tie, tqp = cache.split(
+            problem,
+            2,
+            max_iter,
+            lambda like, j=j_star: _master_model(problem, j_fixed=j, like=like),  # type: ignore[misc]
         )
+        x2, ok2, msg2, it2, info2 = _branch_and_bound(
+            problem, tie, None, max_iter, max_nodes, gap_rel, gap_abs,
+            start=(p_b >= 0).astype(int), qp=tqp,
+        )  # fmt: skip
         n_it += it2
         info["qp_solves"] = int(info["qp_solves"]) + int(info2["qp_solves"])  # type: ignore[call-overload]
         if ok2:
@@ -528,11 +566,13 @@ def _branch_and_bound(
     gap_rel: float,
     gap_abs: float,
     start: np.ndarray | None = None,
+    qp: _Qp | None = None,
 ) -> tuple[np.ndarray, bool, str, int, dict[str, object]]:
     """One stage: the split relaxation, then, where it is not tight, branch and bound.
 
     ``start`` (T,) of 0/1: directions known to give a feasible plan (stage 1's, for stage
-    2), tried as the first incumbent.
+    2), tried as the first incumbent.  ``qp``: the solver of ``split`` (set up with its
+    ``q``); None sets one up.
 
     The split relaxation may burn energy by charging and discharging in one interval (only
     useful to it when E_max binds); then it is only a lower bound.  The incumbent is the
@@ -555,7 +595,8 @@ def _branch_and_bound(
     bn = problem.p_bn / base
     assert split.mu == 0.0  # the split's values are (2) as they stand
     n_it = 0
-    qp = _Qp(split, max_iter)
+    if qp is None:
+        qp = _Qp(split, max_iter)
     tried: set[bytes] = set()
 
     def mu_slack(fixed: np.ndarray, mu: float) -> float:
@@ -791,6 +832,12 @@ class _Qp:
             _settings(max_iter),
         )
 
+    def set_data(self, model: _Model) -> None:
+        """A model of the same structure (its matrices are this solver's): its q and b."""
+        assert model.p_mat is self.p_mat
+        self.q = model.q
+        self.solver.update(q=model.q, b=model.b)
+
     def solve(self, b: np.ndarray | None = None) -> tuple[np.ndarray, bool, str, int]:
         """(x, solved, message, iterations); ``status`` and ``dual`` (the dual objective,
         a lower bound even when the solver stops short) are kept on the instance."""
@@ -806,3 +853,60 @@ class _Qp:
         """1/2 x'Px + q'x, with P held as its upper triangle (as Clarabel takes it)."""
         px = self.p_mat @ x + self.p_mat.T @ x - self.p_mat.diagonal() * x
         return 0.5 * float(x @ px) + float(self.q @ x)
+
+
+def _structure(problem: MmpcProblem, stage: int, max_iter: int) -> tuple[object, ...]:
+    """What a split QP's matrices (and solver settings) depend on; the data (P_ref, bands,
+    ratings, P_U, E_init, bounds, J) go to ``q`` and ``b`` only."""
+    omega = np.asarray(problem.omega, dtype=float).tobytes() if problem.role == "master" else b""
+    return (problem.role, stage, problem.n_ports if problem.role == "master" else 0,
+            problem.horizon, problem.dt_h, problem.eta_ch, problem.eta_dis, omega, max_iter)  # fmt: skip
+
+
+class SolverCache:
+    """One GER's split QPs, set up once per structure and re-solved with new data.
+
+    Between two periods only a problem's data change (``q`` and ``b``: references,
+    bands, ratings, P_U, E_init, a slave's given ports, stage 2's J), not its matrices,
+    which depend on the sizes, the efficiencies and the weights (:func:`_structure`).
+    Building the matrices and a Clarabel solver costs about twice a slave's solve at the
+    ten-GER day's size (0.65 + 0.22 ms against 0.3 ms); the cache builds them once per
+    structure and then updates ``q`` and ``b`` in place (Clarabel's data updates, presolve
+    off).  A solver keeps the equilibration of its first data, so its iterates differ
+    from a fresh solver's in their last digits: the proof and its gaps are the same
+    (``tests/test_exact.py`` compares both on random instances).  The hull relaxations of
+    the branch and bound (rare) are still built per problem.
+
+    An agent holds its own (``ger_abm.engine`` gives each GER one): its solves depend on
+    its own history only, so a run stays deterministic.
+    """
+
+    def __init__(self, *, keep: bool = True) -> None:
+        self.keep = keep
+        self._entries: dict[tuple[object, ...], tuple[_Model, _Qp]] = {}
+        self.builds = 0  # solvers set up
+        self.reuses = 0  # solves on a solver set up before
+
+    def split(
+        self,
+        problem: MmpcProblem,
+        stage: int,
+        max_iter: int,
+        build: Callable[[_Model | None], _Model],
+    ) -> tuple[_Model, _Qp]:
+        """The split model of ``problem`` (``build(like)``) and its solver, set up with its
+        ``q`` and ``b``; stage 0 a slave's, 1 and 2 a master's."""
+        key = _structure(problem, stage, max_iter)
+        hit = self._entries.get(key) if self.keep else None
+        if hit is None:
+            model = build(None)
+            qp = _Qp(model, max_iter)
+            self.builds += 1
+            if self.keep:
+                self._entries[key] = (model, qp)
+            return model, qp
+        like, qp = hit
+        model = build(like)
+        qp.set_data(model)
+        self.reuses += 1
+        return model, qp

@@ -26,6 +26,22 @@ from ger_abm.control._checks import FloatArray
 KWMS_PER_KWH = 3_600_000.0
 
 
+def ar1_filter(x: FloatArray, a: FloatArray, y_prev: FloatArray) -> FloatArray:
+    """The variation's AR(1) filter ``y(t) = a y(t - 1) + x(t)`` down a block's rows.
+
+    ``x`` (samples, n), ``a`` (n,) the coefficients, ``y_prev`` (n,) the state before the
+    block's first row.  One vector operation per sample across the whole fleet instead of
+    one ``scipy.signal.lfilter`` call per agent; bit for bit the same values as
+    ``lfilter([1], [1, -a_i], x[:, i], zi=[a_i y_prev_i])`` (a differential test holds it).
+    """
+    y = np.empty_like(x)
+    prev = np.asarray(y_prev, dtype=float)
+    for t in range(x.shape[0]):
+        prev = x[t] + a * prev
+        y[t] = prev
+    return y
+
+
 @dataclass
 class Ledger:
     """Energy crossing each GER's boundary, kWh, integrated once, here.

@@ -41,7 +41,6 @@ import mesa
 import networkx as nx
 import numpy as np
 from mesa.discrete_space import FixedAgent, Network
-from scipy.signal import lfilter
 
 from ger_abm.control import (
     FuzzyTracker,
@@ -56,7 +55,7 @@ from ger_abm.control import (
 )
 from ger_abm.control._checks import FloatArray
 from ger_abm.engine.devices import DeviceLevelFleet
-from ger_abm.engine.fleet import Fleet
+from ger_abm.engine.fleet import Fleet, ar1_filter
 from ger_abm.engine.kernel import (
     MMPC_PERIOD_MS,
     MS_PER_H,
@@ -111,6 +110,7 @@ class GerAgent(FixedAgent):
         self.tracking = tracking
         self.protocol = protocol
         self.plan: MmpcResult | None = None
+        self.solver_cache: Any = None  # its exact MMPC's solvers, set up at its first solve
         self.cell = model.grid[index]
         self._edges = model.scenario.edges
         protocol.bind(AgentHost(model, index))
@@ -158,11 +158,20 @@ class GerAgent(FixedAgent):
         periods_since: int,
     ) -> MmpcResult:  # fmt: skip
         """Solve its problem; the GA starts from its plan in force shifted by the 15-min
-        periods since (the horizon rolls); the exact solve needs no start."""
+        periods since (the horizon rolls); the exact solve needs no start and re-solves its
+        own solvers with the new data (:class:`ger_abm.control.exact.SolverCache`)."""
         warm = None
         prev = self.plan
         if method == "ga" and prev is not None and prev.p_b.size == problem.horizon:
             warm = shifted_plan(prev, periods_since)
+        if method == "exact":
+            options = dict(options)
+            if options.pop("reuse_solvers", True):
+                if self.solver_cache is None:
+                    from ger_abm.control.exact import SolverCache
+
+                    self.solver_cache = SolverCache()
+                options["cache"] = self.solver_cache
         return solve_mmpc(problem, method, seed=seed, warm_start=warm, **options)  # type: ignore[arg-type]
 
     def p_r_from(self, slot: int) -> np.ndarray:
@@ -507,14 +516,13 @@ class GridModel(mesa.Model):
             self.advance_to_now()
             if not first:
                 self._close_period()
-            block = np.empty((n_s, self.n_agents))
-            for i, rng in enumerate(self.var_rngs):
-                xi = rng.standard_normal(n_s) * gain[i]
+            noise = np.empty((n_s, self.n_agents))
+            for i, rng in enumerate(self.var_rngs):  # each agent's own stream, in its order
+                noise[:, i] = rng.standard_normal(n_s)
                 if first:  # start in the stationary distribution
                     self.var_state[i] = sig[i] * rng.standard_normal()
-                y, _ = lfilter([1.0], [1.0, -a[i]], xi, zi=[a[i] * self.var_state[i]])
-                block[:, i] = y
-                self.var_state[i] = y[-1]
+            block = ar1_filter(noise * gain, a, self.var_state)
+            self.var_state = block[-1].copy()
             first = False
             self.fleet.new_block(now, block)
             if now % MMPC_PERIOD_MS == 0:

@@ -41,6 +41,9 @@ MMPC_OPTIONS: dict[str, dict[str, tuple[type, float] | tuple[str, ...]]] = {
         "max_nodes": (int, 2),
         "gap_rel": (float, 0.0),
         "gap_abs": (float, 0.0),
+        # Not the solver's: the engine's.  Each GER re-solves its own solvers with new
+        # data (ger_abm.control.exact.SolverCache); false builds them for every problem.
+        "reuse_solvers": (bool, 0),
     },
     "ga": {
         "pop_size": (int, 4),
@@ -360,6 +363,8 @@ def _option_problem(
         return ""
     if isinstance(spec[0], str):  # a tuple of allowed strings
         return "" if value in spec else f"must be one of {', '.join(map(repr, spec))}"
+    if spec[0] is bool:
+        return "" if isinstance(value, bool) else "must be true or false"
     kind, least = spec[0], float(spec[1])
     what = "int" if kind is int else "number"
     span = f">= {least:g}" if most is None else f"in [{least:g}, {most:g}]"
