@@ -424,3 +424,57 @@ def test_reused_solvers_prove_the_same_optimum_as_fresh_ones(seed: int) -> None:
         assert reused.objective <= best + max(1e-4 * best, 1e-3)
         assert abs(reused.objective - fresh.objective) <= max(1e-4 * best, 1e-3)
     assert cache.builds <= 3 and cache.reuses >= 3  # one structure: set up once a stage
+
+
+@pytest.mark.parametrize("seed", range(0, 48, 3))
+def test_the_released_bound_of_a_direction_fixed_solve_is_a_valid_lower_bound(seed: int) -> None:
+    """The dual of a solve with every direction fixed, released to the relaxation's caps,
+    bounds the relaxation (and the enumerated optimum) from below, for any directions."""
+    from ger_abm.control.exact import (
+        _base,
+        _capped,
+        _master_model,
+        _Qp,
+        _released_bound,
+        _slave_model,
+    )
+
+    prob = _wide_instance(seed)
+    model = _master_model(prob) if prob.role == "master" else _slave_model(prob)
+    base = _base(prob)
+    bn = prob.p_bn / base
+    qp = _Qp(model, 200)
+    x, ok, _, _ = qp.solve(model.b)
+    relaxed = (qp.value(x) + model.const) * base**2 if ok else -np.inf
+    best = _enumerated_optimum(prob)
+    rng = np.random.default_rng(seed)
+    for _ in range(4):
+        fixed = rng.integers(0, 2, prob.horizon)
+        _, ok_f, _, _ = qp.solve(_capped(model, fixed, bn))
+        if not ok_f:
+            continue
+        bound = _released_bound(qp, model, fixed, bn) * base**2
+        slack = 1e-6 * max(abs(relaxed), 1.0)
+        assert bound <= relaxed + slack
+        assert bound <= best + slack
+
+
+@pytest.mark.parametrize("seed", range(0, 60, 5))
+def test_a_wrong_guess_goes_on_to_the_tree_and_still_finds_the_optimum(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every direction guessed wrong: the first solve is not taken, the stage goes on as
+    without a guess, and the result is the enumerated optimum, proven."""
+    import ger_abm.control.exact as ex
+
+    prob = _wide_instance(seed)
+    right = ex._guess(prob)
+    monkeypatch.setattr(ex, "_guess", lambda p: 1 - right)
+    best = _enumerated_optimum(prob)
+    res = solve_mmpc(prob, "exact")
+    if not np.isfinite(best):
+        assert not res.success
+        return
+    assert res.success and res.extras["proven_optimal"], res.message
+    assert res.objective <= best + max(1e-4 * best, 1e-3)
+    assert res.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)  # type: ignore[operator]

@@ -55,7 +55,14 @@ def test_options_reach_the_solver(monkeypatch: pytest.MonkeyPatch) -> None:
         random_scenario(1), duration_ms=1_800_000, mmpc_options={"max_nodes": 2}
     )
     assert simulate(sc).success
-    assert seen and all(o == {"max_nodes": 2} for o in seen)
+    assert seen and all({k: v for k, v in o.items() if k != "cache"} == {"max_nodes": 2}
+                        for o in seen)  # fmt: skip
+    # and each GER its own solver cache (the engine's, not a scenario option)
+    from ger_abm.control.exact import SolverCache
+
+    caches = {id(o["cache"]) for o in seen}
+    assert all(isinstance(o["cache"], SolverCache) for o in seen)
+    assert len(caches) == len(sc.gers)
 
 
 def test_ga_options_and_warm_start_reach_the_solver(monkeypatch: pytest.MonkeyPatch) -> None:

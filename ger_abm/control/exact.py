@@ -61,7 +61,13 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from ger_abm.control.problem import MmpcProblem, band_violation, port_band, u_layer_power
+from ger_abm.control.problem import (
+    MmpcProblem,
+    band_violation,
+    buffer_power_from_balance,
+    port_band,
+    u_layer_power,
+)
 from ger_abm.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -203,12 +209,15 @@ class _Model:
     lam_lo: np.ndarray | None = None  # hull only: rows of -lam <= -lb
     lam_hi: np.ndarray | None = None  # hull only: rows of lam <= ub
     mu: float = 0.0  # weight of the throughput term mu (d + c) in q (the hull's; 0 split)
+    floor_d: np.ndarray | None = None  # split only: rows of -d <= 0
+    floor_c: np.ndarray | None = None  # split only: rows of -c <= 0
 
 
 def _buffer_rows(
     problem: MmpcProblem, eq: _Rows, ineq: _Rows, d: np.ndarray, c: np.ndarray, e: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Energy recursion (6)-(7), bounds (8) and the buffer's rating; returns the cap rows."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Energy recursion (6)-(7), bounds (8) and the buffer's rating; returns the cap rows
+    (d <= P_BN, c <= P_BN) and the floor rows (-d <= 0, then -c <= 0)."""
     t = problem.horizon
     base = _base(problem)
     start = np.zeros(t)
@@ -222,9 +231,9 @@ def _buffer_rows(
     eq.add_terms(eq.m - t + np.arange(1, t), e[:-1], np.full(t - 1, -1.0))
     ineq.add(np.full(t, problem.e_max / base), (e, 1.0))
     ineq.add(np.full(t, -problem.e_min / base), (e, -1.0))
-    ineq.add(np.zeros(2 * t), (np.concatenate([d, c]), -1.0))
+    floor = ineq.add(np.zeros(2 * t), (np.concatenate([d, c]), -1.0))
     bn = np.full(t, problem.p_bn / base)
-    return ineq.add(bn, (d, 1.0)), ineq.add(bn, (c, 1.0))
+    return ineq.add(bn, (d, 1.0)), ineq.add(bn, (c, 1.0)), floor
 
 
 def _qp_model(
@@ -244,7 +253,7 @@ def _qp_model(
     With ``like`` (a model of the same structure, :func:`_structure`), ``eq``/``ineq``
     hold only right-hand sides and the matrices are ``like``'s."""
     n_vars = q.size
-    cap_d, cap_c = _buffer_rows(problem, eq, ineq, d, c, e)
+    cap_d, cap_c, floor = _buffer_rows(problem, eq, ineq, d, c, e)
     if like is None:
         a, b = _stacked(n_vars, eq, ineq)
     else:
@@ -262,6 +271,8 @@ def _qp_model(
         cap_c + eq.m,
         d,
         c,
+        floor_d=floor[: d.size] + eq.m,
+        floor_c=floor[d.size :] + eq.m,
     )
 
 
@@ -508,7 +519,7 @@ def solve_exact(
         model, qp = cache.split(problem, 0, max_iter, lambda like: _slave_model(problem, like))
         x, ok, msg, n_it, info = _branch_and_bound(
             problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs,
-            qp=qp,
+            qp=qp, guess=_guess(problem),
         )  # fmt: skip
         assert problem.p_r_given is not None
         return problem.p_r_given.copy(), (x[model.d] - x[model.c]) * base, ok, msg, n_it, info
@@ -516,7 +527,7 @@ def solve_exact(
     model, qp = cache.split(problem, 1, max_iter, lambda like: _master_model(problem, like=like))
     x, ok, msg, n_it, info = _branch_and_bound(
         problem, model, lambda: _hull_model(problem), max_iter, max_nodes, gap_rel, gap_abs,
-        qp=qp,
+        qp=qp, guess=_guess(problem),
     )  # fmt: skip
     p_r = x[:n].reshape(ns, t) * base
     p_b = (x[model.d] - x[model.c]) * base
@@ -537,7 +548,7 @@ def solve_exact(
         )
         x2, ok2, msg2, it2, info2 = _branch_and_bound(
             problem, tie, None, max_iter, max_nodes, gap_rel, gap_abs,
-            start=(p_b >= 0).astype(int), qp=tqp,
+            start=(p_b >= 0).astype(int), qp=tqp, guess=(p_b >= 0).astype(int),
         )  # fmt: skip
         n_it += it2
         info["qp_solves"] = int(info["qp_solves"]) + int(info2["qp_solves"])  # type: ignore[call-overload]
@@ -567,12 +578,20 @@ def _branch_and_bound(
     gap_abs: float,
     start: np.ndarray | None = None,
     qp: _Qp | None = None,
+    guess: np.ndarray | None = None,
 ) -> tuple[np.ndarray, bool, str, int, dict[str, object]]:
     """One stage: the split relaxation, then, where it is not tight, branch and bound.
 
     ``start`` (T,) of 0/1: directions known to give a feasible plan (stage 1's, for stage
     2), tried as the first incumbent.  ``qp``: the solver of ``split`` (set up with its
     ``q``); None sets one up.
+
+    ``guess`` (T,) of 0/1: directions to solve first (:func:`_guess`).  Its solve's dual
+    is feasible for the relaxation too (only ``b`` differs), so it bounds the relaxation,
+    and so the problem, from below (:func:`_released_bound`); where that bound meets the
+    solve's value within the gap, the solve is the optimum, proven with one QP instead of
+    two or three (the proof the relaxation's own bound gives the rounding below).
+    Otherwise the stage goes on as without a guess, that solve counted.
 
     The split relaxation may burn energy by charging and discharging in one interval (only
     useful to it when E_max binds); then it is only a lower bound.  The incumbent is the
@@ -620,15 +639,32 @@ def _branch_and_bound(
     def tol(value: float) -> float:
         return max(gap_rel * abs(value), gap_abs) if np.isfinite(value) else 0.0
 
+    guessed = 0
+    if guess is not None and max_nodes >= 3:
+        xg, vg, _, sg, _ = solve_split(guess)
+        guessed = 1
+        if _solved(sg):
+            bound = _released_bound(qp, split, guess, bn) * base**2
+            if bound >= vg - tol(vg):
+                proof: dict[str, object] = {
+                    "lower_bound": min(bound, vg),
+                    "proven_optimal": True,
+                    "qp_solves": 1,
+                }
+                return xg, True, f"clarabel: {sg}; directions as guessed, proven", n_it, proof
     free = np.full(t, -1)
     x, _, lower_root, status, overlap = solve_split(free)
     if not _solved(status) or overlap.max() <= _OVERLAP_KW:
         ok = _solved(status)
-        root: dict[str, object] = {"lower_bound": lower_root, "proven_optimal": ok, "qp_solves": 1}
+        root: dict[str, object] = {
+            "lower_bound": lower_root,
+            "proven_optimal": ok,
+            "qp_solves": 1 + guessed,
+        }
         return x, ok, f"clarabel: {status}", n_it, root
     msg = f"clarabel: {status}"
     worst_overlap = float(overlap.max())
-    nodes = 1
+    nodes = 1 + guessed
     best_x, best = x, np.inf
 
     def round_to_incumbent(fixed: np.ndarray, net_kw: np.ndarray) -> bool:
@@ -808,6 +844,38 @@ def _branch_and_bound(
     return best_x, True, msg, n_it, info
 
 
+def _guess(problem: MmpcProblem) -> np.ndarray:
+    """(T,) directions, 1 discharge / 0 charge: the sign of P_B by the balance (4) with the
+    ports as given (a slave's) or at their references within their ratings (a master's)."""
+    if problem.p_r_given is not None:
+        ports = problem.p_r_given
+    else:
+        ports = np.clip(problem.p_ref, -problem.p_rn[:, None], problem.p_rn[:, None])
+    p_b = buffer_power_from_balance(ports, u_layer_power(problem.p_u_var, problem.p_ref))
+    return (p_b >= 0.0).astype(int)
+
+
+def _released_bound(qp: _Qp, split: _Model, fixed: np.ndarray, bn: float) -> float:
+    """A lower bound (base units) of the split relaxation from the dual of ``qp``'s last
+    solve, with every direction ``fixed`` (0/1, no free interval).
+
+    That solve's dual (x, z) is feasible for the relaxation as well (P x + q + A'z = 0 and
+    z in the dual cone do not involve ``b``), and the relaxation's ``b`` differs only in
+    the zero caps, which it releases to P_BN: its dual objective at (x, z) is the solve's
+    less ``P_BN z`` over those rows.  A variable held at zero by its cap and its floor
+    (``-d <= 0``) has a multiplier on each that only their difference pins down (the
+    interior point leaves both large); lowering both by the smaller keeps (x, z) feasible
+    and the solve's own objective (both right-hand sides are 0 there), and leaves the
+    bound as tight as it can be.
+    """
+    assert split.floor_d is not None and split.floor_c is not None
+    z = qp.z
+    zd = np.maximum(z[split.cap_d] - z[split.floor_d], 0.0)
+    zc = np.maximum(z[split.cap_c] - z[split.floor_c], 0.0)
+    released = bn * (float(np.sum(zd[fixed == 0])) + float(np.sum(zc[fixed == 1])))
+    return qp.dual + split.const - released
+
+
 _INFEASIBLE = ("PrimalInfeasible",)
 #: Most candidates strong branching tries a node (the free intervals that overlap most).
 _STRONG = 64
@@ -822,7 +890,10 @@ class _Qp:
 
     def __init__(self, model: _Model, max_iter: int) -> None:
         self.p_mat, self.q = model.p_mat, model.q
+        upper = model.p_mat
+        self._p_full = (upper + upper.T - sparse.diags(upper.diagonal())).tocsr()  # P itself
         self.status, self.dual = "", -np.inf
+        self.z = np.zeros(0)
         self.solver = clarabel.DefaultSolver(
             model.p_mat,  # its upper triangle, as built (tests/test_exact.py holds it)
             model.q,
@@ -846,13 +917,13 @@ class _Qp:
         sol = self.solver.solve()
         self.status = str(sol.status)
         self.dual = float(sol.obj_val_dual) if np.isfinite(sol.obj_val_dual) else -np.inf
+        self.z = np.asarray(sol.z, dtype=float)
         x = np.asarray(sol.x, dtype=float)
         return x, _solved(self.status), f"clarabel: {self.status}", int(sol.iterations)
 
     def value(self, x: np.ndarray) -> float:
-        """1/2 x'Px + q'x, with P held as its upper triangle (as Clarabel takes it)."""
-        px = self.p_mat @ x + self.p_mat.T @ x - self.p_mat.diagonal() * x
-        return 0.5 * float(x @ px) + float(self.q @ x)
+        """1/2 x'Px + q'x (P held by Clarabel as its upper triangle, here in full)."""
+        return 0.5 * float(x @ (self._p_full @ x)) + float(self.q @ x)
 
 
 def _structure(problem: MmpcProblem, stage: int, max_iter: int) -> tuple[object, ...]:
