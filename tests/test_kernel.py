@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ger_abm.engine import GridModel, Kernel, LinkSpec, Message, MessageNetwork, Priority
 from tests.engine_helpers import random_scenario
@@ -85,3 +89,93 @@ def test_loss_and_down_links_deliver_nothing() -> None:
     assert got == []
     t = net.totals()
     assert (t["sent"], t["lost"], t["dropped_down"], t["delivered"]) == (2, 1, 1, 0)
+
+
+class _OneEventPerCallback(Kernel):
+    """The kernel before callbacks shared events: one SimPy event per ``call_at``."""
+
+    def call_at(self, time_ms, priority, callback):  # type: ignore[no-untyped-def]
+        from ger_abm.engine.kernel import _At
+
+        self._scheduled += 1
+        ev = _At(self.env, time_ms - self.env.now, priority)
+        ev.callbacks.append(lambda _ev: callback())
+
+
+def _script(kernel: Kernel, ops: list[tuple[int, int, int, int]], seen: list[int]) -> None:
+    """Schedule ``ops`` (kind, time, priority, children): kind 0 a callback, 1 a process
+    timeout; a callback schedules ``children`` more at its own instant (at its priority, a
+    later or an earlier one) when it runs.  ``seen`` gets the op indices in the order they run."""
+    prios = [Priority.MESSAGE, Priority.DEADLINE, Priority.INTEGRATION]
+    counter = iter(range(len(ops), 10**6))
+
+    def callback(tag: int, children: int, prio: int) -> None:
+        seen.append(tag)
+        for c in range(children):
+            child = (prio + c) % 3  # at its priority, a later one, or an earlier one whose
+            # callbacks have run (a new event at that (time, priority), after them)
+            kernel.call_at(kernel.now_ms, prios[child],
+                           functools.partial(callback, next(counter), 0, child))  # fmt: skip
+
+    def waiter(tag: int, delay: int, prio: int):  # type: ignore[no-untyped-def]
+        yield kernel.timeout(delay, prios[prio])
+        seen.append(tag)
+
+    for tag, (kind, t, prio, children) in enumerate(ops):
+        if kind == 0:
+            kernel.call_at(t, prios[prio], functools.partial(callback, tag, children, prio))
+        else:
+            kernel.process(waiter(tag, t, prio))
+    kernel.run(10**6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 1), st.integers(0, 3), st.integers(0, 2),
+                          st.integers(0, 3)), max_size=40))  # fmt: skip
+def test_callbacks_sharing_an_event_run_in_the_order_of_one_event_each(
+    ops: list[tuple[int, int, int, int]],
+) -> None:
+    """Differential: callbacks and process timeouts at a few (time, priority) pairs, some
+    callbacks scheduling more at their own instant, run in the same order as on a kernel
+    with one SimPy event per callback, and are counted alike."""
+    shared, each = Kernel(), _OneEventPerCallback()
+    seen_shared: list[int] = []
+    seen_each: list[int] = []
+    _script(shared, ops, seen_shared)
+    _script(each, ops, seen_each)
+    assert seen_shared == seen_each
+    assert shared.events_scheduled() == each.events_scheduled()
+
+
+def test_a_thousand_callbacks_at_one_instant_are_one_event() -> None:
+    k = Kernel()
+    seen: list[int] = []
+    for i in range(1000):
+        k.call_at(500, Priority.DEADLINE, functools.partial(seen.append, i))
+        k.call_at(400 + i, Priority.MESSAGE, lambda: None)  # between them, at other instants
+    assert len(k.env._queue) == 1 + 1000  # type: ignore[attr-defined]
+    k.run(2000)
+    assert seen == list(range(1000)) and k.events_scheduled() == 2000
+
+
+@pytest.mark.parametrize("latency_ms", [0, 20])
+def test_a_run_on_shared_events_equals_one_on_an_event_per_callback(
+    latency_ms: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Bit for bit, with instant links (a deadline's messages delivered at its instant, at
+    an earlier priority) and with jittered ones."""
+    import dataclasses
+
+    import ger_abm.engine.model as model_mod
+
+    sc = random_scenario(21, n=6, duration_ms=3_600_000, sigma_kw=40.0)
+    link = LinkSpec(latency_ms=latency_ms, jitter="none" if latency_ms == 0 else "uniform",
+                    jitter_ms=0.0 if latency_ms == 0 else 10.0)  # fmt: skip
+    sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, link=link) for e in sc.edges))
+    shared = GridModel(sc).run()
+    monkeypatch.setattr(model_mod, "Kernel", _OneEventPerCallback)
+    each = GridModel(sc).run()
+    assert shared.events == each.events
+    for name in ("e_b_kwh", "p_b_kw", "edge_kw", "mp_c_kw", "p_c_kw"):
+        np.testing.assert_array_equal(getattr(shared, name), getattr(each, name), err_msg=name)
+    assert shared.messages == each.messages

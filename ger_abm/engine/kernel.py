@@ -3,12 +3,25 @@
 ``env.now`` is an ``int`` (ms).  Float time drifts (ten 0.1 s steps end at
 0.9999999999999999 s); integer milliseconds do not.  Events at one instant run in the order
 of their named :class:`Priority`, then in the order they were scheduled.
+
+Callbacks due at the same (time, priority) share one heap entry: the kernel keeps the
+list of each pending (time, priority) and appends to it, so a thousand GERs' protocol
+deadlines at one instant cost one SimPy event, not a thousand, and still run in the order
+they were scheduled.  A timeout at that (time, priority), or a callback scheduled there
+while the list runs, goes after it, as its own entry would; an event that a callback
+schedules at the same instant with an earlier priority runs before the rest of the list,
+as it would before their own entries (the rest is pushed back under the list's own
+sequence number).  That uses SimPy 4.1's heap entries, ``(time, priority, eid, event)``
+(``Environment.schedule``; simpy is pinned), and a differential test holds the order to a
+kernel with one event per callback.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Generator
 from enum import IntEnum
+from heapq import heappush
 from typing import Any
 
 import simpy
@@ -49,6 +62,16 @@ class _At(Event):
         env.schedule(self, priority, delay_ms)  # type: ignore[arg-type]  # our named ints
 
 
+class _Due(Event):
+    """The event of the callbacks due at one (time, priority), pushed by the kernel."""
+
+    def __init__(self, env: simpy.Environment, run: Callable[[], None]):
+        super().__init__(env)
+        self._ok = True
+        self._value = None
+        self.callbacks.append(lambda _ev: run())
+
+
 class Kernel:
     """The engine's clock and scheduler.
 
@@ -59,6 +82,8 @@ class Kernel:
     def __init__(self) -> None:
         self.env = simpy.Environment(initial_time=0)
         self._scheduled = 0
+        #: The callbacks of each pending (time, priority), in their order; one event each.
+        self._due: dict[tuple[int, int], list[Callable[[], None]]] = {}
 
     @property
     def now_ms(self) -> int:
@@ -70,17 +95,44 @@ class Kernel:
         if not isinstance(delay_ms, int) or delay_ms < 0:
             raise ValueError(f"delay_ms = {delay_ms!r} must be a non-negative int (ms)")
         self._scheduled += 1
+        # Callbacks scheduled at this (time, priority) from now on go after the timeout.
+        self._due.pop((int(self.env.now) + delay_ms, int(priority)), None)
         return _At(self.env, delay_ms, int(priority))
 
-    def call_at(self, time_ms: int, priority: Priority, callback: Callable[[], None]) -> Event:
-        """Call ``callback()`` at ``time_ms`` (an int >= now) with ``priority``; no process."""
+    def call_at(self, time_ms: int, priority: Priority, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` at ``time_ms`` (an int >= now) with ``priority``; no process.
+        After the callbacks scheduled before it at that (time, priority), in one event."""
         delay = time_ms - self.env.now
         if not isinstance(delay, int) or delay < 0:
             raise ValueError(f"time_ms = {time_ms!r} must be an int >= now = {self.env.now} ms")
         self._scheduled += 1
-        ev = _At(self.env, delay, priority)
-        ev.callbacks.append(lambda _ev: callback())
-        return ev
+        key = (time_ms, int(priority))
+        due = self._due.get(key)
+        if due is not None:
+            due.append(callback)
+            return
+        due = self._due[key] = [callback]
+        eid = next(self.env._eid)
+        self._push(key, eid, lambda: self._run_due(key, due, eid, 0))
+
+    def _push(self, key: tuple[int, int], eid: int, run: Callable[[], None]) -> None:
+        """An event at ``key`` under sequence number ``eid`` (``Environment.schedule``'s entry)."""
+        queue: list[tuple[int, int, int, Event]] = self.env._queue  # type: ignore[assignment]
+        heappush(queue, (key[0], key[1], eid, _Due(self.env, run)))
+
+    def _run_due(self, key: tuple[int, int], due: list[Callable[[], None]], eid: int,
+                 start: int) -> None:  # fmt: skip
+        if start == 0 and self._due.get(key) is due:  # (a timeout there may have closed it)
+            del self._due[key]  # callbacks scheduled here from now on: a new event, after these
+        queue = self.env._queue
+        t, prio = key
+        last = len(due) - 1
+        for i in range(start, last + 1):
+            due[i]()
+            if i < last and queue and queue[0][0] == t and queue[0][1] < prio:
+                # A callback scheduled something now at an earlier priority: it runs first.
+                self._push(key, eid, functools.partial(self._run_due, key, due, eid, i + 1))
+                return
 
     def process(self, generator: Generator[Event, Any, Any]) -> simpy.Process:
         """Start a SimPy process."""
