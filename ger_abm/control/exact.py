@@ -890,8 +890,7 @@ class _Qp:
 
     def __init__(self, model: _Model, max_iter: int) -> None:
         self.p_mat, self.q = model.p_mat, model.q
-        upper = model.p_mat
-        self._p_full = (upper + upper.T - sparse.diags(upper.diagonal())).tocsr()  # P itself
+        self._p_diag = model.p_mat.diagonal()
         self.status, self.dual = "", -np.inf
         self.z = np.zeros(0)
         self.solver = clarabel.DefaultSolver(
@@ -922,8 +921,10 @@ class _Qp:
         return x, _solved(self.status), f"clarabel: {self.status}", int(sol.iterations)
 
     def value(self, x: np.ndarray) -> float:
-        """1/2 x'Px + q'x (P held by Clarabel as its upper triangle, here in full)."""
-        return 0.5 * float(x @ (self._p_full @ x)) + float(self.q @ x)
+        """1/2 x'Px + q'x, with P held as its upper triangle U (as Clarabel takes it):
+        x'Px = 2 x'Ux - sum diag(U) x^2."""
+        xux = float(x @ (self.p_mat @ x))
+        return xux - 0.5 * float(self._p_diag @ (x * x)) + float(self.q @ x)
 
 
 def _structure(problem: MmpcProblem, stage: int, max_iter: int) -> tuple[object, ...]:
