@@ -184,12 +184,16 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         import cProfile
 
         prof = cProfile.Profile()
+        cpu0 = time.process_time()
         prof.enable()
         res = model.run()
         prof.disable()
+        run_cpu_s = time.process_time() - cpu0
         prof.dump_stats(profile)
     else:
+        cpu0 = time.process_time()
         res = model.run()
+        run_cpu_s = time.process_time() - cpu0
     total_s = time.perf_counter() - t_start
     ru = resource.getrusage(resource.RUSAGE_SELF)
     out = {
@@ -202,6 +206,7 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         "build_s": build_s,
         "child_total_s": total_s,
         "cpu_s": ru.ru_utime + ru.ru_stime,
+        "run_cpu_s": run_cpu_s,
         "events": res.events,
         "messages": res.messages.get("sent", 0),
         "peak_rss_mb": ru.ru_maxrss / 1024,  # KB on Linux
@@ -270,6 +275,9 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "sim_h": round(r["hours"], 3),
             "runs": r["runs"],
             "wall_s": round(r["wall_s"], 2),
+            # CPU time of the model's run: on a shared machine wall time also holds the
+            # waits for a core; cpu_s / wall_s below 0.9 says the figures are loaded.
+            "cpu_s": round(r.get("run_cpu_s", math.nan), 2),
             "wall_range_s": f"{r['wall_min']:.2f}-{r['wall_max']:.2f}" if r["runs"] > 1 else "",
             "build_s": round(r["build_s"] + r["gen_s"], 2),
             "process_s": round(r["process_s"], 2),
@@ -289,10 +297,11 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
-    cols = ["N", "edges", "sim_h", "runs", "wall_s", "process_s", "events", "peak_rss_mb",
+    cols = ["N", "edges", "sim_h", "runs", "wall_s", "cpu_s", "process_s", "events", "peak_rss_mb",
             *(f"{p}_s" for p in PARTS), "rest_s", "residual_kwh", "wall_per_day_s",
             "exp_wall"]  # fmt: skip
-    head = {"wall_s": "wall_s(run)", "process_s": "wall_s(proc)", "wall_per_day_s": "s/24h",
+    head = {"wall_s": "wall_s(run)", "cpu_s": "cpu_s(run)", "process_s": "wall_s(proc)",
+            "wall_per_day_s": "s/24h",
             "peak_rss_mb": "peakRSS_MB", "residual_kwh": "residual_kWh"}  # fmt: skip
     cells = [[head.get(c, c) for c in cols]]
     for r in rows:
