@@ -107,3 +107,14 @@ def test_ar1_filter_equals_lfilter_bit_for_bit(seed: int, n: int, samples: int) 
         [lfilter([1.0], [1.0, -a[i]], x[:, i], zi=[a[i] * state[i]])[0] for i in range(n)]
     )
     np.testing.assert_array_equal(ar1_filter(x, a, state), ref)
+
+
+def test_the_network_residual_is_summed_exactly() -> None:
+    """Terms that cancel across GERs (a port's energy out of one and into the other) and
+    dwarf what is left: a float sum loses the remainder, the network residual keeps it."""
+    big = 1e16
+    led = Ledger.zeros(np.zeros(3))
+    led.port_in[:] = [big, 1.0, -big]  # 1 kWh into GER 1 that no GER gave
+    naive = float(led.port_in.sum())
+    assert naive == 0.0  # the float sum rounds the 1 kWh away
+    assert led.network_residual(np.zeros(3), np.zeros(3)) == 1.0

@@ -17,6 +17,7 @@ counted, so that the ledger ``in = stored + losses + curtailed`` always closes.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,6 +68,17 @@ class Ledger:
         """(n,) kWh: in - stored - losses - curtailed (0 up to rounding)."""
         stored = e_now - self.e_start
         return self.u_in + self.port_in + self.ext_in - stored - self.losses - self.curtailed
+
+    def network_residual(self, e_now: FloatArray, bus_stored: FloatArray) -> float:
+        """kWh: the whole network's in - stored - losses - curtailed (ports between GERs
+        cancel), every term of every GER summed exactly (``math.fsum``): what is left is
+        the per-GER integrations' own rounding, not the summation's over N GERs, whose
+        error grows with N and the terms' size (a float sum of 1,000 GERs' day-long terms
+        loses ~1e-9 kWh to it)."""
+        stored = e_now - self.e_start
+        terms = (self.u_in, self.ext_in, self.port_in, -stored, -bus_stored, -self.losses,
+                 -self.curtailed)  # fmt: skip
+        return math.fsum(np.concatenate([np.asarray(t, dtype=float).ravel() for t in terms]))
 
 
 @dataclass

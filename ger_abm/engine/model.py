@@ -1016,15 +1016,7 @@ class GridModel(mesa.Model):
             "residual": residual,
         }
         # The network: ports between GERs cancel; what is left must close too.
-        net_residual = float(
-            led.u_in.sum()
-            + led.ext_in.sum()
-            + led.port_in.sum()
-            - stored.sum()
-            - bus.sum()
-            - led.losses.sum()
-            - led.curtailed.sum()
-        )
+        net_residual = led.network_residual(self.fleet.e_b, bus)
         worst = max(abs(net_residual), float(np.max(np.abs(residual), initial=0.0)))
         msg = (
             f"{intervals} intervals; {self.mmpc_calls} MMPC solves "
