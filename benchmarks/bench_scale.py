@@ -350,6 +350,10 @@ def figure(results: list[dict], path: Path, note: str) -> None:
     if ext:
         ax.plot(*zip(*ext, strict=True), "o", mfc="white", color="C0",
                 label="model's run, shorter run x 24 h / hours")  # fmt: skip
+    cpu = [r.get("run_cpu_s", math.nan) / r["hours"] * 24 for r in results]
+    if not all(math.isnan(c) for c in cpu):
+        ax.plot(ns, cpu, "s--", color="C1", lw=1, ms=4,
+                label="CPU time of the model's run (wall less the waits for a core)")  # fmt: skip
     lo, hi = min(ns), max([*ns, *TARGETS])
     ref = [day[0] * (x / ns[0]) for x in (lo, hi)]
     ax.plot([lo, hi], ref, ":", color="grey", label=r"$\propto N^1$ (through the first size)")
@@ -359,7 +363,7 @@ def figure(results: list[dict], path: Path, note: str) -> None:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("GERs N")
-    ax.set_ylabel("wall time per simulated day, s")
+    ax.set_ylabel("time per simulated day, s")
     ax.set_title("ger-abm scale: ring + chords, exact MMPC every 15 min", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
