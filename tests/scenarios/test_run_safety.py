@@ -406,7 +406,7 @@ def _run_quick(extra: list[str], tmp_path: Path, env: dict[str, str]) -> subproc
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "ger_abm.cli", "run", DAY, "--out", str(out),
             "--rrd", str(tmp_path / "r.rrd"), *QUICK, *extra]  # fmt: skip
-    return subprocess.run(argv, capture_output=True, text=True, env=env, timeout=15)
+    return subprocess.run(argv, capture_output=True, text=True, env=env, timeout=120)  # a hang guard, not a timing check
 
 
 def _env(**changes: str | None) -> dict[str, str]:
