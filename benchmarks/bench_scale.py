@@ -424,7 +424,19 @@ def main() -> None:
         action="store_true",
         help="generate and build each size, no run: time, RSS, n x n / n x m arrays",
     )
+    ap.add_argument("--replot", type=Path, metavar="TABLE.csv",
+                    help="draw --figure from a table this script wrote (--out), no run")  # fmt: skip
     args = ap.parse_args()
+    if args.replot:
+        if args.figure is None:
+            ap.error("--replot needs --figure")
+        with args.replot.open(newline="") as f:
+            table = [{"n": int(r["N"]), "hours": float(r["sim_h"]), "wall_s": float(r["wall_s"]),
+                      "run_cpu_s": float(r.get("cpu_s") or "nan"), "timings_s": {}}
+                     for r in csv.DictReader(f)]  # fmt: skip
+        figure(table, args.figure, f"redrawn from {args.replot.name}")
+        print(f"figure written to {args.figure}")
+        return
     if args.child:
         n, h, s = args.child
         child(int(n), float(h), int(s), args.profile_to, args.build_only)
