@@ -61,31 +61,195 @@ if TYPE_CHECKING:
     from ger_abm.engine import SimulationResult
 
 TIMELINE = "sim_time"
-PANELS = (
-    ("SOC", "soc"),
-    ("E_B, E_ref and ME_ref (kWh)", ("e_b", "e_ref", "me_ref")),
-    ("P_B (kW)", "p_b"),
-    ("MP_c (kW)", "mp_c"),
-    ("ΔE_ref (kWh)", "de_ref"),
-    ("dP (kW)", "dp"),
-    ("m_a", "m_a"),
-    ("u_bus (V)", ("u_bus", "u_bus_min", "u_bus_max")),
-)
+#: Up to this many GERs the default views draw every GER; above it they draw the network's
+#: aggregates and the focus GERs (every GER's series is recorded either way).
+PER_GER_MAX = 12
+#: How many focus GERs (the largest RMS dE_ref first) get views of their own.
+FOCUS = 3
+#: The viewer plays a whole run in about this many seconds.
+PLAY_S = 60.0
+#: A lost (or dropped) message stays marked on its link this long after it was sent, ms.
+LOST_SHOW_MS = 1000
+#: The network picture spans [-MAP_SCALE, MAP_SCALE] in both directions.
+MAP_SCALE = 100.0
+#: Above this many message positions the picture leaves the messages in flight out (the
+#: message log, delays and losses are recorded whatever the size).
+MAX_FLIGHT_POINTS = 3_000_000
+AGGREGATES = ("min", "mean", "max")
+_AGG_COLOURS = {"min": (90, 150, 255), "mean": (235, 235, 235), "max": (255, 110, 90)}
+_KIND_COLOURS = {"pc": (255, 210, 60), "offer": (60, 210, 255), "accept": (90, 230, 120),
+                 "plan": (230, 110, 255)}  # fmt: skip
+_LOST_COLOUR = (255, 40, 40)
+# viridis at 0, 0.25, 0.5, 0.75, 1 (node colour by SOC)
+_VIRIDIS = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98), (253, 231, 37)],
+                    dtype=float)  # fmt: skip
 
 
-def blueprint(names: tuple[str, ...]) -> rrb.Blueprint:
-    """One panel per quantity, the GERs as its series; the graph and the message log."""
-    views: list[rrb.View] = []
-    for title, q in PANELS:
-        qs = q if isinstance(q, tuple) else (q,)
-        views.append(rrb.TimeSeriesView(name=title, origin="/ger",
-                                        contents=[f"/ger/{n}/{x}" for n in names for x in qs]))  # fmt: skip
-    views.append(rrb.TimeSeriesView(name="R-port powers (kW)", origin="/ger",
-                                    contents=[f"/ger/{n}/r/**" for n in names]))  # fmt: skip
-    views.append(rrb.GraphView(name="Network", origin="/network/graph"))
-    views.append(rrb.TextLogView(name="Messages", origin="/network/messages"))
-    views.append(rrb.TimeSeriesView(name="One-way delays (ms)", origin="/network/delay"))
-    return rrb.Blueprint(rrb.Grid(*views), collapse_panels=True)
+def _colormap(x: np.ndarray, stops: np.ndarray = _VIRIDIS) -> np.ndarray:
+    """RGB uint8 of ``x`` in [0, 1] (clipped) on a piecewise-linear map through ``stops``."""
+    x = np.clip(np.nan_to_num(np.asarray(x, dtype=float)), 0.0, 1.0) * (len(stops) - 1)
+    k = np.minimum(x.astype(int), len(stops) - 2)
+    f = (x - k)[..., None]
+    return np.round(stops[k] * (1 - f) + stops[k + 1] * f).astype(np.uint8)
+
+
+def node_positions(n: int, edges: tuple[tuple[int, int], ...] | list[tuple[int, int]],
+                   seed: int = 0) -> np.ndarray:  # fmt: skip
+    """Fixed positions of a network's GERs, (n, 2), centred, the largest coordinate 1.
+
+    Kamada-Kawai's layout up to 300 GERs (deterministic: it starts from the circle), a
+    spring layout seeded by ``seed`` above; the same graph always gets the same picture."""
+    import networkx as nx
+
+    if n == 0:
+        return np.zeros((0, 2))
+    g = nx.Graph()
+    g.add_nodes_from(range(n))
+    g.add_edges_from(edges)
+    if n == 1:
+        pos = {0: np.zeros(2)}
+    elif n <= 300:
+        pos = nx.kamada_kawai_layout(g)
+    else:
+        pos = nx.spring_layout(g, seed=seed, iterations=30)
+    xy = np.array([pos[i] for i in range(n)], dtype=float)
+    xy -= (xy.max(axis=0) + xy.min(axis=0)) / 2
+    span = float(np.abs(xy).max())
+    return xy / span if span > 0 else xy
+
+
+def soc_of(res: SimulationResult) -> np.ndarray | None:
+    """(K, n) state of charge at each interval's end, or None without the buffers' bounds."""
+    if res.e_min_kwh is None or res.e_max_kwh is None:
+        return None
+    return np.asarray((res.e_b_kwh - res.e_min_kwh) / (res.e_max_kwh - res.e_min_kwh))
+
+
+def focus_gers(res: SimulationResult, k: int = FOCUS) -> tuple[int, ...]:
+    """The ``k`` GERs with the largest RMS dE_ref (ties: the first), largest first."""
+    rms = np.sqrt(np.mean(np.asarray(res.delta_e_ref_kwh) ** 2, axis=0))
+    return tuple(int(i) for i in np.argsort(-rms, kind="stable")[:k])
+
+
+def worst_u_bus_ger(res: SimulationResult) -> int | None:
+    """The GER whose bus voltage strays furthest from rated (None without a device model)."""
+    u = res.u_bus
+    if u is None or u["t_ms"].size == 0:
+        return None
+    rated = float(u["u_rated_v"])
+    dev = np.maximum(np.abs(u["max_v"] - rated), np.abs(u["min_v"] - rated)).max(axis=0)
+    return int(np.argmax(dev))
+
+
+def _full_range() -> dict[str, Any]:
+    """A time-series view's arguments that show the whole run, whatever the time cursor."""
+    inf = rrb.TimeRangeBoundary.infinite()
+    return {"time_ranges": rrb.VisibleTimeRange(TIMELINE, start=inf, end=inf),
+            "axis_x": rrb.TimeAxis(view_range=rrb.TimeRange(start=inf, end=inf))}  # fmt: skip
+
+
+def _ts(name: str, contents: list[str] | str, origin: str = "/") -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, **_full_range())
+
+
+def _per_ger(res: SimulationResult, q: str, title: str, unit: str) -> rrb.TimeSeriesView:
+    """Every GER's ``q`` (a small network) or the network's min, mean and max (a large one)."""
+    if len(res.names) <= PER_GER_MAX:
+        return _ts(f"{title} of each GER ({unit})", [f"/ger/{n}/{q}" for n in res.names],
+                   origin="/ger")
+    return _ts(f"{title}: network min, mean, max ({unit})", "$origin/**", origin=f"/network/{q}")
+
+
+def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Blueprint:
+    """The recording's layout: a tab per topic, every time-series view on the whole run, the
+    time cursor at the run's end, playing the run in about :data:`PLAY_S` s.
+
+    Tabs: Overview (network SOC, dE_ref and u_bus as min/mean/max, the picture), Energy,
+    Powers, Voltages (with the device model), Messages, Network; ``active`` names the tab
+    shown first (default Overview)."""
+    names = res.names
+    focus = [names[i] for i in focus_gers(res)]
+    small = len(names) <= PER_GER_MAX
+    has_u = res.u_bus is not None and res.u_bus["t_ms"].size > 0
+
+    def network_map() -> rrb.Spatial2DView:
+        return rrb.Spatial2DView(
+            name="Network: SOC, link power, messages", origin="/network/map",
+            visual_bounds=rrb.VisualBounds2D(x_range=[-1.1 * MAP_SCALE, 1.1 * MAP_SCALE],
+                                             y_range=[-1.1 * MAP_SCALE, 1.1 * MAP_SCALE]),
+        )  # fmt: skip
+
+    overview = [
+        _ts("SOC: network min, mean, max", "$origin/**", origin="/network/soc"),
+        _ts("ΔE_ref: network min, mean, max (kWh)", "$origin/**", origin="/network/de_ref"),
+        _ts("u_bus: network min, mean, max, ±1 % (V)", "$origin/**", origin="/network/u_bus")
+        if has_u else _ts("P_B: network min, mean, max (kW)", "$origin/**", origin="/network/p_b"),
+        network_map(),
+    ]  # fmt: skip
+    energy = [
+        _per_ger(res, "soc", "SOC", "1"),
+        _per_ger(res, "de_ref", "ΔE_ref", "kWh"),
+        *[_ts(f"{n}: E_B, E_ref, ME_ref (kWh)", [f"/ger/{n}/{q}" for q in ("e_b", "e_ref", "me_ref")],
+              origin=f"/ger/{n}") for n in focus],
+    ]  # fmt: skip
+    if small:
+        energy.append(_ts("m_a of each GER (1)", [f"/ger/{n}/m_a" for n in names], origin="/ger"))
+    ports = [f"/ger/{n}/r/**" for n in (names if small else focus)]
+    powers = [
+        _per_ger(res, "p_b", "P_B, > 0 discharging,", "kW"),
+        _ts("R-port powers into the GER (kW)" if small else
+            f"R-port powers of {', '.join(focus)} (kW)", ports, origin="/ger"),
+        _per_ger(res, "mp_c", "MP_c, > 0 sent,", "kW"),
+        _ts("dP of each GER (kW)", [f"/ger/{n}/dp" for n in names], origin="/ger") if small
+        else _ts(f"dP of {', '.join(focus)} (kW)", [f"/ger/{n}/dp" for n in focus], origin="/ger"),
+    ]  # fmt: skip
+    tabs: list[rrb.Container] = [
+        rrb.Grid(*overview, name="Overview", grid_columns=2),
+        rrb.Grid(*energy, name="Energy", grid_columns=2),
+        rrb.Grid(*powers, name="Powers", grid_columns=2),
+    ]
+    if has_u:
+        worst = names[worst_u_bus_ger(res) or 0]
+        tabs.append(rrb.Vertical(
+            _ts("u_bus: network min, mean, max, ±1 % (V)", "$origin/**", origin="/network/u_bus"),
+            _ts(f"u_bus of {worst} (furthest from rated) with its min and max per sample (V)",
+                [f"/ger/{worst}/u_bus", f"/ger/{worst}/u_bus_min", f"/ger/{worst}/u_bus_max"],
+                origin=f"/ger/{worst}"),
+            _ts(f"P_B of {worst}, every ms in the capture windows (kW)", f"/ger/{worst}/p_b_ms",
+                origin=f"/ger/{worst}"),
+            name="Voltages",
+        ))  # fmt: skip
+    tabs.append(rrb.Horizontal(
+        rrb.TextLogView(name="Messages (sent at)", origin="/network/messages",
+                        columns=rrb.TextLogColumns(text_log_columns=["body"])),
+        rrb.Vertical(
+            _ts("One-way delay of each delivered message, per link (ms)", "$origin/**",
+                origin="/network/delay") if small else
+            _ts("One-way delay of each delivered message, all links (ms)", "/network/delay_all"),
+            _ts("Messages lost or dropped so far, per link" if small else
+                "Messages lost or dropped so far, all links", "$origin/**" if small else
+                "/network/lost_total", origin="/network/lost" if small else "/"),
+        ),
+        column_shares=[3, 2], name="Messages",
+    ))  # fmt: skip
+    tabs.append(rrb.Horizontal(
+        rrb.Vertical(network_map(), rrb.TextDocumentView(name="Key", origin="/network/key"),
+                     row_shares=[5, 1]),
+        _ts("Link powers, into the first GER (kW)", "$origin/**", origin="/network/edge")
+        if small else _ts("P_B: network min, mean, max (kW)", "$origin/**", origin="/network/p_b"),
+        column_shares=[3, 2], name="Network",
+    ))  # fmt: skip
+    titles = [t.name for t in tabs]
+    if active is not None and active not in titles:
+        raise ValueError(f"active = {active!r} must be one of {titles}")
+    end_s = max(res.sim_ms / 1000.0, float(res.t_ms[-1]) / 1000.0 + 180.0 if res.t_ms.size else 0)
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs, active_tab=titles.index(active) if active else 0),
+        rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed",
+                      playback_speed=max(1.0, end_s / PLAY_S)),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )  # fmt: skip
 
 
 def dense_series(
@@ -113,6 +277,20 @@ def _series(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndar
     )
 
 
+def _style(rec: rr.RecordingStream, path: str, name: str, colour: tuple[int, int, int],
+           width: float = 1.5) -> None:  # fmt: skip
+    rr.log(path, rr.SeriesLines(names=name, colors=[colour], widths=width), static=True,
+           recording=rec)  # fmt: skip
+
+
+def _aggregates(rec: rr.RecordingStream, base: str, t_s: np.ndarray, x: np.ndarray,
+                dense: bool = False) -> None:  # fmt: skip
+    """``<base>/min``, ``/mean``, ``/max`` of ``x`` (K, n) over the GERs at each time."""
+    for a, v in (("min", x.min(axis=1)), ("mean", x.mean(axis=1)), ("max", x.max(axis=1))):
+        (dense_series if dense else _series)(rec, f"{base}/{a}", t_s, v)
+        _style(rec, f"{base}/{a}", a, _AGG_COLOURS[a], 2.0 if a == "mean" else 1.5)
+
+
 def write_recording(
     res: SimulationResult,
     path: str | Path,
@@ -120,6 +298,7 @@ def write_recording(
     application_id: str = "ger-abm",
     recording_id: str = "ger-abm-run",
     messages: bool = True,
+    positions: np.ndarray | None = None,
 ) -> Path:
     """Write a run's recording to an ``.rrd`` file.
 
@@ -128,6 +307,8 @@ def write_recording(
         path: the file to write.
         application_id, recording_id: the recording's identity (fixed: reproducible files).
         messages: include the message log.
+        positions: (n, 2) the GERs' places in the network picture (any unit); default
+            :func:`node_positions`.
 
     Returns:
         The file written.
@@ -137,25 +318,25 @@ def write_recording(
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     rec.save(out)
-    log_run(rec, res, messages=messages)
+    log_run(rec, res, messages=messages, positions=positions)
     rec.flush()
     rec.disconnect()
     return out
 
 
-def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = True) -> None:
-    """Log a run into ``rec`` (a file or a viewer): the blueprint, every series, the graph
-    and the message log."""
-    rr.send_blueprint(blueprint(res.names), recording=rec)
+def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = True,
+            positions: np.ndarray | None = None) -> None:  # fmt: skip
+    """Log a run into ``rec`` (a file or a viewer): the blueprint, every series, the
+    network's aggregates, the network picture and the message log."""
+    rr.send_blueprint(blueprint(res), recording=rec)
     # Series are stamped at the end of their interval, references at its start.
     t0 = res.t_ms / 1000.0
     t_end = t0 + 180.0
-    e_lo, e_hi = res.e_min_kwh, res.e_max_kwh
+    soc = soc_of(res)
     for i, name in enumerate(res.names):
         base = f"ger/{name}"
-        if e_lo is not None and e_hi is not None:
-            soc = (res.e_b_kwh[:, i] - e_lo[i]) / (e_hi[i] - e_lo[i])
-            _series(rec, f"{base}/soc", t_end, soc)
+        if soc is not None:
+            _series(rec, f"{base}/soc", t_end, soc[:, i])
         _series(rec, f"{base}/e_b", t_end, res.e_b_kwh[:, i])
         if res.me_ref_kwh is not None:
             _series(rec, f"{base}/me_ref", t0, res.me_ref_kwh[:, i])
@@ -171,14 +352,31 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
             _u_bus_series(rec, base, res.u_bus, i)
         if res.ext_kw is not None and np.any(res.ext_kw[:, i] != 0):
             _series(rec, f"{base}/r/grid/p", t_end, res.ext_kw[:, i])
+    for i in focus_gers(res):
+        base = f"ger/{res.names[i]}"
+        _style(rec, f"{base}/e_b", "E_B", (235, 235, 235), 2.0)
+        _style(rec, f"{base}/e_ref", "E_ref", (90, 150, 255))
+        _style(rec, f"{base}/me_ref", "ME_ref", (255, 170, 60))
     for k, (a, b) in enumerate(res.edges):
         na, nb = res.names[a], res.names[b]
         _series(rec, f"ger/{na}/r/{nb}/p", t_end, res.edge_kw[:, k])
         _series(rec, f"ger/{nb}/r/{na}/p", t_end, -res.edge_kw[:, k])
         _series(rec, f"network/edge/{na}-{nb}/p", t_end, res.edge_kw[:, k])
-    rr.log("network/graph", rr.GraphNodes(list(res.names), labels=list(res.names)),
+    if res.t_ms.size:
+        if soc is not None:
+            _aggregates(rec, "network/soc", t_end, soc)
+        _aggregates(rec, "network/de_ref", t_end, np.asarray(res.delta_e_ref_kwh))
+        _aggregates(rec, "network/p_b", t_end, np.asarray(res.p_b_kw))
+        _aggregates(rec, "network/mp_c", t_end, np.asarray(res.mp_c_kw))
+    if res.u_bus is not None and res.u_bus["t_ms"].size:
+        _u_bus_aggregates(rec, res.u_bus, res.sim_ms)
+    xy = node_positions(len(res.names), res.edges) if positions is None else _fit(positions)
+    rr.log("network/graph",
+           rr.GraphNodes(list(res.names), labels=list(res.names),
+                         positions=xy * np.array([MAP_SCALE, -MAP_SCALE])),
            rr.GraphEdges([(res.names[a], res.names[b]) for a, b in res.edges],
                          graph_type="undirected"), static=True, recording=rec)  # fmt: skip
+    _network_picture(rec, res, xy * MAP_SCALE, soc, t_end)
     log = res.message_log
     if messages and log is not None and log["kind"].size:
         order = np.argsort(log["sent_ms"], kind="stable")
@@ -197,6 +395,149 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
             recording=rec,
         )
         _delay_series(rec, res.names, res.edges, log)
+        _loss_series(rec, res.names, res.edges, log)
+        if not _messages_in_flight(rec, log, xy * MAP_SCALE, res.sim_ms):
+            rr.log("network/key", rr.TextDocument(_KEY + _NO_FLIGHT), static=True, recording=rec)
+
+
+_KEY = (
+    "Nodes: the GERs, coloured by SOC (dark violet 0 .. yellow 1).  Links: width and colour "
+    "by |power| on the link in the 3-min interval (thin grey: none; thick orange: the run's "
+    "largest); arrows: the direction the power flows.  Dots on a link: messages in flight "
+    "from sender to receiver (yellow pc, blue offer, green accept, violet plan); red: lost "
+    f"or dropped (shown {LOST_SHOW_MS} ms on its link).  Scrub the timeline to an FCS "
+    "exchange (every 3 min) to see them."
+)
+_NO_FLIGHT = "  (This recording leaves the messages in flight out: too many to draw.)"
+
+
+def _fit(positions: np.ndarray) -> np.ndarray:
+    """Given positions (n, 2) centred and scaled so the largest coordinate is 1."""
+    xy = np.asarray(positions, dtype=float).reshape(-1, 2)
+    xy = xy - (xy.max(axis=0) + xy.min(axis=0)) / 2
+    span = float(np.abs(xy).max()) if xy.size else 0.0
+    return xy / span if span > 0 else xy
+
+
+def _network_picture(rec: rr.RecordingStream, res: SimulationResult, xy: np.ndarray,
+                     soc: np.ndarray | None, t_end: np.ndarray) -> None:  # fmt: skip
+    """``network/map``: the GERs at fixed places coloured by SOC, the links by the power on
+    them, arrows along the flow, every 3-min interval."""
+    n, m, k = len(res.names), len(res.edges), res.t_ms.size
+    small = n <= PER_GER_MAX
+    xy = xy * np.array([1.0, -1.0])  # the picture's y grows downwards
+    rr.log("network/key", rr.TextDocument(_KEY), static=True, recording=rec)
+    node_r = -10.0 if small else -max(2.0, 10.0 - n / 40)
+    rr.log("network/map/nodes", rr.Points2D(xy, radii=node_r, draw_order=30.0), static=True,
+           recording=rec)  # fmt: skip
+    # The names in white on points too small to see (a label takes its point's colour).
+    rr.log("network/map/names", rr.Points2D(xy, radii=0.01, colors=[(250, 250, 250)],
+                                            labels=list(res.names), show_labels=small,
+                                            draw_order=31.0), static=True, recording=rec)  # fmt: skip
+    if k == 0:
+        return
+    t = rr.TimeColumn(TIMELINE, duration=t_end)
+    if soc is not None:
+        rr.send_columns("network/map/nodes", indexes=[t],
+                        columns=rr.Points2D.columns(colors=_colormap(soc).reshape(-1, 3)).partition(
+                            np.full(k, n)), recording=rec)  # fmt: skip
+    if m == 0:
+        return
+    a = np.array([e[0] for e in res.edges])
+    b = np.array([e[1] for e in res.edges])
+    rr.log("network/map/links", rr.LineStrips2D(np.stack([xy[a], xy[b]], axis=1)), static=True,
+           recording=rec)  # fmt: skip
+    p = np.asarray(res.edge_kw, dtype=float)
+    top = float(np.abs(p).max()) or 1.0
+    share = np.abs(p) / top
+    grey, hot = np.array([110.0, 110.0, 110.0]), np.array([255.0, 140.0, 30.0])
+    colours = np.round(grey + share[..., None] * (hot - grey)).astype(np.uint8)
+    widths = -(0.75 + 4.0 * share)
+    rr.send_columns("network/map/links", indexes=[t],
+                    columns=rr.LineStrips2D.columns(colors=colours.reshape(-1, 3),
+                                                    radii=widths.ravel()).partition(np.full(k, m)),
+                    recording=rec)  # fmt: skip
+    # Arrows at each link's middle along the flow: power into a (> 0) flows from b to a.
+    d = xy[a] - xy[b]
+    sign = np.where(p >= 0, 1.0, -1.0)[..., None]  # (k, m, 1)
+    vec = sign * d[None] * 0.18
+    mid = (xy[a] + xy[b])[None] / 2 - vec / 2
+    keep = share > 0.02
+    lengths = keep.sum(axis=1)
+    labels = [f"{abs(v):.0f} kW" for v in p[keep]] if small else None
+    rr.send_columns("network/map/flow", indexes=[t],
+                    columns=rr.Arrows2D.columns(origins=mid[keep], vectors=vec[keep],
+                                                colors=colours[keep], radii=-2.0 * np.ones(int(lengths.sum())),
+                                                labels=labels).partition(lengths),
+                    recording=rec)  # fmt: skip
+
+
+def _messages_in_flight(rec: rr.RecordingStream, log: dict[str, np.ndarray], xy: np.ndarray,
+                        end_ms: int) -> bool:  # fmt: skip
+    """``network/map/messages``: at every send and every delivery, the messages on their way,
+    each drawn on its link at the share of its delay gone by; a lost or dropped one in red at
+    the link's middle for :data:`LOST_SHOW_MS`.  False (nothing logged) if they would take
+    more than :data:`MAX_FLIGHT_POINTS` positions."""
+    xy = xy * np.array([1.0, -1.0])
+    sent = np.asarray(log["sent_ms"], dtype=np.int64)
+    delay = np.asarray(log["delay_ms"], dtype=np.int64)
+    status = log.get("status")
+    ok = delay >= 0
+    still = (status == "in_flight") if status is not None else np.zeros(sent.size, bool)
+    stop = np.where(ok, sent + delay, np.where(still, max(end_ms, 1), sent + LOST_SHOW_MS))
+    stop = np.maximum(stop, sent + 1)  # a 0-ms delivery shows for one ms
+    times = np.unique(np.concatenate([sent, stop]))
+    s_i = np.searchsorted(times, sent)
+    e_i = np.searchsorted(times, stop)  # the message is drawn at times[s_i:e_i]
+    span = e_i - s_i
+    total = int(span.sum())
+    if total > MAX_FLIGHT_POINTS:
+        return False
+    msg = np.repeat(np.arange(sent.size), span)
+    first = np.repeat(np.cumsum(span) - span, span)
+    tix = np.repeat(s_i, span) + (np.arange(total) - first)
+    order = np.argsort(tix, kind="stable")
+    msg, tix = msg[order], tix[order]
+    counts = np.bincount(tix, minlength=times.size)
+    now = times[tix]
+    frac = np.where(ok[msg], (now - sent[msg]) / np.maximum(delay[msg], 1), 0.5)
+    frac = np.where(still[msg], 0.5, np.clip(frac, 0.0, 1.0))
+    src, dst = np.asarray(log["src"])[msg], np.asarray(log["dst"])[msg]
+    pos = xy[src] + frac[:, None] * (xy[dst] - xy[src])
+    kinds = np.asarray(log["kind"])[msg]
+    colours = np.array([_KIND_COLOURS.get(str(x), (235, 235, 235)) for x in np.unique(kinds)],
+                       dtype=np.uint8)  # fmt: skip
+    colour = colours[np.searchsorted(np.unique(kinds), kinds)] if total else colours[:0]
+    lost = ~ok[msg] & ~still[msg]
+    colour[lost] = _LOST_COLOUR
+    radii = np.where(lost, -6.0, -4.0)
+    rr.send_columns("network/map/messages",
+                    indexes=[rr.TimeColumn(TIMELINE, duration=times.astype("timedelta64[ms]"))],
+                    columns=rr.Points2D.columns(positions=pos, colors=colour,
+                                                radii=radii).partition(counts),
+                    recording=rec)  # fmt: skip
+    return True
+
+
+def _u_bus_aggregates(rec: rr.RecordingStream, u: dict[str, np.ndarray], end_ms: int) -> None:
+    """``network/u_bus/min|mean|max`` over the GERs (each sample's extremes, every ms in
+    the capture windows) and the rated value's ±1 % band."""
+    t_ms = np.concatenate([u["t_ms"], u["trace_t_ms"]])
+    trace = u["trace_v"] if u["trace_v"].size else np.zeros((0, u["end_v"].shape[1]))
+    parts = {"min": (u["min_v"].min(axis=1), trace.min(axis=1) if trace.size else []),
+             "mean": (u["end_v"].mean(axis=1), trace.mean(axis=1) if trace.size else []),
+             "max": (u["max_v"].max(axis=1), trace.max(axis=1) if trace.size else [])}  # fmt: skip
+    order = np.argsort(t_ms, kind="stable")
+    keep = np.concatenate([[True], np.diff(t_ms[order]) > 0])
+    for a, (per_sample, per_ms) in parts.items():
+        v = np.concatenate([per_sample, per_ms])[order]
+        dense_series(rec, f"network/u_bus/{a}", t_ms[order][keep], v[keep])
+        _style(rec, f"network/u_bus/{a}", a, _AGG_COLOURS[a], 2.0 if a == "mean" else 1.5)
+    rated = float(u["u_rated_v"])
+    ends = np.array([0, max(int(end_ms), int(t_ms.max()))])
+    for name, f in (("band_lo", -0.01), ("band_hi", 0.01)):
+        dense_series(rec, f"network/u_bus/{name}", ends, np.full(2, rated * (1 + f)))
+        _style(rec, f"network/u_bus/{name}", f"{100 * f:+.0f} % of rated", (150, 150, 150), 1.0)
 
 
 def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...],
@@ -214,6 +555,31 @@ def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...],
         order = np.argsort(arrive[mine], kind="stable")
         _series(rec, f"network/delay/{names[a]}-{names[b]}", arrive[mine][order] / 1000.0,
                 log["delay_ms"][mine][order].astype(float))  # fmt: skip
+    if ok.any():
+        order = np.argsort(arrive[ok], kind="stable")
+        _series(rec, "network/delay_all", arrive[ok][order] / 1000.0,
+                log["delay_ms"][ok][order].astype(float))  # fmt: skip
+        rr.log("network/delay_all", rr.SeriesPoints(names="delay", marker_sizes=2.0),
+               static=True, recording=rec)  # fmt: skip
+
+
+def _loss_series(rec: rr.RecordingStream, names: tuple[str, ...],
+                 edges: tuple[tuple[int, int], ...], log: dict[str, np.ndarray]) -> None:  # fmt: skip
+    """``network/lost/<a>-<b>``: the messages lost or dropped on the link so far, a step at
+    each one's send time (from 0 at the start); ``network/lost_total`` over all links."""
+    bad = log["delay_ms"] < 0
+    status = log.get("status")
+    if status is not None:
+        bad &= status != "in_flight"
+    lo = np.minimum(log["src"], log["dst"])
+    hi = np.maximum(log["src"], log["dst"])
+    for path, mine in [(f"network/lost/{names[a]}-{names[b]}",
+                        bad & (lo == min(a, b)) & (hi == max(a, b))) for a, b in edges] + [
+                       ("network/lost_total", bad)]:  # fmt: skip
+        if not mine.any():
+            continue
+        t = np.sort(log["sent_ms"][mine], kind="stable")
+        _series(rec, path, np.concatenate([[0.0], t / 1000.0]), np.arange(t.size + 1, dtype=float))
 
 
 # ------------------------------------------------------------------ live viewers
