@@ -70,6 +70,8 @@ FOCUS = 3
 PLAY_S = 60.0
 #: A lost (or dropped) message stays marked on its link this long after it was sent, ms.
 LOST_SHOW_MS = 1000
+#: A message in flight moves along its link in steps of this many ms.
+FLIGHT_STEP_MS = 4
 #: The network picture spans [-MAP_SCALE, MAP_SCALE] in both directions.
 MAP_SCALE = 100.0
 #: Above this many message positions the picture leaves the messages in flight out (the
@@ -148,15 +150,19 @@ def _full_range() -> dict[str, Any]:
             "axis_x": rrb.TimeAxis(view_range=rrb.TimeRange(start=inf, end=inf))}  # fmt: skip
 
 
-def _ts(name: str, contents: list[str] | str, origin: str = "/") -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, **_full_range())
+def _ts(name: str, contents: list[str] | str, origin: str = "/",
+        legend: bool = True) -> rrb.TimeSeriesView:  # fmt: skip
+    """A time-series view on the whole run; ``legend=False`` for many series (a legend
+    would hide some: hovering a line names it)."""
+    return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, **_full_range(),
+                              plot_legend=rrb.PlotLegend(visible=legend))  # fmt: skip
 
 
 def _per_ger(res: SimulationResult, q: str, title: str, unit: str) -> rrb.TimeSeriesView:
     """Every GER's ``q`` (a small network) or the network's min, mean and max (a large one)."""
     if len(res.names) <= PER_GER_MAX:
         return _ts(f"{title} of each GER ({unit})", [f"/ger/{n}/{q}" for n in res.names],
-                   origin="/ger")
+                   origin="/ger", legend=len(res.names) <= 4)
     return _ts(f"{title}: network min, mean, max ({unit})", "$origin/**", origin=f"/network/{q}")
 
 
@@ -193,14 +199,16 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
               origin=f"/ger/{n}") for n in focus],
     ]  # fmt: skip
     if small:
-        energy.append(_ts("m_a of each GER (1)", [f"/ger/{n}/m_a" for n in names], origin="/ger"))
+        energy.append(_ts("m_a of each GER (1)", [f"/ger/{n}/m_a" for n in names], origin="/ger",
+                          legend=False))
     ports = [f"/ger/{n}/r/**" for n in (names if small else focus)]
     powers = [
         _per_ger(res, "p_b", "P_B, > 0 discharging,", "kW"),
         _ts("R-port powers into the GER (kW)" if small else
-            f"R-port powers of {', '.join(focus)} (kW)", ports, origin="/ger"),
+            f"R-port powers of {', '.join(focus)} (kW)", ports, origin="/ger", legend=False),
         _per_ger(res, "mp_c", "MP_c, > 0 sent,", "kW"),
-        _ts("dP of each GER (kW)", [f"/ger/{n}/dp" for n in names], origin="/ger") if small
+        _ts("dP of each GER (kW)", [f"/ger/{n}/dp" for n in names], origin="/ger",
+                legend=False) if small
         else _ts(f"dP of {', '.join(focus)} (kW)", [f"/ger/{n}/dp" for n in focus], origin="/ger"),
     ]  # fmt: skip
     tabs: list[rrb.Container] = [
@@ -215,8 +223,7 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
             _ts(f"u_bus of {worst} (furthest from rated) with its min and max per sample (V)",
                 [f"/ger/{worst}/u_bus", f"/ger/{worst}/u_bus_min", f"/ger/{worst}/u_bus_max"],
                 origin=f"/ger/{worst}"),
-            _ts(f"P_B of {worst}, every ms in the capture windows (kW)", f"/ger/{worst}/p_b_ms",
-                origin=f"/ger/{worst}"),
+            *_capture_view(res),
             name="Voltages",
         ))  # fmt: skip
     tabs.append(rrb.Horizontal(
@@ -224,18 +231,19 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
                         columns=rrb.TextLogColumns(text_log_columns=["body"])),
         rrb.Vertical(
             _ts("One-way delay of each delivered message, per link (ms)", "$origin/**",
-                origin="/network/delay") if small else
+                origin="/network/delay", legend=False) if small else
             _ts("One-way delay of each delivered message, all links (ms)", "/network/delay_all"),
-            _ts("Messages lost or dropped so far, per link" if small else
+            _ts("Messages lost or dropped so far, all links and per link" if small else
                 "Messages lost or dropped so far, all links", "$origin/**" if small else
-                "/network/lost_total", origin="/network/lost" if small else "/"),
+                "/network/lost/all", origin="/network/lost" if small else "/"),
         ),
         column_shares=[3, 2], name="Messages",
     ))  # fmt: skip
     tabs.append(rrb.Horizontal(
         rrb.Vertical(network_map(), rrb.TextDocumentView(name="Key", origin="/network/key"),
                      row_shares=[5, 1]),
-        _ts("Link powers, into the first GER (kW)", "$origin/**", origin="/network/edge")
+        _ts("Link powers, into the first GER (kW)", "$origin/**", origin="/network/edge",
+            legend=False)
         if small else _ts("P_B: network min, mean, max (kW)", "$origin/**", origin="/network/p_b"),
         column_shares=[3, 2], name="Network",
     ))  # fmt: skip
@@ -250,6 +258,21 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )  # fmt: skip
+
+
+def _capture_view(res: SimulationResult) -> list[rrb.TimeSeriesView]:
+    """u_bus over the GERs every ms in the first capture window (none: no window)."""
+    assert res.u_bus is not None
+    tt = res.u_bus["trace_t_ms"]
+    if tt.size == 0:
+        return []
+    gaps = np.flatnonzero(np.diff(tt) != 1)
+    a, b = float(tt[0]) / 1000.0, float(tt[gaps[0] if gaps.size else -1]) / 1000.0
+    span = rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seconds=a),
+                         end=rrb.TimeRangeBoundary.absolute(seconds=b))  # fmt: skip
+    return [rrb.TimeSeriesView(
+        name=f"u_bus: network min, mean, max every ms, capture window {a:g}-{b:g} s (V)",
+        origin="/network/u_bus", contents="$origin/**", axis_x=rrb.TimeAxis(view_range=span))]  # fmt: skip
 
 
 def dense_series(
@@ -299,6 +322,7 @@ def write_recording(
     recording_id: str = "ger-abm-run",
     messages: bool = True,
     positions: np.ndarray | None = None,
+    active: str | None = None,
 ) -> Path:
     """Write a run's recording to an ``.rrd`` file.
 
@@ -309,6 +333,7 @@ def write_recording(
         messages: include the message log.
         positions: (n, 2) the GERs' places in the network picture (any unit); default
             :func:`node_positions`.
+        active: the tab the viewer shows first (:func:`blueprint`; default Overview).
 
     Returns:
         The file written.
@@ -318,17 +343,17 @@ def write_recording(
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     rec.save(out)
-    log_run(rec, res, messages=messages, positions=positions)
+    log_run(rec, res, messages=messages, positions=positions, active=active)
     rec.flush()
     rec.disconnect()
     return out
 
 
 def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = True,
-            positions: np.ndarray | None = None) -> None:  # fmt: skip
+            positions: np.ndarray | None = None, active: str | None = None) -> None:  # fmt: skip
     """Log a run into ``rec`` (a file or a viewer): the blueprint, every series, the
     network's aggregates, the network picture and the message log."""
-    rr.send_blueprint(blueprint(res), recording=rec)
+    rr.send_blueprint(blueprint(res, active=active), recording=rec)
     # Series are stamped at the end of their interval, references at its start.
     t0 = res.t_ms / 1000.0
     t_end = t0 + 180.0
@@ -355,8 +380,14 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
     for i in focus_gers(res):
         base = f"ger/{res.names[i]}"
         _style(rec, f"{base}/e_b", "E_B", (235, 235, 235), 2.0)
-        _style(rec, f"{base}/e_ref", "E_ref", (90, 150, 255))
+        _style(rec, f"{base}/e_ref", "E_ref", (90, 150, 255), 4.0)
         _style(rec, f"{base}/me_ref", "ME_ref", (255, 170, 60))
+    worst = worst_u_bus_ger(res)
+    if worst is not None:
+        base = f"ger/{res.names[worst]}"
+        _style(rec, f"{base}/u_bus", "u_bus", (235, 235, 235), 1.5)
+        _style(rec, f"{base}/u_bus_min", "min per sample", _AGG_COLOURS["min"], 1.0)
+        _style(rec, f"{base}/u_bus_max", "max per sample", _AGG_COLOURS["max"], 1.0)
     for k, (a, b) in enumerate(res.edges):
         na, nb = res.names[a], res.names[b]
         _series(rec, f"ger/{na}/r/{nb}/p", t_end, res.edge_kw[:, k])
@@ -383,6 +414,7 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
         status = log.get("status")
         why = {"lost": "lost", "down": "dropped: link down", "in_flight": "in flight at the end"}
         text = [
+            f"{log['sent_ms'][j] / 1000:.3f} s  "
             f"{log['kind'][j]} {res.names[log['src'][j]]} -> {res.names[log['dst'][j]]}: "
             + (f"delay {log['delay_ms'][j]} ms" if log["delay_ms"][j] >= 0
                else why.get(str(status[j]) if status is not None else "lost", "lost"))
@@ -395,7 +427,7 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
             recording=rec,
         )
         _delay_series(rec, res.names, res.edges, log)
-        _loss_series(rec, res.names, res.edges, log)
+        _loss_series(rec, res.names, res.edges, log, res.sim_ms / 1000.0)
         if not _messages_in_flight(rec, log, xy * MAP_SCALE, res.sim_ms):
             rr.log("network/key", rr.TextDocument(_KEY + _NO_FLIGHT), static=True, recording=rec)
 
@@ -474,7 +506,8 @@ def _network_picture(rec: rr.RecordingStream, res: SimulationResult, xy: np.ndar
 
 def _messages_in_flight(rec: rr.RecordingStream, log: dict[str, np.ndarray], xy: np.ndarray,
                         end_ms: int) -> bool:  # fmt: skip
-    """``network/map/messages``: at every send and every delivery, the messages on their way,
+    """``network/map/messages``: at every send and delivery (and every
+    :data:`FLIGHT_STEP_MS` between), the messages on their way,
     each drawn on its link at the share of its delay gone by; a lost or dropped one in red at
     the link's middle for :data:`LOST_SHOW_MS`.  False (nothing logged) if they would take
     more than :data:`MAX_FLIGHT_POINTS` positions."""
@@ -486,7 +519,12 @@ def _messages_in_flight(rec: rr.RecordingStream, log: dict[str, np.ndarray], xy:
     still = (status == "in_flight") if status is not None else np.zeros(sent.size, bool)
     stop = np.where(ok, sent + delay, np.where(still, max(end_ms, 1), sent + LOST_SHOW_MS))
     stop = np.maximum(stop, sent + 1)  # a 0-ms delivery shows for one ms
-    times = np.unique(np.concatenate([sent, stop]))
+    # Every send and delivery, and every FLIGHT_STEP_MS while a message is on its way.
+    first = -(-sent // FLIGHT_STEP_MS) * FLIGHT_STEP_MS
+    steps = np.maximum(0, -(-(stop - first) // FLIGHT_STEP_MS))
+    offs = np.arange(int(steps.sum())) - np.repeat(np.cumsum(steps) - steps, steps)
+    grid = np.repeat(first, steps) + offs * FLIGHT_STEP_MS
+    times = np.unique(np.concatenate([sent, stop, grid]))
     s_i = np.searchsorted(times, sent)
     e_i = np.searchsorted(times, stop)  # the message is drawn at times[s_i:e_i]
     span = e_i - s_i
@@ -510,11 +548,11 @@ def _messages_in_flight(rec: rr.RecordingStream, log: dict[str, np.ndarray], xy:
     colour = colours[np.searchsorted(np.unique(kinds), kinds)] if total else colours[:0]
     lost = ~ok[msg] & ~still[msg]
     colour[lost] = _LOST_COLOUR
-    radii = np.where(lost, -6.0, -4.0)
+    radii = np.where(lost, -7.0, -5.0)
     rr.send_columns("network/map/messages",
                     indexes=[rr.TimeColumn(TIMELINE, duration=times.astype("timedelta64[ms]"))],
-                    columns=rr.Points2D.columns(positions=pos, colors=colour,
-                                                radii=radii).partition(counts),
+                    columns=rr.Points2D.columns(positions=pos, colors=colour, radii=radii,
+                                                draw_order=np.full(total, 40.0)).partition(counts),
                     recording=rec)  # fmt: skip
     return True
 
@@ -555,6 +593,9 @@ def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...],
         order = np.argsort(arrive[mine], kind="stable")
         _series(rec, f"network/delay/{names[a]}-{names[b]}", arrive[mine][order] / 1000.0,
                 log["delay_ms"][mine][order].astype(float))  # fmt: skip
+        rr.log(f"network/delay/{names[a]}-{names[b]}",
+               rr.SeriesPoints(names=f"{names[a]}-{names[b]}", marker_sizes=1.5), static=True,
+               recording=rec)  # fmt: skip
     if ok.any():
         order = np.argsort(arrive[ok], kind="stable")
         _series(rec, "network/delay_all", arrive[ok][order] / 1000.0,
@@ -564,9 +605,11 @@ def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...],
 
 
 def _loss_series(rec: rr.RecordingStream, names: tuple[str, ...],
-                 edges: tuple[tuple[int, int], ...], log: dict[str, np.ndarray]) -> None:  # fmt: skip
+                 edges: tuple[tuple[int, int], ...], log: dict[str, np.ndarray],
+                 end_s: float) -> None:  # fmt: skip
     """``network/lost/<a>-<b>``: the messages lost or dropped on the link so far, a step at
-    each one's send time (from 0 at the start); ``network/lost_total`` over all links."""
+    each one's send time, from 0 at the start to the end (links that lost any);
+    ``network/lost/all`` over all links (always, 0 if none was lost)."""
     bad = log["delay_ms"] < 0
     status = log.get("status")
     if status is not None:
@@ -575,11 +618,14 @@ def _loss_series(rec: rr.RecordingStream, names: tuple[str, ...],
     hi = np.maximum(log["src"], log["dst"])
     for path, mine in [(f"network/lost/{names[a]}-{names[b]}",
                         bad & (lo == min(a, b)) & (hi == max(a, b))) for a, b in edges] + [
-                       ("network/lost_total", bad)]:  # fmt: skip
-        if not mine.any():
+                       ("network/lost/all", bad)]:  # fmt: skip
+        if not mine.any() and path != "network/lost/all":
             continue
-        t = np.sort(log["sent_ms"][mine], kind="stable")
-        _series(rec, path, np.concatenate([[0.0], t / 1000.0]), np.arange(t.size + 1, dtype=float))
+        t = np.sort(log["sent_ms"][mine], kind="stable") / 1000.0
+        n = np.arange(t.size + 2, dtype=float)
+        n[-1] = t.size
+        _series(rec, path, np.concatenate([[0.0], t, [max(end_s, t[-1] if t.size else 0.0)]]), n)
+    _style(rec, "network/lost/all", "all links", (235, 235, 235), 2.0)
 
 
 # ------------------------------------------------------------------ live viewers
