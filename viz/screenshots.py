@@ -190,6 +190,32 @@ def filled_share(png: bytes, background: tuple[int, int, int] = BACKGROUND,
     return float((diff > tolerance).mean())
 
 
+def coloured_share(png: bytes, chroma: int = 60) -> float:
+    """The share of a PNG's pixels in colour (the spread of R, G, B at least ``chroma``):
+    data drawn in a view; the viewer's own background, grid, text and frames are grey."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+    return float(((img.max(axis=2) - img.min(axis=2)) >= chroma).mean())
+
+
+def changed_share(png_a: bytes, png_b: bytes, tolerance: int = 40) -> float:
+    """The share of pixels that differ by more than ``tolerance`` between two PNGs of the
+    same size (the same view at two times)."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    a, b = (np.asarray(Image.open(io.BytesIO(x)).convert("RGB"), dtype=int) for x in (png_a, png_b))
+    if a.shape != b.shape:
+        raise ValueError(f"sizes differ: {a.shape} and {b.shape}")
+    return float((np.abs(a - b).max(axis=2) > tolerance).mean())
+
+
 # ----------------------------------------------------------------------------- the README's
 
 
