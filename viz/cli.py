@@ -50,20 +50,35 @@ class VizFigures:
     def network(self, scenario: Any, result: Any, without: Any | None, out: Path) -> None:
         from viz.tracking import plot_day, plot_fig13, plot_topology, plot_u_bus
 
-        plot_day(result, out / "fig_overview.png")
+        label = run_label(scenario, out)
+        plot_day(result, out / "fig_overview.png", label)
         if result.u_bus is not None:
-            plot_u_bus(result, out / "fig_u_bus.png")
+            plot_u_bus(result, out / "fig_u_bus.png", label)
         masters = tuple(i for i, g in enumerate(scenario.gers) if g.role == "master")
-        plot_topology(result, out / "fig12_topology.png", masters)
+        plot_topology(result, out / "fig12_topology.png", masters, label)
         if without is not None:
             # A pair stopped by a signal in its second run: compare what both completed.
             k = min(result.t_ms.size, without.t_ms.size)
-            plot_fig13(_first(result, k), _first(without, k), out / "fig13_tracking.png")
+            plot_fig13(_first(result, k), _first(without, k), out / "fig13_tracking.png", label)
 
     def sweep(self, study: Any, agg: list[dict[str, Any]], out: Path) -> None:
         from viz.sweep import plot_study
 
         plot_study(study, agg, out)
+
+
+def run_label(scenario: Any, out: Path) -> str:
+    """``"<scenario>, seed <n>"``: the seed the run used (its folder's marker, which holds
+    a ``--seed`` given on the command line), else the scenario's."""
+    import json
+
+    seed = getattr(scenario, "seed", None)
+    try:
+        seed = json.loads((out / cli.MARKER).read_text()).get("seed", seed)
+    except (OSError, ValueError, AttributeError):
+        pass
+    name = getattr(scenario, "name", "run")
+    return f"{name}, seed {seed}" if seed is not None else str(name)
 
 
 def _first(res: Any, k: int) -> Any:

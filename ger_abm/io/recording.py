@@ -113,7 +113,7 @@ def node_positions(n: int, edges: tuple[tuple[int, int], ...] | list[tuple[int, 
     elif n <= 300:
         pos = nx.kamada_kawai_layout(g)
     else:
-        pos = nx.spring_layout(g, seed=seed, iterations=30)
+        pos = nx.spring_layout(g, seed=seed, iterations=15)
     xy = np.array([pos[i] for i in range(n)], dtype=float)
     xy -= (xy.max(axis=0) + xy.min(axis=0)) / 2
     span = float(np.abs(xy).max())
