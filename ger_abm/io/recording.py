@@ -300,6 +300,31 @@ def _series(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np.ndar
     )
 
 
+_SCALAR_META = {b"rerun:kind": b"data", b"rerun:archetype": b"rerun.archetypes.Scalars",
+                b"rerun:component": b"Scalars:scalars",
+                b"rerun:component_type": b"rerun.components.Scalar"}  # fmt: skip
+
+
+def _many_series(rec: rr.RecordingStream, t_s: np.ndarray, series: dict[str, np.ndarray]) -> None:
+    """Many scalar series on the same times in one call: one Arrow column per entity (the
+    same chunks as :func:`_series` makes one ``send_columns`` call each, without its cost
+    per call, which dominates for thousands of short series)."""
+    import pyarrow as pa
+
+    if not series:
+        return
+    t_ns = np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64)
+    fields = [pa.field(TIMELINE, pa.duration("ns"))]
+    arrays: list[pa.Array] = [pa.array(t_ns, type=pa.duration("ns"))]
+    for path, values in series.items():
+        entity = path if path.startswith("/") else f"/{path}"
+        fields.append(pa.field(f"{entity}:Scalars:scalars", pa.float64(),
+                               metadata={**_SCALAR_META, b"rerun:entity_path": entity.encode()}))  # fmt: skip
+        arrays.append(pa.array(np.asarray(values, dtype=np.float64)))
+    rr.send_record_batch(pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields)),
+                         recording=rec, index=TIMELINE)  # fmt: skip
+
+
 def _style(rec: rr.RecordingStream, path: str, name: str, colour: tuple[int, int, int],
            width: float = 1.5) -> None:  # fmt: skip
     rr.log(path, rr.SeriesLines(names=name, colors=[colour], widths=width), static=True,
@@ -358,25 +383,27 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
     t0 = res.t_ms / 1000.0
     t_end = t0 + 180.0
     soc = soc_of(res)
+    at_end: dict[str, np.ndarray] = {}  # stamped at the interval's end
+    at_start: dict[str, np.ndarray] = {}  # at its start
     for i, name in enumerate(res.names):
         base = f"ger/{name}"
         if soc is not None:
-            _series(rec, f"{base}/soc", t_end, soc[:, i])
-        _series(rec, f"{base}/e_b", t_end, res.e_b_kwh[:, i])
+            at_end[f"{base}/soc"] = soc[:, i]
+        at_end[f"{base}/e_b"] = res.e_b_kwh[:, i]
         if res.me_ref_kwh is not None:
-            _series(rec, f"{base}/me_ref", t0, res.me_ref_kwh[:, i])
+            at_start[f"{base}/me_ref"] = res.me_ref_kwh[:, i]
         if res.e_ref_kwh is not None:
-            _series(rec, f"{base}/e_ref", t0, res.e_ref_kwh[:, i])
-        _series(rec, f"{base}/p_b", t_end, res.p_b_kw[:, i])
-        _series(rec, f"{base}/mp_c", t_end, res.mp_c_kw[:, i])
-        _series(rec, f"{base}/p_c", t0, res.p_c_kw[:, i])
-        _series(rec, f"{base}/de_ref", t_end, res.delta_e_ref_kwh[:, i])
-        _series(rec, f"{base}/m_a", t0, res.m_a[:, i])
-        _series(rec, f"{base}/dp", t_end, res.dp_kw[:, i])
+            at_start[f"{base}/e_ref"] = res.e_ref_kwh[:, i]
+        at_end[f"{base}/p_b"] = res.p_b_kw[:, i]
+        at_end[f"{base}/mp_c"] = res.mp_c_kw[:, i]
+        at_start[f"{base}/p_c"] = res.p_c_kw[:, i]
+        at_end[f"{base}/de_ref"] = res.delta_e_ref_kwh[:, i]
+        at_start[f"{base}/m_a"] = res.m_a[:, i]
+        at_end[f"{base}/dp"] = res.dp_kw[:, i]
         if res.u_bus is not None and res.u_bus["t_ms"].size:
             _u_bus_series(rec, base, res.u_bus, i)
         if res.ext_kw is not None and np.any(res.ext_kw[:, i] != 0):
-            _series(rec, f"{base}/r/grid/p", t_end, res.ext_kw[:, i])
+            at_end[f"{base}/r/grid/p"] = res.ext_kw[:, i]
     for i in focus_gers(res):
         base = f"ger/{res.names[i]}"
         _style(rec, f"{base}/e_b", "E_B", (235, 235, 235), 2.0)
@@ -390,9 +417,12 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
         _style(rec, f"{base}/u_bus_max", "max per sample", _AGG_COLOURS["max"], 1.0)
     for k, (a, b) in enumerate(res.edges):
         na, nb = res.names[a], res.names[b]
-        _series(rec, f"ger/{na}/r/{nb}/p", t_end, res.edge_kw[:, k])
-        _series(rec, f"ger/{nb}/r/{na}/p", t_end, -res.edge_kw[:, k])
-        _series(rec, f"network/edge/{na}-{nb}/p", t_end, res.edge_kw[:, k])
+        at_end[f"ger/{na}/r/{nb}/p"] = res.edge_kw[:, k]
+        at_end[f"ger/{nb}/r/{na}/p"] = -res.edge_kw[:, k]
+        at_end[f"network/edge/{na}-{nb}/p"] = res.edge_kw[:, k]
+    if res.t_ms.size:
+        _many_series(rec, t_end, at_end)
+        _many_series(rec, t0, at_start)
     if res.t_ms.size:
         if soc is not None:
             _aggregates(rec, "network/soc", t_end, soc)
