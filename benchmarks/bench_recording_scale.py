@@ -44,11 +44,19 @@ def count(path: Path) -> tuple[int, int]:
 
 
 def main() -> None:
+    import rerun as rr
     import rerun.blueprint as rrb
     from bench_scale import scale_scenario
 
     from ger_abm.engine import GridModel
-    from ger_abm.io.recording import MAX_FLIGHT_POINTS, blueprint, write_recording
+    from ger_abm.io.recording import (
+        MAX_FLIGHT_POINTS,
+        _many_series,
+        blueprint,
+        node_positions,
+        per_ger_series,
+        write_recording,
+    )
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--gers", type=int, default=1000)
@@ -80,6 +88,27 @@ def main() -> None:
               f"-> {scalars / wall:,.0f} scalars/s (the whole write: scalars, picture, log); "
               f"{points:,} picture colours/positions (messages in flight drawn up to "
               f"{MAX_FLIGHT_POINTS:,})")  # fmt: skip
+        # The parts: the layout, and the per-interval series alone through the columnar path.
+        t = time.perf_counter()
+        node_positions(len(res.names), res.edges)
+        layout_s = time.perf_counter() - t
+        at_end, at_start = per_ger_series(res)
+        n_series = len(at_end) + len(at_start)
+        n_scalars = sum(v.size for v in at_end.values()) + sum(v.size for v in at_start.values())
+        rates = []
+        for r in range(args.repeat):
+            rec = rr.RecordingStream("bench", recording_id=f"s{r}")
+            rec.set_log_time_enabled(False)
+            rec.save(Path(d) / f"s{r}.rrd")
+            t = time.perf_counter()
+            _many_series(rec, res.t_ms / 1000.0 + 180.0, at_end)
+            _many_series(rec, res.t_ms / 1000.0, at_start)
+            rec.flush()
+            rec.disconnect()
+            rates.append(n_scalars / (time.perf_counter() - t))
+        print(f"  of which: layout {layout_s:.2f} s; the {n_series:,} per-interval series "
+              f"({n_scalars:,} scalars) alone: {statistics.median(rates):,.0f} scalars/s "
+              f"(median of {args.repeat})")  # fmt: skip
         overview = blueprint(res).root_container.contents[0]
         for v in overview.contents:
             what = v.origin if isinstance(v, rrb.TimeSeriesView) else type(v).__name__

@@ -374,17 +374,12 @@ def write_recording(
     return out
 
 
-def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = True,
-            positions: np.ndarray | None = None, active: str | None = None) -> None:  # fmt: skip
-    """Log a run into ``rec`` (a file or a viewer): the blueprint, every series, the
-    network's aggregates, the network picture and the message log."""
-    rr.send_blueprint(blueprint(res, active=active), recording=rec)
-    # Series are stamped at the end of their interval, references at its start.
-    t0 = res.t_ms / 1000.0
-    t_end = t0 + 180.0
+def per_ger_series(res: SimulationResult) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Every per-interval series of a run by entity path: (stamped at each interval's end,
+    at its start); the GERs', their R-ports' and the links' (u_bus apart)."""
     soc = soc_of(res)
-    at_end: dict[str, np.ndarray] = {}  # stamped at the interval's end
-    at_start: dict[str, np.ndarray] = {}  # at its start
+    at_end: dict[str, np.ndarray] = {}
+    at_start: dict[str, np.ndarray] = {}
     for i, name in enumerate(res.names):
         base = f"ger/{name}"
         if soc is not None:
@@ -400,10 +395,29 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
         at_end[f"{base}/de_ref"] = res.delta_e_ref_kwh[:, i]
         at_start[f"{base}/m_a"] = res.m_a[:, i]
         at_end[f"{base}/dp"] = res.dp_kw[:, i]
-        if res.u_bus is not None and res.u_bus["t_ms"].size:
-            _u_bus_series(rec, base, res.u_bus, i)
         if res.ext_kw is not None and np.any(res.ext_kw[:, i] != 0):
             at_end[f"{base}/r/grid/p"] = res.ext_kw[:, i]
+    for k, (a, b) in enumerate(res.edges):
+        na, nb = res.names[a], res.names[b]
+        at_end[f"ger/{na}/r/{nb}/p"] = res.edge_kw[:, k]
+        at_end[f"ger/{nb}/r/{na}/p"] = -res.edge_kw[:, k]
+        at_end[f"network/edge/{na}-{nb}/p"] = res.edge_kw[:, k]
+    return at_end, at_start
+
+
+def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = True,
+            positions: np.ndarray | None = None, active: str | None = None) -> None:  # fmt: skip
+    """Log a run into ``rec`` (a file or a viewer): the blueprint, every series, the
+    network's aggregates, the network picture and the message log."""
+    rr.send_blueprint(blueprint(res, active=active), recording=rec)
+    # Series are stamped at the end of their interval, references at its start.
+    t0 = res.t_ms / 1000.0
+    t_end = t0 + 180.0
+    soc = soc_of(res)
+    at_end, at_start = per_ger_series(res)
+    if res.u_bus is not None and res.u_bus["t_ms"].size:
+        for i, name in enumerate(res.names):
+            _u_bus_series(rec, f"ger/{name}", res.u_bus, i)
     for i in focus_gers(res):
         base = f"ger/{res.names[i]}"
         _style(rec, f"{base}/e_b", "E_B", (235, 235, 235), 2.0)
@@ -415,11 +429,6 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
         _style(rec, f"{base}/u_bus", "u_bus", (235, 235, 235), 1.5)
         _style(rec, f"{base}/u_bus_min", "min per sample", _AGG_COLOURS["min"], 1.0)
         _style(rec, f"{base}/u_bus_max", "max per sample", _AGG_COLOURS["max"], 1.0)
-    for k, (a, b) in enumerate(res.edges):
-        na, nb = res.names[a], res.names[b]
-        at_end[f"ger/{na}/r/{nb}/p"] = res.edge_kw[:, k]
-        at_end[f"ger/{nb}/r/{na}/p"] = -res.edge_kw[:, k]
-        at_end[f"network/edge/{na}-{nb}/p"] = res.edge_kw[:, k]
     if res.t_ms.size:
         _many_series(rec, t_end, at_end)
         _many_series(rec, t0, at_start)
