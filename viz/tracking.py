@@ -230,11 +230,19 @@ def plot_topology(res: SimulationResult, path: str | Path, masters: tuple[int, .
     ax.margins(0.08)
     draw_topology(ax, res, masters, positions, cax=cax)
     ax.axis("off")
-    fig.text(0.02, 0.015, "Red ring: a master GER (with a grid port).  Link width and colour: "
-             "mean |power| over the run; label: the mean power into the link's first GER as "
-             "the scenario lists it\n(+14 kW on DER3-DER8: 14 kW into DER3) and the messages "
-             "it lost.  Node colour: mean SOC.  The positions are the recording's.",
-             fontsize=7.5, va="bottom")  # fmt: skip
+    import textwrap
+
+    example = ""
+    if res.edges and res.t_ms.size:
+        (a, b), m0 = res.edges[0], float(np.mean(res.edge_kw[:, 0]))
+        na, nb = res.names[a], res.names[b]
+        example = (f" (here {m0:+.0f} kW on {na}-{nb}: {abs(m0):.0f} kW "
+                   f"{'into' if m0 >= 0 else 'out of'} {na})")  # fmt: skip
+    note = ("Red ring: a master GER (with a grid port).  Link width and colour: mean |power| "
+            "over the run; label: the mean power into the link's first GER as the scenario "
+            f"lists it{example}, and the messages it lost.  Node colour: mean SOC.  The "
+            "positions are the recording's.")  # fmt: skip
+    fig.text(0.02, 0.012, textwrap.fill(note, 150), fontsize=7.5, va="bottom")
     _title(fig, f"topology of {len(res.names)} GERs (ours; paper Fig. 12)", label)
     out = Path(path)
     fig.savefig(out, dpi=110)
