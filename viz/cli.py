@@ -27,8 +27,8 @@ class VizFigures:
             if not sub:  # a run stopped before this sub-case
                 continue
             title = (
-                f"Case 4.1 sub-case {idx}: E_init = {sub[0].problem.e_init:.2f} kWh "
-                f"(ours; paper Fig. {7 + idx})"
+                f"{run_label(config, out)}: sub-case {idx}, E_init = "
+                f"{sub[0].problem.e_init:.2f} kWh (ours; paper Fig. {7 + idx})"
             )
             plot_mmpc_subcase(
                 sub[0].problem,
@@ -42,10 +42,11 @@ class VizFigures:
     def device(self, runs: list[Any], out: Path) -> None:
         from viz.device import plot_fig14, plot_powers_and_bus
 
+        label = run_label(None, out)
         for r in runs:
             if r.sub.name == "sub1":
-                plot_fig14(r, out / "fig14_subcase1.png")
-            plot_powers_and_bus(r, out / f"fig_{r.sub.name}.png")
+                plot_fig14(r, out / "fig14_subcase1.png", label)
+            plot_powers_and_bus(r, out / f"fig_{r.sub.name}.png", label)
 
     def network(self, scenario: Any, result: Any, without: Any | None, out: Path) -> None:
         from viz.tracking import plot_day, plot_fig13, plot_topology, plot_u_bus
@@ -68,16 +69,22 @@ class VizFigures:
 
 
 def run_label(scenario: Any, out: Path) -> str:
-    """``"<scenario>, seed <n>"``: the seed the run used (its folder's marker, which holds
-    a ``--seed`` given on the command line), else the scenario's."""
+    """``"<case>, seed <n>"`` for a figure's title: the case and the seed the run used (its
+    folder's marker, which holds a ``--seed`` given on the command line), else the
+    scenario's; a device case draws nothing at random: ``"<case> (deterministic)"``."""
     import json
 
     seed = getattr(scenario, "seed", None)
+    name = getattr(scenario, "name", None)
+    kind = None
     try:
-        seed = json.loads((out / cli.MARKER).read_text()).get("seed", seed)
+        meta = json.loads((out / cli.MARKER).read_text())
+        seed, name, kind = meta.get("seed", seed), meta.get("case") or name, meta.get("kind")
     except (OSError, ValueError, AttributeError):
         pass
-    name = getattr(scenario, "name", "run")
+    name = name or "run"
+    if kind == "device":
+        return f"{name} (deterministic)"
     return f"{name}, seed {seed}" if seed is not None else str(name)
 
 

@@ -23,8 +23,9 @@ def _finish(fig: plt.Figure, path: str | Path) -> Path:
     return out
 
 
-def plot_fig14(run: SubcaseRun, path: str | Path) -> Path:
-    """(a) R-, B- and U-layer powers, (b) F-layer powers, (c) DC voltages, (d) u_a2; 1 ms."""
+def plot_fig14(run: SubcaseRun, path: str | Path, label: str | None = None) -> Path:
+    """(a) R-, B- and U-layer powers, (b) F-layer powers, (c) DC voltages, (d) u_a2; 1 ms.
+    ``label`` (the case) starts the title."""
     t = run.t_ms / 1000.0
     fig, ax = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
     for c in R_LAYER:
@@ -52,12 +53,13 @@ def plot_fig14(run: SubcaseRun, path: str | Path) -> Path:
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")
-    fig.suptitle(run.sub.title, fontsize=10)
+    fig.suptitle(f"{label}: {run.sub.title}" if label else run.sub.title, fontsize=10)
     return _finish(fig, path)
 
 
-def plot_powers_and_bus(run: SubcaseRun, path: str | Path) -> Path:
-    """Fig. 15 and the Fig. 4 faults: every converter's power and u_bus, at 1 ms."""
+def plot_powers_and_bus(run: SubcaseRun, path: str | Path, label: str | None = None) -> Path:
+    """Fig. 15 and the Fig. 4 faults: every converter's power and u_bus, at 1 ms.
+    ``label`` (the case) starts the title."""
     t = run.t_ms / 1000.0
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     for c, p in run.p_conv_kw.items():
@@ -76,5 +78,5 @@ def plot_powers_and_bus(run: SubcaseRun, path: str | Path) -> Path:
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")
-    fig.suptitle(run.sub.title, fontsize=10)
+    fig.suptitle(f"{label}: {run.sub.title}" if label else run.sub.title, fontsize=10)
     return _finish(fig, path)

@@ -26,8 +26,15 @@ path                               what                                         
 ``network/edge/<a>-<b>/p``         mean power on the link, into ``<a>``                kW
 ``network/delay/<a>-<b>``          each delivered message's one-way delay, at its      ms
                                    arrival
-``network/messages``               one TextLog line per message: kind, sender,         -
-                                   receiver, delay (or "lost")
+``network/messages``               one TextLog line per message: send time, kind,      -
+                                   sender, receiver, delay (or "lost")
+``network/<q>/min``, ``mean``,      over the GERs (``<q>``: soc, de_ref, p_b, mp_c,      as q
+``max``                            u_bus)
+``network/u_bus/band_lo``, ``_hi``  99 % and 101 % of rated                             V
+``network/delay_all``              every delivered message's delay, all links          ms
+``network/lost/<a>-<b>``, ``all``   messages lost or dropped so far                     1
+``network/map/...``                the network picture (nodes, names, links, flow,     -
+                                   messages on their way); ``network/key`` its key
 =================================  =================================================  =====
 
 A device case (case 4.3) records, per sub-case ``<sub>``, at every millisecond:
@@ -36,10 +43,14 @@ A device case (case 4.3) records, per sub-case ``<sub>``, at every millisecond:
 ``ger/<sub>/port/<node>/u`` (each port's voltage, V) and the fault/fallback log as
 ``ger/<sub>/log`` (TextLog); see :func:`write_device_recording`.
 
-Dense data goes through ``send_columns`` (one call per series), so a day of ten GERs
-writes in well under a second.  ``set_log_time_enabled(False)`` keeps wall-clock times out
-of the file.  A blueprint lays the recording out: one time-series panel per quantity with
-the GERs as series, the graph, and the message log.
+Dense data goes through ``send_columns`` (one call per series); the per-interval series
+of all GERs go in one Arrow batch per time vector (:func:`_many_series`), so a day of ten
+GERs writes in well under a second and a 1,000-GER hour in a few seconds.
+``set_log_time_enabled(False)`` keeps wall-clock times out of the file.  A blueprint
+(:func:`blueprint`) lays the recording out: a tab per topic, every time-series view on the
+whole run, the time cursor at the run's end; above :data:`PER_GER_MAX` GERs the default
+views draw the network's aggregates and the focus GERs.  ``docs/viewing.md`` describes
+every view.
 
 A live viewer gets the same data on a stream of its own, once it has been reached within a
 time-out (:func:`reach_viewer` for ``--connect``, :func:`spawn_viewer` for ``--spawn``) and
