@@ -478,3 +478,47 @@ def test_a_wrong_guess_goes_on_to_the_tree_and_still_finds_the_optimum(
     assert res.success and res.extras["proven_optimal"], res.message
     assert res.objective <= best + max(1e-4 * best, 1e-3)
     assert res.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)  # type: ignore[operator]
+
+
+@pytest.mark.parametrize(("seed", "max_nodes"), [(34, 4), (35, 4), (1, 3)])
+def test_a_small_solve_budget_is_not_spent_on_a_guess(seed: int, max_nodes: int) -> None:
+    """Instances a review found proven within 3-4 solves before guesses and not after (a
+    guess that does not prove took a node of the budget): proven again, at the optimum."""
+    prob = _wide_instance(seed)
+    best = _enumerated_optimum(prob)
+    res = solve_mmpc(prob, "exact", max_nodes=max_nodes)
+    assert res.success and res.extras["proven_optimal"], res.message
+    assert res.objective <= best + max(1e-4 * best, 1e-3)
+
+
+def test_no_stage_solves_the_same_qp_twice(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A guess that does not prove is the first incumbent, and its directions are not
+    solved again (stage 2's start is its guess: a review counted 159 repeats in 457
+    stages)."""
+    import ger_abm.control.exact as ex
+
+    seen: set[tuple[int, bytes]] | None = None
+    repeats = 0
+    real_solve, real_bb = ex._Qp.solve, ex._branch_and_bound
+
+    def solve(self, b=None):  # type: ignore[no-untyped-def]
+        nonlocal repeats
+        if seen is not None and b is not None:
+            key = (id(self), b.tobytes())
+            repeats += key in seen
+            seen.add(key)
+        return real_solve(self, b)
+
+    def stage(*args, **kwargs):  # type: ignore[no-untyped-def]
+        nonlocal seen
+        seen = set()
+        try:
+            return real_bb(*args, **kwargs)
+        finally:
+            seen = None
+
+    monkeypatch.setattr(ex._Qp, "solve", solve)
+    monkeypatch.setattr(ex, "_branch_and_bound", stage)
+    for seed in range(0, 120, 2):
+        solve_mmpc(_wide_instance(seed), "exact")
+    assert repeats == 0

@@ -591,7 +591,10 @@ def _branch_and_bound(
     and so the problem, from below (:func:`_released_bound`); where that bound meets the
     solve's value within the gap, the solve is the optimum, proven with one QP instead of
     two or three (the proof the relaxation's own bound gives the rounding below).
-    Otherwise the stage goes on as without a guess, that solve counted.
+    Otherwise the stage goes on as without a guess, that solve counted: where the stage
+    rounds to the guess's directions it takes that solve instead of solving them again
+    (stage 2's ``start`` is its guess), so it ends on the plan it would have without a
+    guess.  Only with ``max_nodes >= _GUESS_NODES``: a small budget runs as before.
 
     The split relaxation may burn energy by charging and discharging in one interval (only
     useful to it when E_max binds); then it is only a lower bound.  The incumbent is the
@@ -640,9 +643,12 @@ def _branch_and_bound(
         return max(gap_rel * abs(value), gap_abs) if np.isfinite(value) else 0.0
 
     guessed = 0
-    if guess is not None and max_nodes >= 3:
-        xg, vg, _, sg, _ = solve_split(guess)
+    # directions solved by the guess -> its solve, taken by the first rounding to them
+    presolved: dict[bytes, tuple[np.ndarray, float, float, str, np.ndarray]] = {}
+    if guess is not None and max_nodes >= _GUESS_NODES:
+        xg, vg, lbg, sg, ovg = solve_split(guess)
         guessed = 1
+        presolved[guess.astype(np.int8).tobytes()] = (xg, vg, lbg, sg, ovg)
         if _solved(sg):
             bound = _released_bound(qp, split, guess, bn) * base**2
             if bound >= vg - tol(vg):
@@ -674,11 +680,15 @@ def _branch_and_bound(
         key = rounded.astype(np.int8).tobytes()
         if key in tried:
             return True
-        if nodes >= max_nodes:
-            return False
-        tried.add(key)
-        xr, vr, _, str_, ovr = solve_split(rounded)
-        nodes += 1
+        if key in presolved:  # the guess's directions: its solve, counted already
+            tried.add(key)
+            xr, vr, _, str_, ovr = presolved.pop(key)
+        else:
+            if nodes >= max_nodes:
+                return False
+            tried.add(key)
+            xr, vr, _, str_, ovr = solve_split(rounded)
+            nodes += 1
         if _solved(str_) and ovr.max() <= _OVERLAP_KW and vr < best:
             best_x, best = xr, vr
         return True
@@ -876,6 +886,9 @@ def _released_bound(qp: _Qp, split: _Model, fixed: np.ndarray, bn: float) -> flo
     return qp.dual + split.const - released
 
 
+#: The least ``max_nodes`` a stage tries a guess with: below it the stage runs as it did
+#: before guesses (a guess that does not prove would take a node from a small budget).
+_GUESS_NODES = 8
 _INFEASIBLE = ("PrimalInfeasible",)
 #: Most candidates strong branching tries a node (the free intervals that overlap most).
 _STRONG = 64
