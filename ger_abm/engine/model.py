@@ -515,6 +515,10 @@ class GridModel(mesa.Model):
                 y, _ = lfilter([1.0], [1.0, -a[i]], xi, zi=[a[i] * self.var_state[i]])
                 block[:, i] = y
                 self.var_state[i] = y[-1]
+            for i, g in enumerate(sc.gers):  # profiles from files (io.profiles): their dP
+                if g.dp_source is not None:
+                    seq = self.var_rngs[i].bit_generator.seed_seq  # type: ignore[attr-defined]
+                    block[:, i] += g.dp_source(seq, now // sc.sample_ms, n_s)
             first = False
             self.fleet.new_block(now, block)
             if now % MMPC_PERIOD_MS == 0:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,6 +99,11 @@ class GerSpec:
             tick of a period P falls at ``offset + k P (1 + drift)``.
         clock_drift_ppm: its clock's rate error, parts per million: > 0 a slow clock (its
             ticks further apart than true time's), < 0 a fast one.
+        dp_source: an added real-time variation of the U-layer (profiles from files, their
+            forecast errors: :mod:`ger_abm.io.profiles`), or None: called at every 3-min
+            block as ``dp_source(seed, first, count)`` with the GER's own seed sequence
+            (a child of the run's seed), the first sample's index in true time and the
+            number of samples; returns ``count`` values, kW, added to the AR(1) dP.
     """
 
     name: str
@@ -118,6 +123,7 @@ class GerSpec:
     grid: GridPortSpec | None = None
     clock_offset_ms: int = 0
     clock_drift_ppm: float = 0.0
+    dp_source: Callable[[np.random.SeedSequence, int, int], FloatArray] | None = None
 
 
 @dataclass(frozen=True)
@@ -346,6 +352,8 @@ class NetworkScenario:
             p.add(f"{w}.clock_offset_ms", g.clock_offset_ms,
                   f"must be an int of ms in [0, {TRACKING_PERIOD_MS})")  # fmt: skip
         check_number(p, f"{w}.clock_drift_ppm", g.clock_drift_ppm, -1000.0, 1000.0)
+        if g.dp_source is not None and not callable(g.dp_source):
+            p.add(f"{w}.dp_source", g.dp_source, "must be None or a callable")
 
     @property
     def slots_per_day(self) -> int:

@@ -21,6 +21,7 @@ the medium-time dispatch is ``N(0, edge_level_kw)`` plus a daily sinusoid of amp
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -42,6 +43,8 @@ from ger_abm.engine.spec import (
 )
 from ger_abm.engine.timing import Delay, TimingSpec
 from ger_abm.errors import ConfigError, Problem, Problems
+from ger_abm.io import profiles
+from ger_abm.io.profiles import read_error_params
 
 #: The shipped link presets (``link = "lte"``), with the source of every figure.
 PRESETS_FILE = Path(__file__).with_name("link_presets.toml")
@@ -128,11 +131,15 @@ _GER_NUMBERS = {
     "grid_alpha": "grid.alpha",
 }
 _GER_STRINGS = {"name", "role", "tracking"}
-_GER_KEYS = _GER_STRINGS | set(_GER_NUMBERS) | {"clock_offset_ms", "clock_drift_ppm"}
+#: A GER's profiles from files (ger_abm.io.profiles): (key, sign in p_u_var, source kind).
+_U_PROFILES = (("u_profile", 1.0, ""), ("load_profile", -1.0, "load"),
+               ("pv_profile", 1.0, "pv"), ("wind_profile", 1.0, "wind"))  # fmt: skip
+_GER_KEYS = (_GER_STRINGS | set(_GER_NUMBERS) | {"clock_offset_ms", "clock_drift_ppm", "u_actual"}
+             | {key for key, _, _ in _U_PROFILES})  # fmt: skip
 #: A link's own keys (in [links.<name>], [edge_defaults] and [[edge]]).
 _LINK_KEYS = {"latency_ms", "jitter", "jitter_ms", "loss", "burst", "bandwidth_kbps"}
 _EDGE_KEYS = {"p_rn_kw", "alpha", "link", *_LINK_KEYS}
-_ONE_EDGE_KEYS = {"a", "b", "alpha_a", "alpha_b", "down", *_EDGE_KEYS}
+_ONE_EDGE_KEYS = {"a", "b", "alpha_a", "alpha_b", "down", "p_ref_kw", *_EDGE_KEYS}
 _BURST_KEYS = {"p_enter", "p_exit", "loss_bad"}
 _TIMING_KEYS = {"mmpc_compute_ms", "flc_compute_ms"}
 _DELAY_KEYS = {"ms", "jitter", "jitter_ms"}
@@ -152,6 +159,9 @@ _TABLES: dict[str, set[str] | None] = {
     "edge": None,  # [[edge]]: each checked on its own
     "links": None,  # [links.<name>]: each a link's keys
     "timing": _TIMING_KEYS,
+    "forecast_error": None,  # checked by ger_abm.io.profiles.read_error_params
+    "simbench": None,  # checked by ger_abm.io.simbench
+    "power_flow": None,  # checked by ger_abm.io.simbench
 }
 _WHAT = {"defaults": "GER field", "edge_defaults": "edge field", "device": "device field"}
 #: The bound of the profiles' amplitudes, kW (their sum stays within the spec's +-1e6 kW).
@@ -251,7 +261,9 @@ def _minutes_to_ms(r: _Reader, t: dict[str, Any], key: str, default: float | Non
     return round(ms)
 
 
-def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkScenario:
+def network_from_dict(
+    raw: dict[str, Any], source: str = "<dict>", base: Path | None = None
+) -> NetworkScenario:
     """Build and validate a network scenario from a parsed TOML document.
 
     Every problem is named as the file names it: ``ger[3].sigma_kw``, or
@@ -260,7 +272,14 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
     file gives in other units than the scenario's (minutes, seconds) and the profiles'
     parameters are checked here; the rest by :meth:`NetworkScenario.validate`, given the
     mapping from its field names to the file's.
+
+    Profiles from files (:mod:`ger_abm.io.profiles`) are read relative to ``base``
+    (default: the folder of ``source``, the scenario file).
     """
+    if isinstance(raw, dict) and "simbench" in raw:
+        from ger_abm.io.simbench import expand
+
+        raw = expand(raw, source)
     p = Problems(source)
     r = _Reader(p)
     if not isinstance(raw, dict):
@@ -307,6 +326,12 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
     e_amp = r.bounded(prof, "edge_amplitude_kw", "profiles", 20.0, 0.0, _MAX_PROFILE_KW)
     u_period = r.bounded(prof, "u_var_period_h", "profiles", 24.0, 0.0, 366 * 24.0, above=True)
 
+    if base is None:
+        base = Path(source).parent if source != "<dict>" else Path.cwd()
+    files = _FileProfiles(r, base, duration_ms, horizon, sample_ms)
+    errors = read_error_params(p, raw.get("forecast_error", {}))
+    typed: dict[int, float] = {}  # GER -> 1 when its p_u_var adds its ports' P_ref
+
     # The scenario's field names -> the file's.
     names: dict[str, str] = {
         "name": "case.name",
@@ -338,12 +363,18 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         u_var = u_amp * rng.uniform(0.5, 1.0) * np.sin(
             2 * np.pi * (k / (4 * u_period) + rng.uniform())
         ) + rng.normal(0.0, u_noise, SLOTS)
+        u_file = files.u_layer(merged, t, where, i, errors, names)
         values: dict[str, Any] = {}
+        grid_file = None
         for key, attr in _GER_NUMBERS.items():
             if key not in merged:
                 continue
             origin = where if key in t else "defaults"
             names[f"gers[{i}].{attr}"] = f"{origin}.{key}"
+            if key == "grid_p_ref_kw" and isinstance(merged[key], dict):
+                grid_file = files.forecast(merged[key], f"{origin}.{key}")
+                values[attr] = 0.0 if grid_file is not None else None
+                continue
             values[attr] = r.number(merged, key, origin)
         for key in ("clock_offset_ms", "clock_drift_ppm"):
             if key in merged:
@@ -365,15 +396,23 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         if any(v is None for v in (*values.values(), *strings.values())):
             continue
         grid = None
+        if u_file is False:
+            continue
+        dp_source = None
+        if u_file is not None:
+            u_var, dp_source, is_typed = u_file
+            if is_typed:
+                typed[len(gers)] = 1.0
         if "grid.p_ref_kw" in values:
+            grid_ref = values.pop("grid.p_ref_kw")
             grid = GridPortSpec(
-                p_ref_kw=np.full(SLOTS, values.pop("grid.p_ref_kw")),
+                p_ref_kw=grid_file if grid_file is not None else np.full(SLOTS, grid_ref),
                 p_rn_kw=values.pop("grid.p_rn_kw", 200.0),
                 alpha=values.pop("grid.alpha", 0.2),
             )
         values.pop("grid.p_rn_kw", None)
         values.pop("grid.alpha", None)
-        gers.append(GerSpec(p_u_var_kw=u_var, grid=grid, **strings, **values))
+        gers.append(GerSpec(p_u_var_kw=u_var, grid=grid, dp_source=dp_source, **strings, **values))
 
     presets = _presets(r, raw)
     default_link: dict[str, Any] = {}
@@ -445,6 +484,17 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
             given = key if key in t else ("alpha" if key != "p_rn_kw" and "alpha" in t else "")
             names[f"edges[{j}].{attr}"] = (f"{where}.{given}" if given else
                                            f"edge_defaults.{key.split('_')[0] if key != 'p_rn_kw' else key}")  # fmt: skip
+        ref = edge_profile()
+        if "p_ref_kw" in t:
+            names[f"edges[{j}].p_ref_kw"] = f"{where}.p_ref_kw"
+            if isinstance(t["p_ref_kw"], dict):
+                got = files.forecast(t["p_ref_kw"], f"{where}.p_ref_kw")
+            else:
+                v = r.number(t, "p_ref_kw", where)
+                got = None if v is None else np.full(SLOTS, v)
+            if got is None:
+                continue
+            ref = got
         e_rn = r.number(t, "p_rn_kw", where, p_rn)
         a_both = r.number(t, "alpha", where, alpha)
         a_a = r.number(t, "alpha_a", where, a_both)
@@ -457,7 +507,7 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
         link["down"] = _down(r, t.get("down", []), f"{where}.down")
         if len(ends) < 2 or None in (e_rn, a_a, a_b):
             continue
-        edges.append(EdgeSpec(a=ends[0], b=ends[1], p_ref_kw=edge_profile(), p_rn_kw=e_rn or 0.0,
+        edges.append(EdgeSpec(a=ends[0], b=ends[1], p_ref_kw=ref, p_rn_kw=e_rn or 0.0,
                               alpha_a=a_a or 0.0, alpha_b=a_b or 0.0, link=_make_link(link)))  # fmt: skip
 
     timing = _timing(r, r.table(raw, "timing"), mmpc)
@@ -466,6 +516,7 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
     p.raise_if_any()
     assert name is not None and method is not None and sample_ms is not None
     assert horizon is not None
+    gers = _balance_typed(gers, edges, typed)
     sc = NetworkScenario(
         name=name,
         gers=tuple(gers),
@@ -486,6 +537,120 @@ def network_from_dict(raw: dict[str, Any], source: str = "<dict>") -> NetworkSce
     except ConfigError as exc:
         raise ConfigError(exc.records, source) from None
     return sc
+
+
+class _FileProfiles:
+    """The scenario's profiles from files (:mod:`ger_abm.io.profiles`), each read once and
+    checked against the run: ``duration + horizon`` of 15-min slots (the MMPC's look-ahead
+    after the run's last solve)."""
+
+    def __init__(self, r: _Reader, base: Path, duration_ms: int, horizon: int | None,
+                 sample_ms: int | None) -> None:  # fmt: skip
+        self.r, self.base = r, base
+        self.horizon = horizon if isinstance(horizon, int) and horizon > 0 else 0
+        self.need_ms = max(duration_ms, 0) + self.horizon * profiles.SLOT_MS
+        self.n_slots = max(-(-self.need_ms // profiles.SLOT_MS), 1)
+        self.sample_ms = sample_ms if isinstance(sample_ms, int) and sample_ms > 0 else 1_000
+        self.cache = profiles.FileCache()
+        dur_h = duration_ms / 3.6e6
+        self.need_what = f"duration {dur_h:g} h + the MMPC horizon {self.horizon} x 15 min"
+
+    def read(self, value: Any, where: str) -> tuple[np.ndarray, profiles.Series, profiles.ProfileSpec] | None:
+        spec = profiles.read_spec(self.r.p, value, where, self.base)
+        if spec is None:
+            return None
+        series = profiles.load_series(self.r.p, spec, where, self.cache, self.need_ms, self.need_what)
+        if series is None:
+            return None
+        return profiles.forecast(series, self.n_slots, spec.resample_ms), series, spec
+
+    def forecast(self, value: Any, where: str) -> np.ndarray | None:
+        got = self.read(value, where)
+        return None if got is None else got[0]
+
+    def u_layer(self, merged: dict[str, Any], t: dict[str, Any], where: str, i: int,
+                errors: profiles.ErrorParams, names: dict[str, str]
+                ) -> tuple[np.ndarray, profiles.UActuals, bool] | None | bool:  # fmt: skip
+        """A GER's U-layer from files: (p_u_var before its ports' P_ref, its real-time
+        source, whether it has typed sources); None without any; False after a problem."""
+        keys = [k for k, _, _ in _U_PROFILES if k in merged]
+        if not keys and "u_actual" not in merged:
+            return None
+        if not keys:
+            self.r.p.add(f"{where if 'u_actual' in t else 'defaults'}.u_actual", merged["u_actual"],
+                         "needs a forecast: u_profile, load_profile, pv_profile or wind_profile")  # fmt: skip
+            return False
+        f_total = np.zeros(self.n_slots)
+        fine: list[tuple[profiles.Series, float]] = []
+        sources: list[tuple[str, np.ndarray, float]] = []
+        coarse = True
+        ok = True
+        for key, sign, kind in _U_PROFILES:
+            if key not in merged:
+                continue
+            origin = where if key in t else "defaults"
+            names[f"gers[{i}].p_u_var_kw"] = f"{origin}.{key}"
+            got = self.read(merged[key], f"{origin}.{key}")
+            if got is None:
+                ok = False
+                continue
+            f, series, spec = got
+            f_total += sign * f
+            fine.append((series, sign))
+            coarse = coarse and _on_slots(series, spec)
+            if kind:
+                rating = spec.rating_kw or float(np.max(np.abs(f), initial=0.0))
+                sources.append((kind, f, rating))
+        actual = None
+        if "u_actual" in merged:
+            origin = where if "u_actual" in t else "defaults"
+            got = self.read(merged["u_actual"], f"{origin}.u_actual")
+            if got is None:
+                return False
+            actual = got[1]
+        if not ok:
+            return False
+        on = errors.enabled and bool(sources) and actual is None
+        if actual is not None:
+            src = profiles.UActuals(self.sample_ms, fine=((actual, 1.0),), forecast_kw=f_total)
+        elif coarse:  # the sample means are the forecast: dP is the forecast error alone
+            src = profiles.UActuals(self.sample_ms, sources=tuple(sources),
+                                    errors=errors if on else None)  # fmt: skip
+        else:
+            src = profiles.UActuals(self.sample_ms, fine=tuple(fine), forecast_kw=f_total,
+                                    sources=tuple(sources), errors=errors if on else None)  # fmt: skip
+        return f_total, src, bool(sources)
+
+
+def _on_slots(series: profiles.Series, spec: profiles.ProfileSpec) -> bool:
+    """Whether the series is constant over every 15-min slot (its sample means are its
+    forecast)."""
+    return spec.resample_ms == profiles.SLOT_MS and bool(
+        np.all(np.mod(series.t_ms[1:], profiles.SLOT_MS) == 0)
+    )
+
+
+def _balance_typed(gers: list[GerSpec], edges: list[EdgeSpec], typed: dict[int, float]) -> list[GerSpec]:
+    """A GER whose U-layer is given by its sources (load, PV, wind: absolute powers) gets
+    ``p_u_var = pv + wind - load + sum of its ports' P_ref into it``: the engine's U-layer
+    power ``-sum P_ref + p_u_var`` is then the sources' net power."""
+    if not typed:
+        return gers
+    out = list(gers)
+    for i in typed:
+        g = gers[i]
+        n = np.size(g.p_u_var_kw)
+        k = np.arange(n)
+        total = np.asarray(g.p_u_var_kw, dtype=float).copy()
+        for e in edges:
+            if i in (e.a, e.b):
+                ref = np.asarray(e.p_ref_kw, dtype=float)
+                total += (1.0 if e.a == i else -1.0) * ref[k % ref.size]
+        if g.grid is not None:
+            ref = np.asarray(g.grid.p_ref_kw, dtype=float)
+            total += ref[k % ref.size]
+        out[i] = dataclasses.replace(g, p_u_var_kw=total)
+    return out
 
 
 def _presets(r: _Reader, raw: dict[str, Any]) -> dict[str, dict[str, Any]]:
