@@ -351,6 +351,10 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     if res.u_bus is not None:
         np.savez_compressed(tmp / "u_bus.npz", **res.u_bus)  # type: ignore[arg-type]
     data = nc.scenario_summary(sc, res, off, seed, compare)
+    if "simbench" in raw:  # the power-flow check on the feeder (the data extra)
+        from ger_abm.io.power_flow import run_check
+
+        data["power_flow"] = run_check(raw, res, tmp, sc.name)
     if compare and off is not None:
         nc.write_timeseries_csv(off, tmp / "timeseries_without.csv")
         nc.write_timeseries_parquet(off, tmp / "timeseries_without.parquet", case=sc.name, seed=seed)
@@ -367,6 +371,13 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
               f"({data['u_bus_worst_ger']} at {data['u_bus_worst_at_ms'] / 1000:g} s) [<= 5 %]; "
               f"{100 * data['u_bus_share_of_seconds_outside_1pct']:.3f} % of GER-seconds "
               "outside 1 %")  # fmt: skip
+    if "power_flow" in data and "vm_min_pu" in data["power_flow"]:
+        pf = data["power_flow"]
+        lines.append(f"power flow at {pf['steps']} steps of 15 min: MV bus voltages "
+                     f"{pf['vm_min_pu']:.4f}-{pf['vm_max_pu']:.4f} p.u. (SimBench limits "
+                     f"{pf['bus_limits_pu'][0]}-{pf['bus_limits_pu'][1]}; {pf['steps_outside_bus_limits']} "
+                     f"steps outside), worst line loading {pf['worst_line_loading_pct']:.1f} % "
+                     f"({pf['worst_line']}), {pf['not_converged']} steps not converged")  # fmt: skip
     if "rms_delta_e_with_kwh" in data:
         lines.append(f"RMS dE_ref with sharing {data['rms_delta_e_with_kwh']:.3f} kWh, without "
               f"{data['rms_delta_e_without_kwh']:.3f} kWh (ratio "

@@ -517,7 +517,7 @@ class GridModel(mesa.Model):
                 self.var_state[i] = y[-1]
             for i, g in enumerate(sc.gers):  # profiles from files (io.profiles): their dP
                 if g.dp_source is not None:
-                    seq = self.var_rngs[i].bit_generator.seed_seq  # type: ignore[attr-defined]
+                    seq: Any = self.var_rngs[i].bit_generator.seed_seq
                     block[:, i] += g.dp_source(seq, now // sc.sample_ms, n_s)
             first = False
             self.fleet.new_block(now, block)

@@ -399,7 +399,7 @@ def network_from_dict(
         if u_file is False:
             continue
         dp_source = None
-        if u_file is not None:
+        if isinstance(u_file, tuple):
             u_var, dp_source, is_typed = u_file
             if is_typed:
                 typed[len(gers)] = 1.0
@@ -570,7 +570,7 @@ class _FileProfiles:
 
     def u_layer(self, merged: dict[str, Any], t: dict[str, Any], where: str, i: int,
                 errors: profiles.ErrorParams, names: dict[str, str]
-                ) -> tuple[np.ndarray, profiles.UActuals, bool] | None | bool:  # fmt: skip
+                ) -> tuple[np.ndarray, profiles.UActuals, bool] | bool | None:  # fmt: skip
         """A GER's U-layer from files: (p_u_var before its ports' P_ref, its real-time
         source, whether it has typed sources); None without any; False after a problem."""
         keys = [k for k, _, _ in _U_PROFILES if k in merged]

@@ -225,7 +225,7 @@ def read_spec(p: Problems, value: Any, where: str, base: Path) -> ProfileSpec | 
                                or not 0 < rating <= MAX_KW):  # fmt: skip
         p.add(f"{where}.rating_kw", rating, f"must be a number in (0, {MAX_KW:g}]")
     start = value.get("start")
-    if start is not None and not isinstance(start, str | int | float | dt.datetime | dt.date) \
+    if (start is not None and not isinstance(start, str | int | float | dt.datetime | dt.date)) \
             or isinstance(start, bool):  # fmt: skip
         p.add(f"{where}.start", start, "must be a date and time, or a number of seconds")
     if len(p.items) > before:
@@ -349,7 +349,7 @@ def load_series(p: Problems, spec: ProfileSpec, where: str, cache: FileCache,
     end -= t0
     cycle = 0
     if spec.cyclic:
-        cycle = int(round(end))
+        cycle = round(end)
         if cycle < SLOT_MS or cycle % SLOT_MS or t[0] > 0:
             p.add(f"{where}.cyclic", True,
                   f"needs rows from the start over a multiple of 15 min; {name} covers "
