@@ -333,13 +333,13 @@ def part_profiles(grid: Grid, lay: Layout) -> dict[str, np.ndarray]:
         for kind in ("load", "pv", "wind", "other"):
             out[f"{names[g]}_{kind}"] = np.zeros(T)
     for j, (_, ld) in enumerate(net.load.iterrows()):
-        g = lay.part.get(int(ld.bus))
-        if g is not None:
-            out[f"{names[g]}_load"] += 1000.0 * grid.load_p[:, j]
+        gl = lay.part.get(int(ld.bus))
+        if gl is not None:
+            out[f"{names[gl]}_load"] += 1000.0 * grid.load_p[:, j]
     for j, (_, sg) in enumerate(net.sgen.iterrows()):
-        g = lay.part.get(int(sg.bus))
-        if g is not None:
-            out[f"{names[g]}_{_kind(sg)}"] += 1000.0 * grid.sgen_p[:, j]
+        gs = lay.part.get(int(sg.bus))
+        if gs is not None:
+            out[f"{names[gs]}_{_kind(sg)}"] += 1000.0 * grid.sgen_p[:, j]
     for g in range(n):
         own[g] = sum(out[f"{names[g]}_{k}"] for k in ("pv", "wind", "other")) - out[f"{names[g]}_load"]
     sub = own.copy()
