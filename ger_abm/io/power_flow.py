@@ -21,6 +21,7 @@ whose lines exceed 100 %), in ``power_flow.csv`` one row per step, and the figur
 
 from __future__ import annotations
 
+import copy
 import csv
 import time
 import warnings
@@ -61,7 +62,7 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
     assert settings is not None
     grid = simbench.load_grid(settings.code)
     lay = simbench.layout(grid.net, settings.gers)
-    net = grid.net.deepcopy() if hasattr(grid.net, "deepcopy") else grid.net
+    net = copy.deepcopy(grid.net)
     n = len(lay.ger_bus)
     names = list(res.names)
     if names != lay.names:
@@ -89,7 +90,6 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
     first_ger = len(net.sgen)
     for g in range(n):
         pp.create_sgen(net, lay.ger_bus[g], p_mw=0.0, q_mvar=0.0, name=f"GER {names[g]}")
-    ger_rows = net.sgen.index[first_ger:]
     mv = net.bus.index[net.bus.vn_kv < 100].to_numpy()
     vmin_lim = net.bus.min_vm_pu.reindex(mv).to_numpy(dtype=float) if "min_vm_pu" in net.bus else None
     vmax_lim = net.bus.max_vm_pu.reindex(mv).to_numpy(dtype=float) if "max_vm_pu" in net.bus else None
@@ -135,7 +135,6 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
             outside += 1
         if load[j] > 100.0:
             overloaded += 1
-    del ger_rows
     arr = {k: np.asarray(v) for k, v in cols.items()}
     summary: dict[str, Any] = {"steps": steps, "not_converged": failed}
     if steps > failed:

@@ -12,8 +12,11 @@ SimBench grid (default ``1-MV-rural--0-sw``: 97 buses, 96 loads, 102 generators)
 tree rooted at the HV/MV transformers' busbar.  Each bus weighs its installed power (the
 loads' ``p_mw`` plus the generators' ``p_mw``).  The tree is cut into N connected parts of
 about equal weight, bottom-up: walking from the leaves to the busbar, a subtree whose uncut
-weight reaches a threshold becomes a part; the threshold is the largest that makes N parts
-(found by bisection).  The GER of a part sits at the part's root (its bus nearest the
+weight reaches a threshold becomes a part; at the busbar, which is not cut, while what is
+left reaches the threshold its heaviest uncut feeder becomes a part (a second variant; the
+first leaves the busbar whole); what remains is the master's.  Of the variants and
+thresholds (1,000 steps up to the total) that make N parts, the one whose largest part is
+the lightest.  The GER of a part sits at the part's root (its bus nearest the
 transformer) and is named ``B<bus>``; the part left at the busbar (all the transformers' busbars) is the **master**, with
 the grid port (the transformers' side).  Each GER's U-layer is the loads and generators of
 its part; an R-port link joins the GER of each part to the GER of the part its root hangs
@@ -45,6 +48,7 @@ beside them.  A file there that cannot be read is rebuilt.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import json
@@ -170,9 +174,10 @@ class Grid:
     code: str
 
 
+@functools.lru_cache(maxsize=2)
 def load_grid(code: str) -> Grid:
     """The grid ``code``, from the cache when it is there (else SimBench's loader, then
-    cached)."""
+    cached); kept in the process for the power-flow check (which copies the net)."""
     require()
     import pandas as pd
     import simbench as sb
@@ -258,33 +263,42 @@ def layout(net: Any, n: int) -> Layout:
             weight[int(sg.bus)] += abs(float(sg.p_mw))
     order = list(nx.dfs_postorder_nodes(tree, root))
 
-    def cut(threshold: float) -> list[int]:
+    def cut(threshold: float, split: bool) -> tuple[list[int], float]:
+        """The subtrees cut at ``threshold`` (``split``: also at the busbar) and the
+        largest part's weight."""
         acc: dict[int, float] = {}
         roots: list[int] = []
+        largest = 0.0
         for b in order:
             w = weight[b] + sum(acc[c] for c in tree.successors(b))
             if b not in at_trafo and w >= threshold:
                 roots.append(b)
+                largest = max(largest, w)
                 w = 0.0
             acc[b] = w
-        return roots
+        # the busbars cannot be cut: while what is left there reaches the threshold, its
+        # heaviest uncut feeder becomes a part of its own
+        left = acc[root]
+        for c in [] if not split else sorted((c for c in tree.successors(root) if c not in at_trafo and acc[c] > 0),
+                        key=lambda c: (-acc[c], c)):  # fmt: skip
+            if left < threshold:
+                break
+            roots.append(c)
+            largest = max(largest, acc[c])
+            left -= acc[c]
+        return roots, max(largest, left)
 
     total = sum(weight.values())
-    lo, hi = 0.0, total + 1.0  # cuts(lo) many, cuts(hi) none
     best: list[int] = []
-    for _ in range(100):
-        mid = (lo + hi) / 2
-        roots = cut(mid)
-        if len(roots) >= n - 1:
-            lo = mid
-            best = roots
-            if len(roots) == n - 1:
-                break
-        else:
-            hi = mid
+    best_largest = math.inf
+    for split in (False, True):
+        for threshold in np.linspace(0.0, total, 1001)[1:]:  # the first of the best: fixed
+            roots, largest = cut(float(threshold), split)
+            if len(roots) == n - 1 and largest < best_largest - 1e-12:
+                best, best_largest = roots, largest
     if len(best) != n - 1:
         raise ConfigError([f"simbench.gers = {n} cannot be cut from the feeder into parts of "
-                           f"installed power (it gave {len(best) + 1}): choose fewer"])  # fmt: skip
+                           f"about equal installed power: choose fewer"])  # fmt: skip
     cut_set = set(best)
     ger_bus = [root, *sorted(best, key=lambda b: nx.shortest_path_length(tree, root, b) * 10_000 + b)]
     index = {b: i for i, b in enumerate(ger_bus)}
