@@ -351,7 +351,8 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     if res.u_bus is not None:
         np.savez_compressed(tmp / "u_bus.npz", **res.u_bus)  # type: ignore[arg-type]
     data = nc.scenario_summary(sc, res, off, seed, compare)
-    if "simbench" in raw:  # the power-flow check on the feeder (the data extra)
+    pf_table = raw.get("power_flow", {})
+    if "simbench" in raw and pf_table.get("enabled", True):  # the feeder's check (data extra)
         from ger_abm.io.power_flow import run_check
 
         data["power_flow"] = run_check(raw, res, tmp, sc.name)
@@ -378,6 +379,11 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
                      f"{pf['bus_limits_pu'][0]}-{pf['bus_limits_pu'][1]}; {pf['steps_outside_bus_limits']} "
                      f"steps outside), worst line loading {pf['worst_line_loading_pct']:.1f} % "
                      f"({pf['worst_line']}), {pf['not_converged']} steps not converged")  # fmt: skip
+        if "reference" in pf:
+            ref = pf["reference"]
+            lines.append(f"  without GERs (SimBench's own values): {ref['vm_min_pu']:.4f}-"
+                         f"{ref['vm_max_pu']:.4f} p.u., {ref['steps_outside_bus_limits']} steps "
+                         f"outside, worst line loading {ref['worst_line_loading_pct']:.1f} %")  # fmt: skip
     if "rms_delta_e_with_kwh" in data:
         lines.append(f"RMS dE_ref with sharing {data['rms_delta_e_with_kwh']:.3f} kWh, without "
               f"{data['rms_delta_e_without_kwh']:.3f} kWh (ratio "

@@ -52,6 +52,27 @@ def _runpp(net: Any) -> bool:
             return False
 
 
+KEYS = {"enabled", "reference"}
+
+
+def read_options(p: Problems, t: Any) -> dict[str, bool]:
+    """``[power_flow]``: ``enabled`` (default true), ``reference`` (default false: also
+    solve each step with SimBench's own values and no GER, for comparison)."""
+    out = {"enabled": True, "reference": False}
+    if not isinstance(t, dict):
+        p.add("power_flow", t, "must be a table ([power_flow])")
+        return out
+    for key in sorted(set(t) - KEYS):
+        p.add(f"power_flow.{key}", t[key],
+              f"is not a known field of [power_flow] (known: {', '.join(sorted(KEYS))})")  # fmt: skip
+    for key in sorted(KEYS & set(t)):
+        if not isinstance(t[key], bool):
+            p.add(f"power_flow.{key}", t[key], "must be true or false")
+        else:
+            out[key] = t[key]
+    return out
+
+
 def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The check of run ``res`` of the ``[simbench]`` scenario ``raw``: (the summary, the
     per-step columns)."""
@@ -60,6 +81,7 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
     t_wall = time.perf_counter()
     settings = simbench.read_settings(Problems("simbench"), raw["simbench"])
     assert settings is not None
+    reference = read_options(Problems("power_flow"), raw.get("power_flow", {}))["reference"]
     grid = simbench.load_grid(settings.code)
     lay = simbench.layout(grid.net, settings.gers)
     net = copy.deepcopy(grid.net)
@@ -96,8 +118,14 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
     cols: dict[str, list[Any]] = {k: [] for k in (
         "t_start_min", "vm_min_pu", "vm_max_pu", "worst_line_loading_pct", "worst_line",
         "trafo_loading_max_pct", "converged", "ger_injection_mw", "feeder_load_mw",
-        "feeder_generation_mw")}  # fmt: skip
+        "feeder_generation_mw", "ref_vm_min_pu", "ref_vm_max_pu", "ref_worst_line_loading_pct")}  # fmt: skip
     outside = overloaded = failed = 0
+    ref_counts = {"outside": 0, "overloaded": 0, "failed": 0}
+
+    def limits_broken(vm: np.ndarray) -> bool:
+        return vmin_lim is not None and vmax_lim is not None and bool(
+            np.any(vm < vmin_lim - 1e-9) or np.any(vm > vmax_lim + 1e-9))  # fmt: skip
+
     for s in range(steps):
         k = k0 + s
         lp, lq, sp = grid.load_p[k], grid.load_q[k], grid.sgen_p[k]
@@ -107,6 +135,20 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
         own = np.zeros(n)  # each part's net SimBench power, MW
         np.add.at(own, sgen_part[sgen_part >= 0], sp[sgen_part >= 0])
         np.subtract.at(own, load_part[load_part >= 0], lp[load_part >= 0])
+        if reference:  # SimBench's own values, no GER
+            net.sgen["p_mw"] = p_sgen
+            if _runpp(net):
+                vm = net.res_bus.vm_pu.reindex(mv).to_numpy(dtype=float)
+                worst = float(net.res_line.loading_percent.max())
+                cols["ref_vm_min_pu"].append(float(np.nanmin(vm)))
+                cols["ref_vm_max_pu"].append(float(np.nanmax(vm)))
+                cols["ref_worst_line_loading_pct"].append(worst)
+                ref_counts["outside"] += limits_broken(vm)
+                ref_counts["overloaded"] += worst > 100.0
+            else:
+                ref_counts["failed"] += 1
+                for key in ("ref_vm_min_pu", "ref_vm_max_pu", "ref_worst_line_loading_pct"):
+                    cols[key].append(float("nan"))
         p_sgen[first_ger:] = inj_step[s] / 1000.0 - own
         net.sgen["p_mw"] = p_sgen
         ok = _runpp(net)
@@ -129,12 +171,13 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
         cols["worst_line_loading_pct"].append(float(load[j]))
         cols["worst_line"].append(str(net.line.name.iloc[j]))
         cols["trafo_loading_max_pct"].append(float(net.res_trafo.loading_percent.max()))
-        if vmin_lim is not None and vmax_lim is not None and (
-            np.any(vm < vmin_lim - 1e-9) or np.any(vm > vmax_lim + 1e-9)
-        ):
+        if limits_broken(vm):
             outside += 1
         if load[j] > 100.0:
             overloaded += 1
+    if not reference:
+        for key in ("ref_vm_min_pu", "ref_vm_max_pu", "ref_worst_line_loading_pct"):
+            del cols[key]
     arr = {k: np.asarray(v) for k, v in cols.items()}
     summary: dict[str, Any] = {"steps": steps, "not_converged": failed}
     if steps > failed:
@@ -151,6 +194,16 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
                               float(np.nanmax(vmax_lim)) if vmax_lim is not None else None],
             "steps_outside_bus_limits": outside, "steps_line_over_100pct": overloaded,
         })  # fmt: skip
+    if reference and steps > ref_counts["failed"]:
+        summary["reference"] = {
+            "what": "SimBench's own loads and generators at the same steps, no GER",
+            "vm_min_pu": float(np.nanmin(arr["ref_vm_min_pu"])),
+            "vm_max_pu": float(np.nanmax(arr["ref_vm_max_pu"])),
+            "worst_line_loading_pct": float(np.nanmax(arr["ref_worst_line_loading_pct"])),
+            "steps_outside_bus_limits": ref_counts["outside"],
+            "steps_line_over_100pct": ref_counts["overloaded"],
+            "not_converged": ref_counts["failed"],
+        }
     summary["per_step"] = {
         "t_start_min": [int(x) for x in arr["t_start_min"]],
         "vm_min_pu": [_num(x) for x in arr["vm_min_pu"]],
@@ -188,6 +241,12 @@ def figure(arr: dict[str, np.ndarray], summary: dict[str, Any], path: Path, titl
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True, constrained_layout=True)
     a1.fill_between(t_h, arr["vm_min_pu"], arr["vm_max_pu"], step="post", alpha=0.4,
                     label="MV bus voltages (min to max)")  # fmt: skip
+    if "ref_vm_min_pu" in arr:
+        a1.step(t_h, arr["ref_vm_min_pu"], where="post", color="0.4", ls=":", lw=1,
+                label="without GERs (SimBench's values)")  # fmt: skip
+        a1.step(t_h, arr["ref_vm_max_pu"], where="post", color="0.4", ls=":", lw=1)
+        a2.step(t_h, arr["ref_worst_line_loading_pct"], where="post", color="0.4", ls=":", lw=1,
+                label="worst line without GERs")  # fmt: skip
     lim = summary.get("bus_limits_pu") or [None, None]
     for v in lim:
         if v is not None:

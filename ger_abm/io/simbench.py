@@ -454,8 +454,11 @@ def build(settings: Settings) -> tuple[Layout, Path, dict[str, Any]]:
 def expand(raw: dict[str, Any], source: str) -> dict[str, Any]:
     """``raw`` with the ``[[ger]]`` and ``[[edge]]`` tables of its ``[simbench]`` feeder;
     a one-line ConfigError when the extra is not installed or the table is bad."""
+    from ger_abm.io.power_flow import read_options
+
     p = Problems(source)
     settings = read_settings(p, raw.get("simbench"))
+    read_options(p, raw.get("power_flow", {}))
     for key in ("ger", "edge", "topology"):
         if key in raw:
             p.add(key, "<tables>", "is made from [simbench]'s feeder; leave it out")
