@@ -162,11 +162,19 @@ def test_typed_sources_take_the_forecast_errors_seeded_per_agent(data: Path) -> 
     assert np.allclose(sc.gers[1].p_u_var_kw, pv - (20.0 + k % 7) - 4.0)
     one = GridModel(sc, seed=11).run().dp_kw
     assert np.array_equal(one, GridModel(sc, seed=11).run().dp_kw)
-    other = GridModel(sc, seed=12).run().dp_kw
-    assert not np.array_equal(one[:, 1], other[:, 1])
     assert np.all(one[:, 0] != 0)  # A: the synthetic AR(1) variation as before
     src = sc.gers[1].dp_source
     assert src is not None
+    # the run's dP of B is its source's, from B's stream of the run's seed (the engine's
+    # second child of the run's seed: agent 1 of the variation streams)
+    b_seq = np.random.SeedSequence(11).spawn(5)[1].spawn(2)[1]
+    first_hour = src(b_seq, 0, 3600).reshape(20, 180).mean(axis=1)
+    assert np.allclose(one[:20, 1], first_hour)
+    assert np.array_equal(src(b_seq, 0, 3600), src(np.random.SeedSequence(11).spawn(5)[1].spawn(2)[1], 0, 3600))
+    other = src(np.random.SeedSequence(12).spawn(5)[1].spawn(2)[1], 0, 3600)
+    assert not np.any(other == src(b_seq, 0, 3600))  # another seed, other draws
+    a_seq = np.random.SeedSequence(11).spawn(5)[1].spawn(2)[0]
+    assert not np.any(src(a_seq, 0, 3600) == src(b_seq, 0, 3600))  # per agent
     err = src(np.random.SeedSequence(11), 0, 720 * 60)
     per_slot = err.reshape(48, 900)
     assert np.all(per_slot == per_slot[:, :1])  # one draw per 15-min slot, held

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -53,11 +54,33 @@ def test_a_bad_simbench_table_is_one_line(tmp_path: Path) -> None:
     assert code == 2 and "ger = '<tables>' is made from [simbench]'s feeder" in err
 
 
+@pytest.fixture(scope="module", autouse=True)
+def own_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The tests' SimBench cache is their own (the user's is left alone)."""
+    folder = tmp_path_factory.mktemp("cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("GER_ABM_CACHE", str(folder))
+        simbench.load_grid.cache_clear()
+        yield folder
+        simbench.load_grid.cache_clear()
+
+
 @pytest.fixture(scope="module")
-def grid() -> simbench.Grid:
+def grid(own_cache: Path) -> simbench.Grid:
     if not simbench.available():
         pytest.skip('needs the data extra: pip install "ger-abm[data]"')
     return simbench.load_grid(simbench.DEFAULT_CODE)
+
+
+@needs_extra
+def test_the_cached_grid_is_simbenchs(grid: simbench.Grid, own_cache: Path) -> None:
+    """The second load reads the cache (the pickled net, the Parquet profiles): the same."""
+    again = simbench.load_grid.__wrapped__(simbench.DEFAULT_CODE)
+    assert any(own_cache.rglob("net.pickle")) and any(own_cache.rglob("profiles.parquet"))
+    for name in ("load_p", "load_q", "sgen_p"):
+        assert np.array_equal(getattr(again, name), getattr(grid, name))
+    assert again.load_p.shape == (35_136, 96) and again.sgen_p.shape == (35_136, 102)
+    assert again.net.bus.equals(grid.net.bus) and again.net.line.equals(grid.net.line)
 
 
 @needs_extra
