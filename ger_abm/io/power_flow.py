@@ -139,12 +139,12 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
             net.sgen["p_mw"] = p_sgen
             if _runpp(net):
                 vm = net.res_bus.vm_pu.reindex(mv).to_numpy(dtype=float)
-                worst = float(net.res_line.loading_percent.max())
+                ref_worst = float(net.res_line.loading_percent.max())
                 cols["ref_vm_min_pu"].append(float(np.nanmin(vm)))
                 cols["ref_vm_max_pu"].append(float(np.nanmax(vm)))
-                cols["ref_worst_line_loading_pct"].append(worst)
+                cols["ref_worst_line_loading_pct"].append(ref_worst)
                 ref_counts["outside"] += limits_broken(vm)
-                ref_counts["overloaded"] += worst > 100.0
+                ref_counts["overloaded"] += ref_worst > 100.0
             else:
                 ref_counts["failed"] += 1
                 for key in ("ref_vm_min_pu", "ref_vm_max_pu", "ref_worst_line_loading_pct"):
