@@ -583,7 +583,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     raw = read_toml(args.scenario)
     kind, sc = load_scenario(args.scenario)
     if args.until is not None:
-        parse_duration(args.until)  # bad input before any work
+        until = parse_duration(args.until)  # bad input before any work
+        if kind == "network" and until > sc.duration_ms and until % 180_000 == 0:
+            # profiles from files must cover the longer run too: read it again with it
+            from ger_abm.io.network_toml import network_from_dict
+
+            longer = {**raw, "run": {**raw.get("run", {}), "duration_min": until // 60_000}}
+            try:
+                network_from_dict(longer, args.scenario)
+            except ConfigError as exc:
+                raise ConfigError([f"--until = {args.until!r}: {exc}"]) from None
     seed = getattr(sc, "seed", 0) if args.seed is None else args.seed
     if seed < 0:
         raise ConfigError([f"--seed = {seed} must be >= 0"])

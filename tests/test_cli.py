@@ -69,7 +69,8 @@ def test_run_writes_the_tables_as_parquet(tmp_path: Path) -> None:
     assert main(["run", str(pair), "--out", str(out), "--until", "15min", "--seed", "3",
                  "--no-progress"]) == 0  # fmt: skip
     for stem in ("timeseries", "timeseries_without"):
-        csv_df = pd.read_csv(out / f"{stem}.csv")
+        # the round-trip parser: pandas 2.3's default is off by a few ulps
+        csv_df = pd.read_csv(out / f"{stem}.csv", float_precision="round_trip")
         got = pd.read_parquet(out / f"{stem}.parquet")
         assert list(got.columns) == list(csv_df.columns) and len(got) == 5
         pd.testing.assert_frame_equal(got, csv_df, rtol=1e-15, atol=0)

@@ -140,8 +140,10 @@ def test_parquet_is_the_csv(ring_run: tuple[NetworkScenario, object], tmp_path: 
     assert got.dtypes.iloc[:2].tolist() == [np.int64, np.int64]
     assert (got.dtypes.iloc[2:] == np.float64).all()
     pd.testing.assert_frame_equal(got, csv_df, check_exact=True)
-    # pandas' own float parser: the same frame, to the last bit or one ulp.
-    pd.testing.assert_frame_equal(got, pd.read_csv(tmp_path / "t.csv"), rtol=1e-15, atol=0)
+    # pandas' round-trip float parser: the same frame (its default parser is off by a few
+    # ulps under pandas 2.3, which the data extra's pandapower pins).
+    pd.testing.assert_frame_equal(got, pd.read_csv(tmp_path / "t.csv", float_precision="round_trip"),
+                                  rtol=1e-15, atol=0)  # fmt: skip
 
     schema = pq.read_schema(tmp_path / "t.parquet")
     assert schema.metadata == {b"case": b"ring", b"seed": b"7"}

@@ -259,3 +259,19 @@ def test_problems_of_several_profiles_are_reported_together(data: Path) -> None:
     err = refused(f)
     assert "2 problems" in err and "ger[1].u_profile.column = 'Z'" in err
     assert "edge[0].p_ref_kw.unit = 'GW'" in err
+
+
+def test_until_beyond_the_files_is_refused(data: Path) -> None:
+    """``--until`` longer than the scenario's duration: the files must cover it too (the
+    engine's profiles are cyclic, so a short file would silently wrap)."""
+    (data / "short.csv").write_text("time,L\n" + "".join(
+        f"2016-06-01 {h:02d}:{m:02d},{h + m}\n" for h in range(3) for m in (0, 15, 30, 45)))  # fmt: skip
+    f = scenario(data, b='u_profile = { file = "short.csv", column = "L" }')
+    assert cli("validate", str(f))[0] == 0  # 1 h + 1 h of horizon fits the 3 h
+    code, out, err = cli("run", str(f), "--until", "3h", "--out", str(data / "o"))
+    assert code == 2 and out == "" and len(err.splitlines()) == 1, err
+    assert ("--until = '3h': " in err and "ger[1].u_profile.file = 'short.csv' is too short for "
+            "the run: it covers 3 h from its start; the run needs 4 h") in err  # fmt: skip
+    assert not (data / "o").exists()
+    code, _, err = cli("run", str(f), "--until", "2h", "--out", str(data / "o"), "--no-progress")
+    assert code == 0, err

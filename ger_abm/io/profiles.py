@@ -143,7 +143,7 @@ class FileCache:
             if suffix in (".parquet", ".pq"):
                 df = pd.read_parquet(path)
             elif suffix == ".csv":
-                df = pd.read_csv(path)
+                df = pd.read_csv(path, float_precision="round_trip")  # exact, as written
             else:
                 why = "must be a .csv or .parquet file"
         except FileNotFoundError:
