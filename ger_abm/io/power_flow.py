@@ -52,27 +52,6 @@ def _runpp(net: Any) -> bool:
             return False
 
 
-KEYS = {"enabled", "reference"}
-
-
-def read_options(p: Problems, t: Any) -> dict[str, bool]:
-    """``[power_flow]``: ``enabled`` (default true), ``reference`` (default false: also
-    solve each step with SimBench's own values and no GER, for comparison)."""
-    out = {"enabled": True, "reference": False}
-    if not isinstance(t, dict):
-        p.add("power_flow", t, "must be a table ([power_flow])")
-        return out
-    for key in sorted(set(t) - KEYS):
-        p.add(f"power_flow.{key}", t[key],
-              f"is not a known field of [power_flow] (known: {', '.join(sorted(KEYS))})")  # fmt: skip
-    for key in sorted(KEYS & set(t)):
-        if not isinstance(t[key], bool):
-            p.add(f"power_flow.{key}", t[key], "must be true or false")
-        else:
-            out[key] = t[key]
-    return out
-
-
 def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The check of run ``res`` of the ``[simbench]`` scenario ``raw``: (the summary, the
     per-step columns)."""
@@ -81,7 +60,8 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
     t_wall = time.perf_counter()
     settings = simbench.read_settings(Problems("simbench"), raw["simbench"])
     assert settings is not None
-    reference = read_options(Problems("power_flow"), raw.get("power_flow", {}))["reference"]
+    options = simbench.read_power_flow(Problems("power_flow"), raw.get("power_flow", {}))
+    reference = options["reference"]
     grid = simbench.load_grid(settings.code)
     lay = simbench.layout(grid.net, settings.gers)
     net = copy.deepcopy(grid.net)

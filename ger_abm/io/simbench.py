@@ -139,6 +139,28 @@ def read_settings(p: Problems, t: Any) -> Settings | None:
     return Settings(**out) if len(p.items) == before else None
 
 
+POWER_FLOW_KEYS = {"enabled", "reference"}
+
+
+def read_power_flow(p: Problems, t: Any) -> dict[str, bool]:
+    """``[power_flow]``: ``enabled`` (default true), ``reference`` (default false: also
+    solve each step with SimBench's own values and no GER, for comparison)."""
+    out = {"enabled": True, "reference": False}
+    if not isinstance(t, dict):
+        p.add("power_flow", t, "must be a table ([power_flow])")
+        return out
+    for key in sorted(set(t) - POWER_FLOW_KEYS):
+        p.add(f"power_flow.{key}", t[key],
+              f"is not a known field of [power_flow] (known: {', '.join(sorted(POWER_FLOW_KEYS))})")  # fmt: skip
+    for key in sorted(POWER_FLOW_KEYS & set(t)):
+        if not isinstance(t[key], bool):
+            p.add(f"power_flow.{key}", t[key], "must be true or false")
+        else:
+            out[key] = t[key]
+    return out
+
+
+
 # ------------------------------------------------------------------ the grid, cached
 
 
@@ -454,11 +476,9 @@ def build(settings: Settings) -> tuple[Layout, Path, dict[str, Any]]:
 def expand(raw: dict[str, Any], source: str) -> dict[str, Any]:
     """``raw`` with the ``[[ger]]`` and ``[[edge]]`` tables of its ``[simbench]`` feeder;
     a one-line ConfigError when the extra is not installed or the table is bad."""
-    from ger_abm.io.power_flow import read_options
-
     p = Problems(source)
     settings = read_settings(p, raw.get("simbench"))
-    read_options(p, raw.get("power_flow", {}))
+    read_power_flow(p, raw.get("power_flow", {}))
     for key in ("ger", "edge", "topology"):
         if key in raw:
             p.add(key, "<tables>", "is made from [simbench]'s feeder; leave it out")
