@@ -63,7 +63,7 @@ def check(raw: dict[str, Any], res: Any) -> tuple[dict[str, Any], dict[str, np.n
     options = simbench.read_power_flow(Problems("power_flow"), raw.get("power_flow", {}))
     reference = options["reference"]
     grid = simbench.load_grid(settings.code)
-    lay = simbench.layout(grid.net, settings.gers)
+    lay = simbench.layout(grid.tables, settings.gers)
     net = copy.deepcopy(grid.net)
     n = len(lay.ger_bus)
     names = list(res.names)

@@ -127,6 +127,7 @@ class FileCache:
     def __init__(self) -> None:
         self.frames: dict[Path, Any] = {}
         self.failed: dict[Path, str] = {}
+        self.times: dict[tuple[Path, str], tuple[np.ndarray, Any]] = {}  # parsed, per column
 
     def frame(self, path: Path) -> tuple[Any, str]:
         """(DataFrame or None, why it could not be read)."""
@@ -299,9 +300,11 @@ def load_series(p: Problems, spec: ProfileSpec, where: str, cache: FileCache,
             return None
         col = df[tcol]
         is_dates = not pd.api.types.is_numeric_dtype(col)
-        if is_dates:
+        if is_dates and (spec.path, tcol) in cache.times:
+            t, origin = cache.times[(spec.path, tcol)]
+        elif is_dates:
             try:
-                times = pd.to_datetime(col)
+                times = col if pd.api.types.is_datetime64_any_dtype(col) else pd.to_datetime(col)
             except (ValueError, TypeError) as exc:
                 p.add(t_field, tcol, f"cannot be read as times in {name} ({' '.join(str(exc).split())[:120]})")
                 return None
@@ -313,6 +316,7 @@ def load_series(p: Problems, spec: ProfileSpec, where: str, cache: FileCache,
                 times = times.dt.tz_convert("UTC").dt.tz_localize(None)
             origin = times.iloc[0]
             t = (times - origin).dt.total_seconds().to_numpy() * 1000.0
+            cache.times[(spec.path, tcol)] = (t, origin)
         else:
             t = pd.to_numeric(col).to_numpy(dtype=float) * 1000.0
             origin = None

@@ -58,6 +58,7 @@ import pickle
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -184,16 +185,38 @@ def _atomic_write(path: Path, write: Any) -> None:
             os.unlink(tmp)
 
 
-@dataclass
+_TABLES = ("bus", "line", "switch", "trafo", "load", "sgen")
+
+
 class Grid:
     """A SimBench grid and its year of absolute profiles (MW, Mvar; row k = 15-min step k
-    from 2016-01-01 00:00)."""
+    from 2016-01-01 00:00).
 
-    net: Any
-    load_p: np.ndarray  # (T, loads)
-    load_q: np.ndarray
-    sgen_p: np.ndarray  # (T, sgens)
-    code: str
+    Attributes:
+        tables: the grid's tables (``bus``, ``line``, ``switch``, ``trafo``, ``load``,
+            ``sgen``: plain DataFrames, for the layout and the profiles, read without
+            importing pandapower).
+        net: the pandapower net (for the power flow), read from the cache when first asked.
+    """
+
+    def __init__(self, tables: Any, load_p: np.ndarray, load_q: np.ndarray, sgen_p: np.ndarray,
+                 code: str, net: Any = None, net_file: Path | None = None) -> None:  # fmt: skip
+        self.tables, self.load_p, self.load_q, self.sgen_p, self.code = tables, load_p, load_q, sgen_p, code
+        self._net, self._net_file = net, net_file
+
+    @property
+    def net(self) -> Any:
+        if self._net is None:
+            assert self._net_file is not None
+            with self._net_file.open("rb") as fh:
+                self._net = pickle.load(fh)
+        return self._net
+
+
+def _simbench_version() -> str:
+    from importlib.metadata import version
+
+    return version("simbench")
 
 
 @functools.lru_cache(maxsize=2)
@@ -202,20 +225,24 @@ def load_grid(code: str) -> Grid:
     cached); kept in the process for the power-flow check (which copies the net)."""
     require()
     import pandas as pd
-    import simbench as sb
 
-    folder = cache_dir() / f"simbench-{code}-{sb.__version__}"
+    folder = cache_dir() / f"simbench-{code}-{_simbench_version()}"
     net_file, prof_file = folder / "net.pickle", folder / "profiles.parquet"
+    tables_file = folder / "tables.pickle"
     try:
-        with net_file.open("rb") as fh:
-            net = pickle.load(fh)
+        with tables_file.open("rb") as fh:
+            tables = SimpleNamespace(**pickle.load(fh))
         prof = pd.read_parquet(prof_file)
-        n_l, n_s = len(net.load), len(net.sgen)
+        n_l, n_s = len(tables.load), len(tables.sgen)
         cols = prof.columns
-        return Grid(net, prof[cols[:n_l]].to_numpy(), prof[cols[n_l:2 * n_l]].to_numpy(),
-                    prof[cols[2 * n_l:2 * n_l + n_s]].to_numpy(), code)  # fmt: skip
+        if not net_file.is_file() or len(cols) != 2 * n_l + n_s:
+            raise ValueError("an incomplete cache")
+        return Grid(tables, prof[cols[:n_l]].to_numpy(), prof[cols[n_l:2 * n_l]].to_numpy(),
+                    prof[cols[2 * n_l:]].to_numpy(), code, net_file=net_file)  # fmt: skip
     except Exception:  # absent or unreadable: rebuild it
         pass
+    import simbench as sb
+
     try:
         net = sb.get_simbench_net(code)
     except Exception as exc:
@@ -229,12 +256,14 @@ def load_grid(code: str) -> Grid:
     table = pd.DataFrame(np.hstack([lp, lq, sp]), columns=[
         *(f"load_p_{i}" for i in net.load.index), *(f"load_q_{i}" for i in net.load.index),
         *(f"sgen_p_{i}" for i in net.sgen.index)])  # fmt: skip
+    plain = {name: pd.DataFrame(net[name]).copy() for name in _TABLES}
     try:
         _atomic_write(prof_file, lambda f: table.to_parquet(f))
         _atomic_write(net_file, lambda f: f.write_bytes(pickle.dumps(net)))
+        _atomic_write(tables_file, lambda f: f.write_bytes(pickle.dumps(plain)))
     except OSError:
         pass  # no cache: the next build loads it again
-    return Grid(net, lp, lq, sp, code)
+    return Grid(SimpleNamespace(**plain), lp, lq, sp, code, net=net)
 
 
 # ------------------------------------------------------------------ the layout
@@ -284,6 +313,7 @@ def layout(net: Any, n: int) -> Layout:
         if int(sg.bus) in weight:
             weight[int(sg.bus)] += abs(float(sg.p_mw))
     order = list(nx.dfs_postorder_nodes(tree, root))
+    children = {b: list(tree.successors(b)) for b in tree_nodes}
 
     def cut(threshold: float, split: bool) -> tuple[list[int], float]:
         """The subtrees cut at ``threshold`` (``split``: also at the busbar) and the
@@ -292,7 +322,7 @@ def layout(net: Any, n: int) -> Layout:
         roots: list[int] = []
         largest = 0.0
         for b in order:
-            w = weight[b] + sum(acc[c] for c in tree.successors(b))
+            w = weight[b] + sum(acc[c] for c in children[b])
             if b not in at_trafo and w >= threshold:
                 roots.append(b)
                 largest = max(largest, w)
@@ -301,7 +331,7 @@ def layout(net: Any, n: int) -> Layout:
         # the busbars cannot be cut: while what is left there reaches the threshold, its
         # heaviest uncut feeder becomes a part of its own
         left = acc[root]
-        for c in [] if not split else sorted((c for c in tree.successors(root) if c not in at_trafo and acc[c] > 0),
+        for c in [] if not split else sorted((c for c in children[root] if c not in at_trafo and acc[c] > 0),
                         key=lambda c: (-acc[c], c)):  # fmt: skip
             if left < threshold:
                 break
@@ -359,7 +389,7 @@ def _kind(sgen: Any) -> str:
 def part_profiles(grid: Grid, lay: Layout) -> dict[str, np.ndarray]:
     """Per GER, its part's load, PV, wind and other generation (kW, the year at 15 min),
     its subtree's export (generation - load), and the feeder's import at the grid port."""
-    net = grid.net
+    net = grid.tables
     n = len(lay.ger_bus)
     names = lay.names
     T = grid.load_p.shape[0]
@@ -412,10 +442,8 @@ def build(settings: Settings) -> tuple[Layout, Path, dict[str, Any]]:
     import pandas as pd
 
     grid = load_grid(settings.code)
-    lay = layout(grid.net, settings.gers)
-    import simbench as sb
-
-    folder = cache_dir() / f"simbench-{settings.code}-{sb.__version__}"
+    lay = layout(grid.tables, settings.gers)
+    folder = cache_dir() / f"simbench-{settings.code}-{_simbench_version()}"
     key = hashlib.sha256("-".join(map(str, lay.ger_bus)).encode()).hexdigest()[:12]
     table = folder / f"parts-{settings.gers}-{key}.parquet"
     meta = folder / f"parts-{settings.gers}-{key}.json"
