@@ -489,12 +489,15 @@ class UActuals:
     sources: tuple[tuple[str, np.ndarray, float], ...] = ()
     errors: ErrorParams | None = None
     _drawn: dict[tuple[Any, ...], np.ndarray] = field(default_factory=dict, repr=False)
+    _last: list[Any] = field(default_factory=list, repr=False)
 
     def slot_errors(self, seed: np.random.SeedSequence) -> np.ndarray:
         """Per slot, the U-layer's forecast error dP_U = dP_PV + dP_WT - dP_Load, kW:
         :meth:`UErrorModel.sample` over every slot at once, from the GER's own child of
         ``seed`` (so every block of the run, and a second run with the same seed, sees the
         same draws)."""
+        if self._last and self._last[0] is seed:  # the engine passes one object a GER
+            return np.asarray(self._last[1])
         key = (tuple(np.atleast_1d(seed.entropy)), tuple(seed.spawn_key))  # type: ignore[arg-type]
         if key not in self._drawn:
             n = max(s[1].size for s in self.sources)
@@ -514,9 +517,18 @@ class UActuals:
                 load_rating_kw=ratings["load"], pv_rating_kw=ratings["pv"],
                 wind_rating_kw=ratings["wind"],
             )  # fmt: skip
+        self._last[:] = [seed, self._drawn[key]]
         return self._drawn[key]
 
     def __call__(self, seed: np.random.SeedSequence, first: int, count: int) -> FloatArray:
+        on = self.errors is not None and self.errors.enabled and bool(self.sources)
+        if not self.fine and self.forecast_kw is None:  # the forecast held: its errors alone
+            a, b = first * self.sample_ms // SLOT_MS, ((first + count) * self.sample_ms - 1) // SLOT_MS
+            if not on:
+                return np.zeros(count)
+            if a == b:  # a block inside one slot (3-min blocks always are)
+                err = self.slot_errors(seed)
+                return np.full(count, err[a % err.size])
         out = np.zeros(count)
         slot = (np.arange(first, first + count) * self.sample_ms) // SLOT_MS
         for series, sign in self.fine:
