@@ -184,12 +184,16 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         import cProfile
 
         prof = cProfile.Profile()
+        cpu0 = time.process_time()
         prof.enable()
         res = model.run()
         prof.disable()
+        run_cpu_s = time.process_time() - cpu0
         prof.dump_stats(profile)
     else:
+        cpu0 = time.process_time()
         res = model.run()
+        run_cpu_s = time.process_time() - cpu0
     total_s = time.perf_counter() - t_start
     ru = resource.getrusage(resource.RUSAGE_SELF)
     out = {
@@ -202,6 +206,7 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         "build_s": build_s,
         "child_total_s": total_s,
         "cpu_s": ru.ru_utime + ru.ru_stime,
+        "run_cpu_s": run_cpu_s,
         "events": res.events,
         "messages": res.messages.get("sent", 0),
         "peak_rss_mb": ru.ru_maxrss / 1024,  # KB on Linux
@@ -270,6 +275,9 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "sim_h": round(r["hours"], 3),
             "runs": r["runs"],
             "wall_s": round(r["wall_s"], 2),
+            # CPU time of the model's run: on a shared machine wall time also holds the
+            # waits for a core; cpu_s / wall_s below 0.9 says the figures are loaded.
+            "cpu_s": round(r.get("run_cpu_s", math.nan), 2),
             "wall_range_s": f"{r['wall_min']:.2f}-{r['wall_max']:.2f}" if r["runs"] > 1 else "",
             "build_s": round(r["build_s"] + r["gen_s"], 2),
             "process_s": round(r["process_s"], 2),
@@ -289,10 +297,11 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
-    cols = ["N", "edges", "sim_h", "runs", "wall_s", "process_s", "events", "peak_rss_mb",
+    cols = ["N", "edges", "sim_h", "runs", "wall_s", "cpu_s", "process_s", "events", "peak_rss_mb",
             *(f"{p}_s" for p in PARTS), "rest_s", "residual_kwh", "wall_per_day_s",
             "exp_wall"]  # fmt: skip
-    head = {"wall_s": "wall_s(run)", "process_s": "wall_s(proc)", "wall_per_day_s": "s/24h",
+    head = {"wall_s": "wall_s(run)", "cpu_s": "cpu_s(run)", "process_s": "wall_s(proc)",
+            "wall_per_day_s": "s/24h",
             "peak_rss_mb": "peakRSS_MB", "residual_kwh": "residual_kWh"}  # fmt: skip
     cells = [[head.get(c, c) for c in cols]]
     for r in rows:
@@ -341,6 +350,10 @@ def figure(results: list[dict], path: Path, note: str) -> None:
     if ext:
         ax.plot(*zip(*ext, strict=True), "o", mfc="white", color="C0",
                 label="model's run, shorter run x 24 h / hours")  # fmt: skip
+    cpu = [r.get("run_cpu_s", math.nan) / r["hours"] * 24 for r in results]
+    if not all(math.isnan(c) for c in cpu):
+        ax.plot(ns, cpu, "s--", color="C1", lw=1, ms=4,
+                label="CPU time of the model's run (wall less the waits for a core)")  # fmt: skip
     lo, hi = min(ns), max([*ns, *TARGETS])
     ref = [day[0] * (x / ns[0]) for x in (lo, hi)]
     ax.plot([lo, hi], ref, ":", color="grey", label=r"$\propto N^1$ (through the first size)")
@@ -350,7 +363,7 @@ def figure(results: list[dict], path: Path, note: str) -> None:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("GERs N")
-    ax.set_ylabel("wall time per simulated day, s")
+    ax.set_ylabel("time per simulated day, s")
     ax.set_title("ger-abm scale: ring + chords, exact MMPC every 15 min", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
@@ -411,7 +424,19 @@ def main() -> None:
         action="store_true",
         help="generate and build each size, no run: time, RSS, n x n / n x m arrays",
     )
+    ap.add_argument("--replot", type=Path, metavar="TABLE.csv",
+                    help="draw --figure from a table this script wrote (--out), no run")  # fmt: skip
     args = ap.parse_args()
+    if args.replot:
+        if args.figure is None:
+            ap.error("--replot needs --figure")
+        with args.replot.open(newline="") as f:
+            table = [{"n": int(r["N"]), "hours": float(r["sim_h"]), "wall_s": float(r["wall_s"]),
+                      "run_cpu_s": float(r.get("cpu_s") or "nan"), "timings_s": {}}
+                     for r in csv.DictReader(f)]  # fmt: skip
+        figure(table, args.figure, f"redrawn from {args.replot.name}")
+        print(f"figure written to {args.figure}")
+        return
     if args.child:
         n, h, s = args.child
         child(int(n), float(h), int(s), args.profile_to, args.build_only)

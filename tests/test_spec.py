@@ -24,6 +24,13 @@ def test_unknown_and_bad_mmpc_options_are_named_together() -> None:
     assert "mmpc_options.max_iter = 1.5 must be an int in [1, 10000]" in text
 
 
+def test_reuse_solvers_must_be_a_bool() -> None:
+    sc = dataclasses.replace(random_scenario(0), mmpc_options={"reuse_solvers": 1})
+    with pytest.raises(ConfigError, match=r"mmpc_options.reuse_solvers = 1 must be true or false"):
+        sc.validate()
+    dataclasses.replace(sc, mmpc_options={"reuse_solvers": False}).validate()
+
+
 def test_options_follow_the_method() -> None:
     exact_opts = dataclasses.replace(
         random_scenario(0), mmpc_method="ga", mmpc_options={"max_nodes": 2}
@@ -48,7 +55,14 @@ def test_options_reach_the_solver(monkeypatch: pytest.MonkeyPatch) -> None:
         random_scenario(1), duration_ms=1_800_000, mmpc_options={"max_nodes": 2}
     )
     assert simulate(sc).success
-    assert seen and all(o == {"max_nodes": 2} for o in seen)
+    assert seen and all({k: v for k, v in o.items() if k != "cache"} == {"max_nodes": 2}
+                        for o in seen)  # fmt: skip
+    # and each GER its own solver cache (the engine's, not a scenario option)
+    from ger_abm.control.exact import SolverCache
+
+    caches = {id(o["cache"]) for o in seen}
+    assert all(isinstance(o["cache"], SolverCache) for o in seen)
+    assert len(caches) == len(sc.gers)
 
 
 def test_ga_options_and_warm_start_reach_the_solver(monkeypatch: pytest.MonkeyPatch) -> None:

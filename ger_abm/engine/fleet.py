@@ -17,6 +17,7 @@ counted, so that the ledger ``in = stored + losses + curtailed`` always closes.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +25,22 @@ import numpy as np
 from ger_abm.control._checks import FloatArray
 
 KWMS_PER_KWH = 3_600_000.0
+
+
+def ar1_filter(x: FloatArray, a: FloatArray, y_prev: FloatArray) -> FloatArray:
+    """The variation's AR(1) filter ``y(t) = a y(t - 1) + x(t)`` down a block's rows.
+
+    ``x`` (samples, n), ``a`` (n,) the coefficients, ``y_prev`` (n,) the state before the
+    block's first row.  One vector operation per sample across the whole fleet instead of
+    one ``scipy.signal.lfilter`` call per agent; bit for bit the same values as
+    ``lfilter([1], [1, -a_i], x[:, i], zi=[a_i y_prev_i])`` (a differential test holds it).
+    """
+    y = np.empty_like(x)
+    prev = np.asarray(y_prev, dtype=float)
+    for t in range(x.shape[0]):
+        prev = x[t] + a * prev
+        y[t] = prev
+    return y
 
 
 @dataclass
@@ -51,6 +68,17 @@ class Ledger:
         """(n,) kWh: in - stored - losses - curtailed (0 up to rounding)."""
         stored = e_now - self.e_start
         return self.u_in + self.port_in + self.ext_in - stored - self.losses - self.curtailed
+
+    def network_residual(self, e_now: FloatArray, bus_stored: FloatArray) -> float:
+        """kWh: the whole network's in - stored - losses - curtailed (ports between GERs
+        cancel), every term of every GER summed exactly (``math.fsum``): what is left is
+        the per-GER integrations' own rounding, not the summation's over N GERs, whose
+        error grows with N and the terms' size (a float sum of 1,000 GERs' day-long terms
+        loses ~1e-9 kWh to it)."""
+        stored = e_now - self.e_start
+        terms = (self.u_in, self.ext_in, self.port_in, -stored, -bus_stored, -self.losses,
+                 -self.curtailed)  # fmt: skip
+        return math.fsum(np.concatenate([np.asarray(t, dtype=float).ravel() for t in terms]))
 
 
 @dataclass
