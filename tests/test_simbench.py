@@ -182,6 +182,9 @@ def test_the_day_runs_with_the_power_flow_in_its_summary(tmp_path: Path) -> None
     assert all(0.9 < lo <= hi < 1.1 for lo, hi in zip(per["vm_min_pu"], per["vm_max_pu"], strict=True))
     assert pf["vm_min_pu"] == min(per["vm_min_pu"]) and pf["vm_max_pu"] == max(per["vm_max_pu"])
     assert pf["worst_line_loading_pct"] == max(per["worst_line_loading_pct"]) > 0
+    ref = pf["reference"]  # the day solves SimBench's own grid beside it
+    assert ref["not_converged"] == 0 and "without GERs (SimBench's own values)" in stdout
+    assert abs(ref["vm_max_pu"] - pf["vm_max_pu"]) < 0.01 and ref["worst_line_loading_pct"] > 0
     assert (out / "fig_power_flow.png").stat().st_size > 10_000
     assert len((out / "power_flow.csv").read_text().splitlines()) == 9
     assert s["energy_residual_kwh"] < 1e-6
@@ -195,3 +198,17 @@ def test_the_week_extends_the_day() -> None:
     assert sc.duration_ms == 7 * 86_400_000 and len(sc.gers) == 8
     assert [g.role for g in sc.gers].count("master") == 1
     assert all(g.dp_source is not None for g in sc.gers)  # the forecast errors
+
+
+@needs_extra
+def test_the_power_flow_can_be_off(tmp_path: Path) -> None:
+    f = tmp_path / "off.toml"
+    f.write_text(f'[case]\nextends = "{DAY}"\n[power_flow]\nenabled = false\n')
+    code, stdout, err = cli("run", str(f), "--out", str(tmp_path / "o"), "--until", "30min",
+                            "--no-progress")  # fmt: skip
+    assert code == 0, err
+    assert "power_flow" not in json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert not (tmp_path / "o" / "power_flow.csv").exists() and "power flow" not in stdout
+    f.write_text(f'[case]\nextends = "{DAY}"\n[power_flow]\nreference = "yes"\n')
+    code, _, err = cli("validate", str(f))
+    assert code == 2 and "power_flow.reference = 'yes' must be true or false" in err
