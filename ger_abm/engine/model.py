@@ -523,6 +523,10 @@ class GridModel(mesa.Model):
                     self.var_state[i] = sig[i] * rng.standard_normal()
             block = ar1_filter(noise * gain, a, self.var_state)
             self.var_state = block[-1].copy()
+            for i, g in enumerate(sc.gers):  # profiles from files (io.profiles): their dP
+                if g.dp_source is not None:
+                    seq: Any = self.var_rngs[i].bit_generator.seed_seq
+                    block[:, i] += g.dp_source(seq, now // sc.sample_ms, n_s)
             first = False
             self.fleet.new_block(now, block)
             if now % MMPC_PERIOD_MS == 0:
