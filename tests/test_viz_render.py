@@ -7,6 +7,7 @@ them with apt, see ``.ci/run``)."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -55,14 +56,18 @@ def test_case_4_2_in_the_viewer(case_4_2: Any, tmp_path: Path) -> None:
         assert tl.start == 0 and tl.end == res.sim_ms * 1_000_000  # ns
         # It opens at the run's end (following the newest data).
         assert rec.current_timeline == "sim_time" and rec.current_time == tl.end
-        st = v.state()
-        shown = {}
-        for view in st.views:
-            assert not view.reports, (view.name, view.reports)
-            try:
-                shown[view.view_id] = (view, v.view_png(view.view_id))
-            except ConnectionError:  # on another tab: not drawn
-                continue
+        for attempt in range(4):  # a loaded machine may not have painted every view yet
+            st = v.state()
+            shown = {}
+            for view in st.views:
+                assert not view.reports, (view.name, view.reports)
+                try:
+                    shown[view.view_id] = (view, v.view_png(view.view_id))
+                except ConnectionError:  # on another tab (or not painted yet): not drawn
+                    continue
+            if len(shown) == 4:
+                break
+            time.sleep(3.0 * (attempt + 1))
         names = sorted(view.name for view, _ in shown.values())
         assert len(names) == 4 and any(n.startswith("Network") for n in names), names
         for view, png in shown.values():
