@@ -92,3 +92,29 @@ def test_bad_edge_defaults_link_values_are_refused_when_every_edge_names_its_lin
     raw["edge_defaults"]["link"] = "fibre"
     raw["edge_defaults"]["latency_ms"] = 3
     assert len(network_from_dict(raw, "x.toml").edges) == 14
+
+
+def test_ger_positions_are_read_all_or_none() -> None:
+    """``[[ger]] position = [x, y]``: every GER's map place, or none; a bad one is named in
+    the file's terms."""
+    raw = read_toml(SCENARIO_DIR / "ten_ger_day.toml")
+    for i, g in enumerate(raw["ger"]):
+        g["position"] = [float(i), float(i % 3)]
+    sc = network_from_dict(raw, "x.toml")
+    assert [g.position for g in sc.gers] == [(float(i), float(i % 3)) for i in range(10)]
+    del raw["ger"][4]["position"]
+    with pytest.raises(ConfigError) as info:
+        network_from_dict(raw, "x.toml")
+    assert info.value.records == (
+        Problem("ger[0].position", [0.0, 0.0],
+                "but ger[4] has none: give every GER a position, or none"),
+    )  # fmt: skip
+    raw["ger"][4]["position"] = [1.0, "north"]
+    raw["ger"][5]["position"] = [1.0, 2.0, 3.0]
+    with pytest.raises(ConfigError) as info:
+        network_from_dict(raw, "x.toml")
+    assert [(q.field, q.why) for q in info.value.records] == [
+        ("ger[4].position", "must be [x, y], two finite numbers"),
+        ("ger[5].position", "must be [x, y], two finite numbers"),
+    ]
+    assert all(g.position is None for g in load_network(SCENARIO_DIR / "ten_ger_day.toml").gers)

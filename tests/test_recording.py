@@ -251,3 +251,50 @@ def test_network_picture_and_messages_in_flight(tmp_path: Path) -> None:
     assert red > 0  # lost ones marked
     # While messages are on their way they move from the sender towards the receiver.
     assert len({tuple(np.round(q, 3)) for pts in pos for q in (pts or [])}) > 4 * len(res.edges)
+
+
+def test_the_scenario_s_map_places_the_gers_in_the_picture_and_the_figure(tmp_path: Path) -> None:
+    """GERs with ``position`` are drawn where the scenario puts them (centred and scaled),
+    in the recording's graph and in the topology figure; without, the seeded layout."""
+    import dataclasses
+
+    import rerun.chunk as rc
+
+    from ger_abm.io.recording import MAP_SCALE, fit_positions, node_positions
+    from ger_abm.io.recording import write_recording as wr
+
+    sc = random_scenario(3, n=5, duration_ms=900_000)
+    where = [(10.0 * i, 100.0 - 7.0 * i * i) for i in range(5)]
+    placed = dataclasses.replace(
+        sc, gers=tuple(dataclasses.replace(g, position=p) for g, p in zip(sc.gers, where, strict=True))
+    )
+    res = simulate(placed)
+    np.testing.assert_array_equal(res.positions, np.array(where))
+    assert simulate(sc).positions is None
+
+    def graph_xy(rrd: Path) -> np.ndarray:
+        for chunk in rc.RrdReader(str(rrd)).stream():
+            if chunk.entity_path == "/network/graph":
+                b = chunk.to_record_batch().to_pydict()
+                if "GraphNodes:positions" in b:
+                    return np.array(b["GraphNodes:positions"][0], dtype=float)
+        raise AssertionError("no graph nodes")
+
+    expect = fit_positions(np.array(where)) * np.array([MAP_SCALE, -MAP_SCALE])
+    np.testing.assert_allclose(graph_xy(wr(res, tmp_path / "placed.rrd")), expect, rtol=1e-6)
+    seeded = node_positions(5, res.edges) * np.array([MAP_SCALE, -MAP_SCALE])
+    np.testing.assert_allclose(graph_xy(wr(simulate(sc), tmp_path / "seeded.rrd")), seeded,
+                               rtol=1e-6)  # fmt: skip
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from viz.tracking import draw_topology
+
+    fig, ax = plt.subplots()
+    draw_topology(ax, res)
+    (nodes,) = ax.collections  # the GERs, one scatter
+    plt.close(fig)
+    np.testing.assert_allclose(nodes.get_offsets(), fit_positions(np.array(where)))

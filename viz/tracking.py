@@ -19,7 +19,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ger_abm.engine import SimulationResult
-from ger_abm.io.recording import focus_gers, node_positions, soc_of, worst_u_bus_ger
+from ger_abm.io.recording import (
+    fit_positions,
+    focus_gers,
+    node_positions,
+    soc_of,
+    worst_u_bus_ger,
+)
 from ger_abm.studies.network_case import u_bus_deviation_pct
 
 #: Up to this many GERs a panel draws one line per GER; above, the min-max band, the mean
@@ -150,6 +156,9 @@ def draw_topology(ax: Any, res: SimulationResult, masters: tuple[int, ...] = (),
     coloured by the run's mean SOC, links as wide as their mean |power|, each labelled
     with its mean power (kW, into its first GER) and the messages it lost, placed along
     the link where it overlaps no other label or node.  Returns the label artists."""
+    mapped = getattr(res, "positions", None)
+    if positions is None and mapped is not None:
+        positions = fit_positions(mapped)  # the scenario's map, as the recording's
     xy = node_positions(len(res.names), res.edges) if positions is None else positions
     xy = np.asarray(xy, dtype=float)
     p = np.asarray(res.edge_kw, dtype=float)

@@ -262,6 +262,8 @@ class SimulationResult:
             ``not_this_period``, each such use (slave, master, time, what was used).
         network: what a timing study reads (:meth:`GridModel._network_report`).
         timings_s: wall time spent per part of the model, s.
+        positions: (n, 2) the GERs' places on the scenario's map (``[[ger]] position``),
+            or None where it gives none.
     """
 
     t_ms: np.ndarray
@@ -298,6 +300,7 @@ class SimulationResult:
     mmpc_failures: tuple[dict[str, Any], ...] = ()
     columns: dict[str, np.ndarray] | None = None
     plans: dict[str, Any] | None = None
+    positions: FloatArray | None = None
     network: dict[str, Any] | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -973,6 +976,13 @@ class GridModel(mesa.Model):
         wall = time.perf_counter() - wall0
         return self._result(end, wall, partial=end < until)
 
+    def _positions(self) -> FloatArray | None:
+        """(n, 2) the GERs' map positions from the scenario, or None (not every GER has one)."""
+        pos = [g.position for g in self.scenario.gers]
+        if not pos or any(p is None for p in pos):
+            return None
+        return np.array(pos, dtype=float).reshape(-1, 2)
+
     def _network_report(self, stack: dict[str, np.ndarray]) -> dict[str, Any]:
         """Messages per kind (sent, delivered, lost, dropped on a down link, late), one-way
         delay quantiles overall and per link, FCS exchanges complete before their
@@ -1066,6 +1076,7 @@ class GridModel(mesa.Model):
             timings_s=dict(self.timings),
             names=tuple(g.name for g in self.scenario.gers),
             edges=self.edge_list,
+            positions=self._positions(),
             me_ref_kwh=stack["me_ref_kwh"],
             e_ref_kwh=stack["e_ref_kwh"],
             ext_kw=stack["ext_kw"],

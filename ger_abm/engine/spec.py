@@ -107,6 +107,9 @@ class GerSpec:
             block as ``dp_source(seed, first, count)`` with the GER's own seed sequence
             (a child of the run's seed), the first sample's index in true time and the
             number of samples; returns ``count`` values, kW, added to the AR(1) dP.
+        position: (x, y) its place on a map of the network (any unit, y up), where the
+            recording and the topology figure draw it; every GER has one or none (then a
+            seeded layout is drawn).
     """
 
     name: str
@@ -127,6 +130,7 @@ class GerSpec:
     clock_offset_ms: int = 0
     clock_drift_ppm: float = 0.0
     dp_source: Callable[[np.random.SeedSequence, int, int], FloatArray] | None = None
+    position: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -259,6 +263,13 @@ class NetworkScenario:
                 )
             elif isinstance(g.name, str):
                 names_seen[g.name] = i
+        placed = [i for i, g in enumerate(self.gers) if g.position is not None]
+        if placed and len(placed) < n:
+            first = next(i for i, g in enumerate(self.gers) if g.position is None)
+            k = placed[0]
+            p.add(f"gers[{k}].position", list(self.gers[k].position or ()),
+                  f"but {p.name(f'gers[{first}]')} has none: give every GER a position, or "
+                  "none")  # fmt: skip
         seen: set[tuple[int, int]] = set()
         ports = [int(g.grid is not None) for g in self.gers]
         for k, e in enumerate(self.edges):
@@ -324,6 +335,12 @@ class NetworkScenario:
     def _validate_ger(p: Problems, i: int, g: GerSpec, known_tracking: tuple[str, ...]) -> None:
         w = f"gers[{i}]"
         check_name(p, f"{w}.name", g.name)
+        if g.position is not None and not (
+            isinstance(g.position, tuple) and len(g.position) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in g.position)
+        ):  # fmt: skip
+            p.add(f"{w}.position", g.position, "must be [x, y], two finite numbers")
         if g.role not in ("master", "slave"):
             p.add(f"{w}.role", g.role, "must be 'master' or 'slave'")
         energies = [

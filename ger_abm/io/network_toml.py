@@ -134,7 +134,8 @@ _GER_STRINGS = {"name", "role", "tracking"}
 #: A GER's profiles from files (ger_abm.io.profiles): (key, sign in p_u_var, source kind).
 _U_PROFILES = (("u_profile", 1.0, ""), ("load_profile", -1.0, "load"),
                ("pv_profile", 1.0, "pv"), ("wind_profile", 1.0, "wind"))  # fmt: skip
-_GER_KEYS = (_GER_STRINGS | set(_GER_NUMBERS) | {"clock_offset_ms", "clock_drift_ppm", "u_actual"}
+_GER_KEYS = (_GER_STRINGS | set(_GER_NUMBERS) | {"clock_offset_ms", "clock_drift_ppm", "u_actual",
+                                                  "position"}
              | {key for key, _, _ in _U_PROFILES})  # fmt: skip
 #: A link's own keys (in [links.<name>], [edge_defaults] and [[edge]]).
 _LINK_KEYS = {"latency_ms", "jitter", "jitter_ms", "loss", "burst", "bandwidth_kbps"}
@@ -389,6 +390,10 @@ def network_from_dict(
             strings[key] = r.string(merged, key, origin, default)
         if strings["name"] is not None:
             index_of[strings["name"]] = i
+        names[f"gers[{i}].position"] = f"{where}.position"
+        pos = t.get("position")
+        if pos is not None:  # [x, y]; the spec checks the numbers
+            values["position"] = tuple(pos) if isinstance(pos, list) else pos
         if "grid_p_ref_kw" not in merged:
             for key in ("grid_p_rn_kw", "grid_alpha"):
                 if key in t:

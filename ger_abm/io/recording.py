@@ -368,7 +368,7 @@ def write_recording(
         application_id, recording_id: the recording's identity (fixed: reproducible files).
         messages: include the message log.
         positions: (n, 2) the GERs' places in the network picture (any unit); default
-            :func:`node_positions`.
+            the scenario's (``res.positions``), else :func:`node_positions`.
         active: the tab the viewer shows first (:func:`blueprint`; default Overview).
 
     Returns:
@@ -451,7 +451,12 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
         _aggregates(rec, "network/mp_c", t_end, np.asarray(res.mp_c_kw))
     if res.u_bus is not None and res.u_bus["t_ms"].size:
         _u_bus_aggregates(rec, res.u_bus, res.sim_ms)
-    xy = node_positions(len(res.names), res.edges) if positions is None else _fit(positions)
+    if positions is None:
+        positions = getattr(res, "positions", None)  # the scenario's map, where it has one
+    if positions is None:
+        xy = node_positions(len(res.names), res.edges)
+    else:
+        xy = fit_positions(positions)
     rr.log("network/graph",
            rr.GraphNodes(list(res.names), labels=list(res.names),
                          positions=xy * np.array([MAP_SCALE, -MAP_SCALE])),
@@ -493,7 +498,7 @@ _KEY = (
 _NO_FLIGHT = "  (This recording leaves the messages in flight out: too many to draw.)"
 
 
-def _fit(positions: np.ndarray) -> np.ndarray:
+def fit_positions(positions: np.ndarray) -> np.ndarray:
     """Given positions (n, 2) centred and scaled so the largest coordinate is 1."""
     xy = np.asarray(positions, dtype=float).reshape(-1, 2)
     xy = xy - (xy.max(axis=0) + xy.min(axis=0)) / 2
