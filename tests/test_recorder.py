@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ger_abm.engine import GridModel
 from ger_abm.engine.recorder import COLUMNS, Column, MessageLog, Recorder
@@ -164,3 +166,68 @@ def test_per_link_delays_grouped_once_equal_the_masked_reference() -> None:
     got = message_report(log, names, edges=edges)["delay_ms_per_link"]
     want = _naive_per_link(log, names, edges)
     assert list(got) == list(want) and got == want
+
+
+class _ListLog:
+    """The message log as it was, in Python lists: the reference of the typed one."""
+
+    def __init__(self) -> None:
+        self.log: dict[str, list] = {k: [] for k in MessageLog.FIELDS}
+        self._in_flight: dict[tuple[int, int | None], list[int]] = {}
+
+    def observe(self, msg, delay, status="delivered"):  # type: ignore[no-untyped-def]
+        log = self.log
+        if status == "delivered":
+            rows = self._in_flight.get((id(msg), delay))
+            if rows:
+                row = rows.pop(0)
+                if not rows:
+                    del self._in_flight[(id(msg), delay)]
+                log["delay_ms"][row] = delay
+                log["status"][row] = "delivered"
+                return
+        elif status == "in_flight":
+            self._in_flight.setdefault((id(msg), delay), []).append(len(log["kind"]))
+            delay = None
+        for k, v in zip(("kind", "src", "dst", "sent_ms"), (msg.kind, msg.src, msg.dst, msg.sent_ms),
+                        strict=True):  # fmt: skip
+            log[k].append(v)
+        log["delay_ms"].append(-1 if delay is None else delay)
+        log["status"].append(status)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.array(self.log[k], dtype=np.int64) for k in ("src", "dst", "sent_ms", "delay_ms")}
+        return {"kind": np.array(self.log["kind"], dtype=str), **out,
+                "status": np.array(self.log["status"], dtype=str)}  # fmt: skip
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["pc", "offer", "accept", "plan", "my_kind"]),
+                          st.integers(0, 5), st.integers(0, 5), st.integers(0, 10**9),
+                          st.sampled_from(["in_flight", "lost", "down", "delivered"]),
+                          st.integers(0, 5_000), st.booleans()),
+                max_size=60))  # fmt: skip
+def test_the_typed_message_log_equals_the_list_one(ops: list) -> None:
+    """Differential: sends in flight (some delivered later, some twice over the same
+    message object), losses, drops and direct deliveries give the same arrays, dtypes
+    included, as the list-based log; and about 36 bytes a message."""
+    from ger_abm.engine.network import Message
+
+    typed, ref = MessageLog(), _ListLog()
+    pending = []
+    for kind, src, dst, t, status, delay, deliver in ops:
+        msg = Message(kind, src, dst, t, 0, 0.0)
+        d = delay if status in ("in_flight", "delivered") else None
+        for log in (typed, ref):
+            log.observe(msg, d, status)
+        if status == "in_flight" and deliver:
+            pending.append((msg, d))
+    for msg, d in pending:
+        for log in (typed, ref):
+            log.observe(msg, d, "delivered")
+    a, b = typed.arrays(), ref.arrays()
+    assert list(a) == list(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        assert a[k].dtype == b[k].dtype, k
+    assert typed.nbytes() == 36 * len(typed)

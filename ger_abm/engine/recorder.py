@@ -12,6 +12,7 @@ Reporters see the model and, at an interval's end, the means over the interval
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -127,42 +128,73 @@ class MessageLog:
     Register :meth:`observe` with :class:`~ger_abm.engine.network.MessageNetwork`: a
     message's row is written when it is sent and, if it was in flight, completed when it
     is delivered.
+
+    The rows are kept in typed arrays (``array.array``: 8 bytes an integer, 2 a kind or
+    status code), about 36 bytes a message: a day of 10,000 GERs sends some 18 million,
+    which Python lists of int and str objects held at about 300 bytes each.
     """
 
     FIELDS = ("kind", "src", "dst", "sent_ms", "delay_ms", "status")
 
     def __init__(self) -> None:
-        self.log: dict[str, list[Any]] = {k: [] for k in self.FIELDS}
+        self._kind = array("h")
+        self._src = array("q")
+        self._dst = array("q")
+        self._sent = array("q")
+        self._delay = array("q")
+        self._status = array("h")
+        self._codes: dict[str, dict[str, int]] = {"kind": {}, "status": {}}
         # (id of the message, its delay) -> its rows while in flight; rows of one key are
         # the same message sent twice with the same delay, alike in every field.
         self._in_flight: dict[tuple[int, int | None], list[int]] = {}
 
+    def _code(self, field: str, text: str) -> int:
+        codes = self._codes[field]
+        code = codes.get(text)
+        if code is None:
+            code = codes[text] = len(codes)
+        return code
+
     def observe(self, msg: Message, delay: int | None, status: str = "delivered") -> None:
-        log = self.log
         if status == "delivered":
             rows = self._in_flight.get((id(msg), delay))
             if rows:
                 row = rows.pop(0)
                 if not rows:
                     del self._in_flight[(id(msg), delay)]
-                log["delay_ms"][row] = delay
-                log["status"][row] = "delivered"
+                assert delay is not None
+                self._delay[row] = delay
+                self._status[row] = self._code("status", "delivered")
                 return
         elif status == "in_flight":
-            self._in_flight.setdefault((id(msg), delay), []).append(len(log["kind"]))
+            self._in_flight.setdefault((id(msg), delay), []).append(len(self._src))
             delay = None
-        log["kind"].append(msg.kind)
-        log["src"].append(msg.src)
-        log["dst"].append(msg.dst)
-        log["sent_ms"].append(msg.sent_ms)
-        log["delay_ms"].append(-1 if delay is None else delay)
-        log["status"].append(status)
+        self._kind.append(self._code("kind", msg.kind))
+        self._src.append(msg.src)
+        self._dst.append(msg.dst)
+        self._sent.append(msg.sent_ms)
+        self._delay.append(-1 if delay is None else delay)
+        self._status.append(self._code("status", status))
+
+    def __len__(self) -> int:
+        return len(self._src)
+
+    def nbytes(self) -> int:
+        """Bytes the rows take (the typed arrays' buffers)."""
+        cols = (self._kind, self._src, self._dst, self._sent, self._delay, self._status)
+        return sum(c.itemsize * len(c) for c in cols)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {k: np.array(self.log[k], dtype=np.int64) for k in ("src", "dst", "sent_ms",
-                                                                   "delay_ms")}  # fmt: skip
-        return {"kind": np.array(self.log["kind"], dtype=str), **out,
-                "status": np.array(self.log["status"], dtype=str)}  # fmt: skip
+        def ints(col: array) -> np.ndarray:
+            return np.array(col, dtype=np.int64)
+
+        def texts(field: str, col: array) -> np.ndarray:
+            table = np.array(list(self._codes[field]), dtype=str)
+            return table[np.array(col, dtype=np.intp)] if len(col) else np.array([], dtype=str)
+
+        return {"kind": texts("kind", self._kind), "src": ints(self._src),
+                "dst": ints(self._dst), "sent_ms": ints(self._sent),
+                "delay_ms": ints(self._delay), "status": texts("status", self._status)}  # fmt: skip
 
 
 QUANTILES = (0.5, 0.95, 0.99)
