@@ -539,6 +539,7 @@ def solve_exact(
     # Round-off J (about 1e-8 kW) held as J would pin in-band ports to a band's edge: zero
     # it; if that leaves no plan (a J of 1e-6 kW that was real), hold the exact values.
     j_clean = np.where(np.abs(j_exact) <= _J_ZERO_KW, 0.0, j_exact)
+    directions = (p_b >= 0).astype(int)  # stage 1's: stage 2's first incumbent and guess
     for j_star in (j_clean, j_exact):
         tie, tqp = cache.split(
             problem,
@@ -548,7 +549,7 @@ def solve_exact(
         )
         x2, ok2, msg2, it2, info2 = _branch_and_bound(
             problem, tie, None, max_iter, max_nodes, gap_rel, gap_abs,
-            start=(p_b >= 0).astype(int), qp=tqp, guess=(p_b >= 0).astype(int),
+            start=directions, qp=tqp, guess=directions,
         )  # fmt: skip
         n_it += it2
         info["qp_solves"] = int(info["qp_solves"]) + int(info2["qp_solves"])  # type: ignore[call-overload]
