@@ -367,6 +367,7 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
     lines = [f"{sc.name}: {res.t_ms.size} intervals of 3 min, {len(res.names)} GERs, seed {seed}; "
              f"{res.events:,} events in {res.wall_s:.2f} s; energy residual "
              f"{data['energy_residual_kwh']:.2e} kWh"]  # fmt: skip
+    lines.extend(_fault_lines(res))
     if "u_bus_max_deviation_pct" in data:
         lines.append(f"device model: max |u_bus - rated| {data['u_bus_max_deviation_pct']:.2f} % "
               f"({data['u_bus_worst_ger']} at {data['u_bus_worst_at_ms'] / 1000:g} s) [<= 5 %]; "
@@ -389,6 +390,7 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
               f"{data['rms_delta_e_without_kwh']:.3f} kWh (ratio "
               f"{data['rms_ratio_with_over_without']:.3f})")  # fmt: skip
     failures = data.get("mmpc_failure_count", 0)
+    failures -= sum(1 for f in data.get("mmpc_failures", []) if "fault" in f)  # the faults'
     if failures:
         _warn(f"{failures} MMPC solve(s) did not succeed; the GER kept the plan in force "
               "(summary.json: success false, mmpc_failures)")  # fmt: skip
@@ -406,6 +408,30 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
         where = "after the run had finished; the results are whole"
     return _Outcome(lines=lines, partial=partial, stopped_at_ms=stopped, where=where,
                     results=[res])  # fmt: skip
+
+
+def _fault_lines(res: Any) -> list[str]:
+    """The faults' and the invariants' lines of a network run's report."""
+    lines = []
+    if res.faults:
+        began = sum(1 for f in res.faults if f["began"])
+        failed = sum(1 for f in res.mmpc_failures if "fault" in f)
+        lines.append(f"faults: {began} of {len(res.faults)} began; {failed} MMPC solves failed "
+                     "under solver faults (summary.json: faults, events)")  # fmt: skip
+    inv = res.invariants or {}
+    if inv:
+        bad = sum(int(c.get("violations", 0)) for c in inv.values())
+        b = inv["buffer_bounds"]
+        line = (f"invariants: {bad} violations; ledger within {inv['ledger']['worst_kwh']:.1e} "
+                f"kWh; edges at most {100 * inv['edge_rating']['worst_ratio']:.0f} % of their "
+                f"capacity; {b['protections']} protection episodes ({b['curtailed_kwh']:.1f} "
+                "kWh curtailed)")  # fmt: skip
+        if "u_bus_band" in inv:
+            line += f"; {inv['u_bus_band']['trips']} trips"
+        lines.append(line)
+        if bad:
+            _warn(f"{bad} invariant violations (summary.json: invariants, events)")
+    return lines
 
 
 # ------------------------------------------------------------------ where a run may write

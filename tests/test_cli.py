@@ -51,7 +51,7 @@ def test_run_until_with_recording(tmp_path: Path) -> None:
     assert main(args) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["sim_ms"] == 2_700_000 and s["intervals"] == 15 and s["seed"] == 3
-    assert s["energy_residual_kwh"] < 1e-6 and s["events"] > 0 and s["wall_s"] > 0
+    assert s["energy_residual_kwh"] < 1e-6 and s["kernel_events"] > 0 and s["wall_s"] > 0
     assert rrd.stat().st_size > 0
     assert not list(tmp_path.glob(".*partial*"))
 

@@ -67,11 +67,15 @@ def test_message_report_counts_per_kind_and_delay_quantiles() -> None:
         log.observe(Message("pc", d % 2, 1 - d % 2, 0, 0, 0.0), d, "delivered")
     log.observe(Message("offer", 1, 2, 0, 0, 0.0), None, "lost")
     log.observe(Message("offer", 2, 1, 0, 0, 0.0), None, "down")
+    to_offline = Message("offer", 0, 2, 0, 0, 0.0)  # arrives when its receiver is offline
+    log.observe(to_offline, 7, "in_flight")
+    log.observe(to_offline, 7, "offline")
     rep = message_report(log.arrays(), ("A", "B", "C"), {"offer": 3})
-    assert rep["per_kind"]["pc"] == {"sent": 100, "delivered": 100, "lost": 0,
-                                     "dropped_down": 0, "in_flight": 0, "late": 0}  # fmt: skip
-    assert rep["per_kind"]["offer"] == {"sent": 2, "delivered": 0, "lost": 1,
-                                        "dropped_down": 1, "in_flight": 0, "late": 3}  # fmt: skip
+    assert rep["per_kind"]["pc"] == {"sent": 100, "delivered": 100, "lost": 0, "dropped_down": 0,
+                                     "dropped_offline": 0, "in_flight": 0, "late": 0}  # fmt: skip
+    assert rep["per_kind"]["offer"] == {"sent": 3, "delivered": 0, "lost": 1, "dropped_down": 1,
+                                        "dropped_offline": 1, "in_flight": 0, "late": 3}  # fmt: skip
+    assert log.arrays()["delay_ms"][-1] == -1  # not delivered: no delay
     q = rep["delay_ms_per_link"]["A-B"]
     assert q == rep["delay_ms"] and list(rep["delay_ms_per_link"]) == ["A-B"]
     assert (q["p50"], q["max"], q["count"]) == (50.5, 100.0, 100)
@@ -97,7 +101,7 @@ def test_a_message_in_flight_is_not_delivered_until_it_arrives() -> None:
     k.run(50)
     rep = message_report(log.arrays(), ("A", "B"))
     assert rep["per_kind"]["pc"] == {"sent": 2, "delivered": 0, "lost": 0, "dropped_down": 0,
-                                     "in_flight": 2, "late": 0}  # fmt: skip
+                                     "dropped_offline": 0, "in_flight": 2, "late": 0}  # fmt: skip
     assert rep["delay_ms"] == {} and rep["delay_ms_per_link"] == {}
     assert list(log.arrays()["delay_ms"]) == [-1, -1]
     assert net.totals()["delivered"] == 0 and net.totals()["in_flight"] == 2
@@ -111,7 +115,8 @@ def test_a_message_in_flight_is_not_delivered_until_it_arrives() -> None:
     k.run(1_000)
     assert list(log.arrays()["status"]) == ["delivered", "delivered"]
     assert net.totals() == {"sent": 2, "delivered": 2, "lost": 0, "dropped_down": 0,
-                            "delay_ms_total": 200, "in_flight": 0}  # fmt: skip
+                            "dropped_offline": 0, "delay_ms_total": 200,
+                            "in_flight": 0}  # fmt: skip
 
 
 def test_delays_per_link_are_named_as_the_edges_are() -> None:

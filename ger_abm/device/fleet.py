@@ -36,7 +36,7 @@ from ger_abm.errors import ConfigError, Problems
 J_PER_KWH = 3.6e6
 #: The largest value of each device parameter (the least is > 0).
 DEVICE_MAX = {"u_bus_v": 1e5, "j_per_kw": 1e6, "tau_r_ms": 1e4, "tau_b_ms": 1e4,
-              "bandwidth_rad_s": 1e6}  # fmt: skip
+              "bandwidth_rad_s": 1e6, "trip_band_pct": 100.0}  # fmt: skip
 MAX_WINDOW_MS = 10_000
 #: The capture windows keep every millisecond: at most an hour in all.
 MAX_CAPTURE_MS = 3_600_000
@@ -55,6 +55,8 @@ class DeviceParams:
         bandwidth_rad_s: bus-voltage loop (PI on the stored energy, Kp = 2w, Ki = w^2), rad/s.
         window_ms: milliseconds evaluated after each change of input.
         capture_ms: ``(start, end)`` windows, ms, in which every millisecond is kept.
+        trip_band_pct: the buses' protection band, % of ``u_bus_v``: a bus outside it is
+            a ``trip`` event (:mod:`ger_abm.engine.invariants`).
     """
 
     u_bus_v: float = 600.0
@@ -64,6 +66,7 @@ class DeviceParams:
     bandwidth_rad_s: float = 300.0
     window_ms: int = 150
     capture_ms: tuple[tuple[int, int], ...] = field(default=())
+    trip_band_pct: float = 10.0
 
     def validate(self, where: str = "device", problems: Problems | None = None) -> None:
         """Raise :class:`ConfigError` naming every bad field (or, given ``problems``, record

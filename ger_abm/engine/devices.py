@@ -64,6 +64,12 @@ class DeviceLevelFleet(Fleet):
         self._started = False
         self.wall_s = 0.0  # wall time spent in the device model, s
 
+    def set_p_bn(self, p_bn: FloatArray) -> None:
+        """The buffers' ratings now, kW, and the B-layers' saturation with them (the DC
+        links keep the capacitance of their rated design)."""
+        super().set_p_bn(p_bn)
+        self.device.p_bn_w = self.p_bn * 1000.0
+
     def bus_stored_kwh(self) -> FloatArray:
         """(n,) kWh, energy stored in the DC links since the start (at the rated voltage)."""
         return np.asarray((self.device.bus_energy_j() - self.device.w_ref) / J_PER_KWH)

@@ -241,6 +241,10 @@ class Fleet:
                 e -= d
         return p_b
 
+    def set_p_bn(self, p_bn: FloatArray) -> None:
+        """The buffers' ratings now, kW (a B-layer converter fault lowers one)."""
+        self.p_bn = np.asarray(p_bn, dtype=float).copy()
+
     def bus_stored_kwh(self) -> FloatArray:
         """(n,) kWh stored in the DC links since the start (none at the energy level)."""
         return np.zeros(self.n)

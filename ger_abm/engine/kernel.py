@@ -41,6 +41,7 @@ class Priority(IntEnum):
     """
 
     MEASURE = 10  #: the variation process draws and the fleet is advanced to now
+    FAULT = 15  #: a fault's window begins or ends (before the decisions of that instant)
     MMPC = 20  #: the 15-min dispatch (the tracker must see the new ME_ref)
     PLAN = 21  #: a master's plan reaching a slave
     FOLLOW = 22  #: slaves that have their masters' plans (or reached the deadline) solve

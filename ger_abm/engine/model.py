@@ -29,6 +29,7 @@ model, :mod:`.devices`), advanced whenever an event reads or changes the powers.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import math
@@ -55,7 +56,9 @@ from ger_abm.control import (
 )
 from ger_abm.control._checks import FloatArray
 from ger_abm.engine.devices import DeviceLevelFleet
+from ger_abm.engine.faults import FaultRuntime
 from ger_abm.engine.fleet import Fleet, ar1_filter
+from ger_abm.engine.invariants import Invariants
 from ger_abm.engine.kernel import (
     MMPC_PERIOD_MS,
     MS_PER_H,
@@ -74,7 +77,7 @@ from ger_abm.engine.protocol import (
     TrackingPolicy,
 )
 from ger_abm.engine.recorder import COLUMNS, Column, MessageLog, Recorder, message_report
-from ger_abm.engine.spec import GerSpec, NetworkScenario
+from ger_abm.engine.spec import MIN_RATING, GerSpec, NetworkScenario
 from ger_abm.engine.timing import Clock, Ticker
 
 log = logging.getLogger("ger_abm")
@@ -111,6 +114,10 @@ class GerAgent(FixedAgent):
         self.protocol = protocol
         self.plan: MmpcResult | None = None
         self.solver_cache: Any = None  # its exact MMPC's solvers, set up at its first solve
+        #: Its own converters' limits under a fault, kW: port (edge index, -1 the grid
+        #: port) -> capacity, and its buffer's rating (None: as specified).
+        self.port_limits: dict[int, float] = {}
+        self.p_bn_limit: float | None = None
         self.cell = model.grid[index]
         self._edges = model.scenario.edges
         protocol.bind(AgentHost(model, index))
@@ -130,6 +137,8 @@ class GerAgent(FixedAgent):
                 refs.append(_cyc(grid.p_ref_kw, slots))
                 alphas.append(grid.alpha)
                 rns.append(grid.p_rn_kw)
+            if self.port_limits and k in self.port_limits:  # its converter's fault
+                rns[-1] = max(min(rns[-1], self.port_limits[k]), MIN_RATING)
         return np.array(refs), np.array(alphas), np.array(rns)
 
     def mmpc_problem(
@@ -142,7 +151,8 @@ class GerAgent(FixedAgent):
         p_ref, alpha, p_rn = self.port_data(slots)
         kwargs: dict[str, Any] = dict(
             p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=_cyc(g.p_u_var_kw, slots),
-            e_init=e_now_kwh, e_min=g.e_min_kwh, e_max=g.e_max_kwh, p_bn=g.p_bn_kw,
+            e_init=e_now_kwh, e_min=g.e_min_kwh, e_max=g.e_max_kwh,
+            p_bn=g.p_bn_kw if self.p_bn_limit is None else max(self.p_bn_limit, MIN_RATING),
             eta_ch=g.eta_ch, eta_dis=g.eta_dis, dt_h=0.25, role=g.role,
         )  # fmt: skip
         if g.role == "slave":
@@ -196,6 +206,9 @@ class AgentHost:
         return self._model.neighbours[self.index]
 
     def send(self, msg: Message) -> None:
+        if self._model.offline[self.index]:  # offline (a fault): it sends nothing
+            self._model.faults.count(self.index, "suppressed_sends")
+            return
         self._model.net.send(msg)
 
     def call_at(self, time_ms: int, callback: Callable[[], None]) -> None:
@@ -205,7 +218,8 @@ class AgentHost:
         return self._model.ports.headroom_kw(giver, receiver)
 
     def agreed(self, giver: int, receiver: int, kw: float) -> None:
-        self._model.ports.agreed(self.index, giver, receiver, kw)
+        if not self._model.offline[self.index]:
+            self._model.ports.agreed(self.index, giver, receiver, kw)
 
 
 def _cyc(profile: np.ndarray, slots: np.ndarray) -> np.ndarray:
@@ -246,7 +260,8 @@ class SimulationResult:
         messages: message counters.
         wall_s: wall time of the run, s.
         sim_ms: simulated time, ms (the stop time of a partial run).
-        success: the run reached its end and every MMPC solve succeeded.
+        success: the run reached its end and every MMPC solve succeeded (but those a
+            solver fault made fail).
         message: what happened.
         partial: the run was stopped early (``should_stop``); the results hold the
             intervals completed by then.
@@ -264,6 +279,15 @@ class SimulationResult:
         timings_s: wall time spent per part of the model, s.
         positions: (n, 2) the GERs' places on the scenario's map (``[[ger]] position``),
             or None where it gives none.
+        event_log: what happened, in time order: ``fault`` windows, the model's
+            ``response`` to each, ``protection`` episodes (curtailment at a buffer's bound
+            or rating), ``trip`` (u_bus out of its band) and ``invariant`` violations; each
+            a dict of ``t_ms``, ``end_ms`` (an episode's end, or None), ``kind``, ``ger``
+            and ``edge`` (names, or None), ``fault`` (its index, or None) and ``text``.
+        faults: every fault of the scenario with its window, target, the response taken
+            and its figures (:meth:`~ger_abm.engine.faults.FaultRuntime.report`).
+        invariants: each invariant checked while running: how often, its violations and
+            its worst value (:mod:`~ger_abm.engine.invariants`).
     """
 
     t_ms: np.ndarray
@@ -302,6 +326,9 @@ class SimulationResult:
     plans: dict[str, Any] | None = None
     positions: FloatArray | None = None
     network: dict[str, Any] | None = None
+    event_log: tuple[dict[str, Any], ...] = ()
+    faults: tuple[dict[str, Any], ...] = ()
+    invariants: dict[str, Any] | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-interval arrays by name, every recorded column (for saving and
@@ -344,6 +371,7 @@ class GridModel(mesa.Model):
         self.seed_used = scenario.seed if seed is None else int(seed)
         root = np.random.SeedSequence(self.seed_used)
         s_mesa, s_var, s_links, s_mmpc, s_compute = root.spawn(5)
+        (s_faults,) = root.spawn(1)  # after the others: a run without faults is unchanged
         super().__init__(rng=int(s_mesa.generate_state(1)[0]))
         gers, edges = scenario.gers, scenario.edges
         n, m = len(gers), len(edges)
@@ -465,6 +493,17 @@ class GridModel(mesa.Model):
         self.mmpc_superseded = 0  # solves that finished after a later one was in force
         self._flc_started = np.full(n, -1, dtype=np.int64)  # latest exchange begun
         self.flc_skipped = 0  # delayed exchange starts overtaken by a later one
+        self.faults = FaultRuntime(self, scenario.faults, s_faults)
+        #: (n,) which GERs are offline now (faults); the network drops what reaches them.
+        self.offline = self.faults.offline
+        self.net.offline = self.offline
+        names = tuple(g.name for g in gers)
+        band = scenario.device.trip_band_pct if scenario.device is not None else None
+        self.invariants = Invariants(
+            names, tuple(f"{names[a]}-{names[b]}" for a, b in self.edge_list),
+            self.fleet.e_min, self.fleet.e_max, self.faults.log, band,
+        )
+        self._interval_t0 = 0
 
     def _handler(self, protocol: SharingProtocol) -> Callable[[Message], None]:
         """An agent's deliveries: plans to the MMPC coordination, the rest to its protocol;
@@ -531,6 +570,7 @@ class GridModel(mesa.Model):
                     seq: Any = self.var_rngs[i].bit_generator.seed_seq
                     block[:, i] += g.dp_source(seq, now // sc.sample_ms, n_s)
             first = False
+            self.invariants.finite("dP (the real-time variation)", block, now)
             self.fleet.new_block(now, block)
             if now % MMPC_PERIOD_MS == 0:
                 self.fleet.p_u_plan = self._u_layer_forecast(now)
@@ -580,6 +620,12 @@ class GridModel(mesa.Model):
         self.plans.next_slot(agents[ks > 0])  # the first tick starts the first slot
         every = self.scenario.mmpc_period_ms // MMPC_PERIOD_MS
         solving = ks % every == 0
+        if self.faults.specs:  # offline GERs do not decide; a rejoined one re-plans
+            solving |= self.faults.replan_next[agents]
+            self.faults.replan_next[agents] = False
+            for i in agents[solving & self.offline[agents]]:
+                self.faults.count(int(i), "solves_skipped")
+            solving &= ~self.offline[agents]
         if solving.any():
             self.run_mmpc(agents[solving], ks[solving])
         self.apply_slots()
@@ -606,13 +652,14 @@ class GridModel(mesa.Model):
         if ks is None:
             ks = np.full(agents.size, now // MMPC_PERIOD_MS)
         self.advance_to_now()
+        e_read = self.faults.measured(self.fleet.e_b)  # what the sensors read
         for i, k in zip(agents, ks, strict=True):
             if self.ger_agents[i].role == "master":
-                self._decide(self.ger_agents[i], int(k), now, float(self.fleet.e_b[i]), {})
+                self._decide(self.ger_agents[i], int(k), now, float(e_read[i]), {})
         deadline = self.scenario.timing.plan_deadline_ms
         for i, k in zip(agents, ks, strict=True):
             if self.ger_agents[i].role == "slave":
-                self._waiting[int(i)] = (int(k), now, float(self.fleet.e_b[i]))
+                self._waiting[int(i)] = (int(k), now, float(e_read[i]))
                 self.kernel.call_at(now + deadline, Priority.FOLLOW,
                                     functools.partial(self._plan_deadline, int(i), int(k)))  # fmt: skip
                 self._check_plans(int(i))
@@ -630,22 +677,35 @@ class GridModel(mesa.Model):
         problem = agent.mmpc_problem(slots, e_init, given)
         seed = int(self.mmpc_seeds[agent.index].spawn(1)[0].generate_state(1)[0])
         since = max(k - int(self._plan_tick[agent.index]), 0)
-        res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
-        self.mmpc_calls += 1
+        fault = self.faults.solver_fault(agent.index) if self.faults.specs else None
         compute = sc.timing.mmpc_compute.draw(self.mmpc_compute_rngs[agent.index])
+        if fault is None:
+            res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
+            self.invariants.finite("the MMPC plan (P_R, P_B)", np.append(res.p_r, res.p_b),
+                                   self.kernel.now_ms, ger=agent.index)  # fmt: skip
+        else:  # the solver fails, or runs into its time budget and is abandoned
+            f = self.faults.specs[fault]
+            why = (f"solver fault {fault}: no solution within its time budget of "
+                   f"{f.budget_ms} ms" if f.mode == "timeout" else f"solver fault {fault}: failed")
+            if f.mode == "timeout":
+                compute = f.budget_ms
+            res = dataclasses.replace(nominal_plan(problem, why), success=False, message=why)
+        self.mmpc_calls += 1
         if compute == 0:
-            self._conclude(agent, k, res, problem, t0)
+            self._conclude(agent, k, res, problem, t0, fault)
             return
 
         def later() -> None:
+            if self.offline[agent.index]:  # it went offline meanwhile: nothing comes of it
+                return
             self.advance_to_now()
-            self._conclude(agent, k, res, problem, t0)
+            self._conclude(agent, k, res, problem, t0, fault)
             self.apply_slots()
 
         self.kernel.call_at(self.kernel.now_ms + compute, Priority.MMPC, later)
 
     def _conclude(self, agent: GerAgent, k: int, res: MmpcResult, problem: MmpcProblem,
-                  t0: int) -> None:  # fmt: skip
+                  t0: int, fault: int | None = None) -> None:  # fmt: skip
         """The solve's outcome takes effect: its plan, or the plan kept after a failure;
         a master sends its slaves the plan in force."""
         i, now = agent.index, self.kernel.now_ms
@@ -659,9 +719,9 @@ class GridModel(mesa.Model):
             slot = int(self.plans.slot[i])
             self._log_failure(i, now, res.message,
                               f"the plan of t = {int(self.plans.t0_ms[i])} ms, shifted by "
-                              f"{slot} slot{'' if slot == 1 else 's'}")  # fmt: skip
+                              f"{slot} slot{'' if slot == 1 else 's'}", fault)  # fmt: skip
         else:
-            self._log_failure(i, now, res.message, "the nominal plan (ports at P_ref)")
+            self._log_failure(i, now, res.message, "the nominal plan (ports at P_ref)", fault)
             self._put_in_force(agent, nominal_plan(problem, f"after: {res.message}"), t0,
                                problem.e_init, k)  # fmt: skip
         if agent.role == "master":
@@ -721,6 +781,8 @@ class GridModel(mesa.Model):
         now = self.kernel.now_ms
         batch, self._follow = sorted(self._follow), set()
         for i in batch:
+            if i not in self._waiting:  # it went offline (a fault) since it was ready
+                continue
             k, t0, e_init = self._waiting.pop(i)
             self._solved_period[i] = k
             agent = self.ger_agents[i]
@@ -755,9 +817,16 @@ class GridModel(mesa.Model):
             log.info("%s at t = %d ms: no plan of %s for this period; used %s",
                      names[slave].name, now, names[master].name, used)  # fmt: skip
 
-    def _log_failure(self, i: int, now: int, message: str, kept: str) -> None:
+    def _log_failure(self, i: int, now: int, message: str, kept: str,
+                     fault: int | None = None) -> None:  # fmt: skip
+        """A solve that did not succeed (``fault``: the solver fault that made it fail)."""
         name = self.scenario.gers[i].name
-        self.mmpc_failures.append({"ger": name, "t_ms": now, "message": message, "kept": kept})
+        entry: dict[str, Any] = {"ger": name, "t_ms": now, "message": message, "kept": kept}
+        if fault is not None:
+            entry["fault"] = fault
+            self.faults.log("response", f"{name}: MMPC did not succeed ({message}); carrying "
+                            f"out {kept}", ger=i, fault=fault)  # fmt: skip
+        self.mmpc_failures.append(entry)
         log.warning("MMPC of %s at t = %d ms did not succeed (%s); carrying out %s",
                     name, now, message, kept)  # fmt: skip
 
@@ -780,6 +849,9 @@ class GridModel(mesa.Model):
         rows = np.arange(self.n_agents)
         self.ports.apply_slots(k)
         self.p_b_plan = self.plans.p_b[rows, k]
+        fleet = self.fleet
+        self.invariants.edges(fleet.port_sched + fleet.port_comp, self.ports.cap,
+                              self.kernel.now_ms)  # fmt: skip
 
     # ------------------------------------------------------------------ tracking
 
@@ -796,7 +868,10 @@ class GridModel(mesa.Model):
         self.ports.start_exchange_period(agents)
         # Only the agents that tick now: work proportional to them, not to the fleet.
         me_ref = self.plans.points_now(now, rows=agents)
-        de = delta_e_ref(me_ref, self.fleet.e_b[agents])  # (16)
+        e_read = self.faults.measured(self.fleet.e_b, rows=agents)  # what the sensors read
+        if self.faults._measuring:
+            self.faults.note_misread(agents, self.fleet.e_b[agents], e_read)
+        de = delta_e_ref(me_ref, e_read)  # (16)
         m_a = self.plans.m_a(now, rows=agents)  # (17)
         np_c, p_c = np.empty(agents.size), np.empty(agents.size)
         groups: dict[int, list[int]] = {}  # positions in `agents`, per policy
@@ -809,10 +884,20 @@ class GridModel(mesa.Model):
             out_np, out_p = pol(TrackingInputs(idx, de[at], m_a[at], self.p_b_plan[idx],
                                                self.fleet.p_bn[idx]))  # fmt: skip
             np_c[at], p_c[at] = out_np, out_p
+        self.invariants.finite("P_c (the FLC's output)", p_c, now, rows=agents)
+        self.invariants.finite("NP_c (the FLC's output)", np_c, now, rows=agents)
+        off = self.offline[agents]
+        if off.any():  # offline GERs do not decide: they ask for and offer nothing
+            np_c[off] = 0.0
+            p_c[off] = 0.0
+            for i in agents[off]:
+                self.faults.count(int(i), "tracking_ticks_skipped")
         self._tracking_ticks.append((agents, ks, {"delta_e_ref": de, "m_a": m_a, "np_c": np_c,
                                                   "p_c": p_c, "me_ref": me_ref}))  # fmt: skip
         compute = self.scenario.timing.flc_compute
         for pos, (i, k) in enumerate(zip(agents, ks, strict=True)):
+            if off[pos]:
+                continue
             c = compute.draw(self.flc_compute_rngs[i])
             if c == 0:
                 self._start_exchange(int(i), int(k), float(p_c[pos]))
@@ -863,6 +948,8 @@ class GridModel(mesa.Model):
         if k <= self._flc_started[i]:
             self.flc_skipped += 1
             return
+        if self.offline[i]:  # it went offline during the FLC's compute time
+            return
         self._flc_started[i] = k
         self.ger_agents[i].protocol.start(k, p_c)
 
@@ -879,12 +966,48 @@ class GridModel(mesa.Model):
         p_b, dp = self.fleet.take_averages()
         span = max(self.edge_acc_ms, 1)
         means = {"p_b": p_b, "dp": dp, "edge": self.edge_acc / span, "ext": self.ext_acc / span}
+        self._check_interval(means)
         self.recorder.end(self, means)
         if row in self._kept_comp:  # periods that ended before the boundary (fast clocks)
             self._complete_row(row)
         self.edge_acc = np.zeros(len(self.edge_list))
         self.ext_acc = np.zeros(self.n_agents)
         self.edge_acc_ms = 0
+
+    def _check_interval(self, means: dict[str, np.ndarray]) -> None:
+        """The invariants at an interval's end (:mod:`~ger_abm.engine.invariants`)."""
+        now, inv, fleet = self.kernel.now_ms, self.invariants, self.fleet
+        inv.finite("E_B", fleet.e_b, now)
+        inv.finite("mean P_B", means["p_b"], now)
+        inv.finite("mean grid-port power", means["ext"], now)
+        inv.finite("mean edge power", means["edge"], now, per="edge")
+        inv.edges(fleet.port_sched + fleet.port_comp, self.ports.cap, now)
+        inv.interval(now, self._interval_t0, fleet.e_b, fleet.ledger, fleet.bus_stored_kwh(),
+                     fleet.p_bn)  # fmt: skip
+        if isinstance(fleet, DeviceLevelFleet):
+            inv.u_bus(now, fleet.u_lo_v, fleet.u_hi_v, fleet.u_t_ms, fleet.device.p.u_bus_v)
+        self._interval_t0 = now
+
+    def stop_deciding(self, i: int) -> None:
+        """GER i goes offline (a fault): a plan it waits for no longer makes it solve."""
+        self._waiting.pop(i, None)
+        self._follow.discard(i)
+
+    def rejoin(self, i: int) -> str:
+        """GER i is back online: it re-plans now from its measured energy (a slave with
+        the latest plans it holds); returns what came of it."""
+        agent = self.ger_agents[i]
+        k = int(self._mmpc_tick[i])
+        now = self.kernel.now_ms
+        e = float(self.faults.measured(self.fleet.e_b)[i])
+        if agent.role == "master":
+            before = len(self.mmpc_failures)
+            self._decide(agent, k, now, e, {})
+            self.apply_slots()
+            return "solved" if len(self.mmpc_failures) == before else "its solve failed"
+        self._waiting[i] = (k, now, e)
+        self._ready(i)
+        return "solving with the latest plans it holds"
 
     def _tracking_row(self, row: int) -> None:
         """The tracking columns of interval ``row``, by tick index, not true time: each
@@ -944,6 +1067,7 @@ class GridModel(mesa.Model):
                 f"until_ms = {until} must be a positive multiple of {TRACKING_PERIOD_MS}"
             )
         wall0 = time.perf_counter()
+        self.faults.schedule()
         self.kernel.process(self._variation())
         self.kernel.process(
             Ticker(self.kernel, self.clocks, MMPC_PERIOD_MS, Priority.MMPC, self._mmpc_step)
@@ -983,7 +1107,8 @@ class GridModel(mesa.Model):
             return None
         return np.array(pos, dtype=float).reshape(-1, 2)
 
-    def _network_report(self, stack: dict[str, np.ndarray]) -> dict[str, Any]:
+    def _network_report(self, stack: dict[str, np.ndarray],
+                        log: dict[str, np.ndarray]) -> dict[str, Any]:  # fmt: skip
         """Messages per kind (sent, delivered, lost, dropped on a down link, late), one-way
         delay quantiles overall and per link, FCS exchanges complete before their
         deadlines, and compensation energy: asked for by the FLC's (18) against agreed by
@@ -996,7 +1121,7 @@ class GridModel(mesa.Model):
             for key in exch:
                 exch[key] += a.protocol.exchanges[key]
         names = tuple(g.name for g in self.scenario.gers)
-        report = message_report(self.messages.arrays(), names, late, self.edge_list)
+        report = message_report(log, names, late, self.edge_list)
         share = exch["complete"] / exch["taking_part"] if exch["taking_part"] else None
         h = TRACKING_PERIOD_MS / MS_PER_H
         p_c, mp_c = stack["p_c_kw"], stack["mp_c_kw"]
@@ -1036,6 +1161,18 @@ class GridModel(mesa.Model):
             f"{intervals} intervals; {self.mmpc_calls} MMPC solves "
             f"({len(self.mmpc_failures)} not successful)"
         )
+        log = self.messages.arrays()
+        fault_report = self.faults.report(log, until, self.mmpc_failures)
+        invariants = self.invariants.report(net_residual)
+        events = tuple(sorted(self.faults.events, key=lambda e: e["t_ms"]))
+        if self.scenario.faults:
+            began = sum(1 for f in fault_report if f["began"])
+            msg += f"; {began} of {len(fault_report)} faults began"
+        protections = invariants["buffer_bounds"]["protections"]
+        if protections:
+            msg += f"; {protections} protection episodes"
+        # A solve that a solver fault made fail is the fault's doing, not the run's.
+        failed = [f for f in self.mmpc_failures if "fault" not in f]
         if partial:
             msg = f"stopped at {until} ms: " + msg
         u_bus = None
@@ -1071,7 +1208,7 @@ class GridModel(mesa.Model):
             messages=self.net.totals(),
             wall_s=wall,
             sim_ms=until,
-            success=not partial and not self.mmpc_failures,
+            success=not partial and not failed,
             message=msg,
             timings_s=dict(self.timings),
             names=tuple(g.name for g in self.scenario.gers),
@@ -1082,13 +1219,16 @@ class GridModel(mesa.Model):
             ext_kw=stack["ext_kw"],
             e_min_kwh=self.fleet.e_min.copy(),
             e_max_kwh=self.fleet.e_max.copy(),
-            message_log=self.messages.arrays(),
+            message_log=log,
             u_bus=u_bus,
             partial=partial,
             mmpc_failures=tuple(self.mmpc_failures),
             columns=stack,
             plans={**self.plan_stats, "not_this_period": list(self.plan_log)},
-            network=self._network_report(stack),
+            network=self._network_report(stack, log),
+            event_log=events,
+            faults=tuple(fault_report),
+            invariants=invariants,
         )
 
 

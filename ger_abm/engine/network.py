@@ -153,6 +153,7 @@ class LinkStats:
     delivered: int = 0
     lost: int = 0
     dropped_down: int = 0
+    dropped_offline: int = 0
     delay_ms_total: int = 0
 
 
@@ -170,6 +171,8 @@ class Link:
     # per sender, with a capacity: the last delivery (ms, priority), which no later one
     # may precede (FIFO)
     last_arrival: dict[int, tuple[int, int]] = field(default_factory=dict)
+    #: Loss bursts (faults): ``(from_ms, to_ms or None, loss)``, the loss in force then.
+    loss_windows: list[tuple[int, int | None, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.spec.burst is not None:  # start in the chain's stationary distribution
@@ -189,15 +192,22 @@ class Link:
         s = self.spec
         return s.latency_ms + round(draw_jitter(self.rng, s.jitter, s.jitter_ms))
 
-    def draw_lost(self) -> bool:
-        """Whether the next message is lost (one draw per message, even at loss 0; with
-        bursty loss, one more for the chain's step first)."""
+    def draw_lost(self, t_ms: int | None = None) -> bool:
+        """Whether the next message, sent at ``t_ms``, is lost (one draw per message, even
+        at loss 0; with bursty loss, one more for the chain's step first).  In a loss
+        burst's window the burst's loss holds, with the same draws."""
         b = self.spec.burst
+        burst = None
+        if self.loss_windows and t_ms is not None:
+            for lo, hi, loss in self.loss_windows:
+                if lo <= t_ms and (hi is None or t_ms < hi):
+                    burst = loss if burst is None else max(burst, loss)
         if b is None:
-            return bool(self.rng.random() < self.spec.loss)
+            return bool(self.rng.random() < (self.spec.loss if burst is None else burst))
         u = self.rng.random()
         self.bad = (u >= b.p_exit) if self.bad else (u < b.p_enter)
-        return bool(self.rng.random() < (b.loss_bad if self.bad else self.spec.loss))
+        p = b.loss_bad if self.bad else self.spec.loss
+        return bool(self.rng.random() < (p if burst is None else burst))
 
     def serialise(self, sender: int, now_ms: int, size_bytes: int) -> tuple[float, float]:
         """With a capacity: when this message's serialisation starts (after the earlier
@@ -225,8 +235,9 @@ def draw_jitter(rng: np.random.Generator, jitter: str, scale_ms: float) -> float
 Handler = Callable[[Message], None]
 #: ``(msg, delay_ms or None, status)``, called when a message is sent, with status
 #: ``"in_flight"`` (to be delivered after the delay), ``"lost"`` or ``"down"`` (dropped on
-#: a down link), and again when an in-flight message is delivered, with ``"delivered"``
-#: (so a message still in flight when the run ends is never reported delivered).
+#: a down link), and again when an in-flight message arrives, with ``"delivered"``, or
+#: ``"offline"`` when its receiver is offline then (a fault) and it is dropped (so a
+#: message still in flight when the run ends is never reported delivered).
 Observer = Callable[[Message, int | None, str], None]
 
 
@@ -257,6 +268,8 @@ class MessageNetwork:
         self.observers: list[Observer] = []
         #: Delivery priority per message kind (default ``Priority.MESSAGE``).
         self.priorities: dict[str, Priority] = {}
+        #: (n,) which agents are offline (faults): a message arriving then is dropped.
+        self.offline: np.ndarray | None = None
 
     def link(self, src: int, dst: int) -> Link:
         """The link between two neighbours."""
@@ -270,7 +283,7 @@ class MessageNetwork:
         link = self.link(msg.src, msg.dst)
         link.stats.sent += 1
         delay = link.draw_delay_ms()
-        lost = link.draw_lost()
+        lost = link.draw_lost(msg.sent_ms)
         status = "in_flight"
         on_link_ms = float(msg.sent_ms)  # its time on the link starts
         prio = self.priorities.get(msg.kind, Priority.MESSAGE)
@@ -297,6 +310,11 @@ class MessageNetwork:
             handler = self.handlers[msg.dst]
 
             def deliver(link: Link = link, msg: Message = msg, delay: int = delay) -> None:
+                if self.offline is not None and self.offline[msg.dst]:
+                    link.stats.dropped_offline += 1
+                    for obs in self.observers:
+                        obs(msg, delay, "offline")
+                    return
                 link.stats.delivered += 1
                 link.stats.delay_ms_total += delay
                 for obs in self.observers:
@@ -315,9 +333,11 @@ class MessageNetwork:
         """Counters summed over all links; ``in_flight``: sent, neither lost nor dropped,
         and not delivered yet (at a run's end: still on the way)."""
         seen = {id(v): v for v in self.links.values()}
-        out = {"sent": 0, "delivered": 0, "lost": 0, "dropped_down": 0, "delay_ms_total": 0}
+        out = {"sent": 0, "delivered": 0, "lost": 0, "dropped_down": 0, "dropped_offline": 0,
+               "delay_ms_total": 0}  # fmt: skip
         for link in seen.values():
             for k in out:
                 out[k] += getattr(link.stats, k)
-        out["in_flight"] = out["sent"] - out["delivered"] - out["lost"] - out["dropped_down"]
+        out["in_flight"] = (out["sent"] - out["delivered"] - out["lost"] - out["dropped_down"]
+                            - out["dropped_offline"])  # fmt: skip
         return out

@@ -82,6 +82,25 @@ class Ports:
         self.edge_array = np.array(self.edges, dtype=np.intp).reshape(m, 2)
         self.transfer_kw = np.zeros((2, m))
         self._before_change = before_change
+        #: (m,) kW, each edge's capacity now: its rating, or less under a fault
+        #: (:meth:`set_limits`); (n,) each grid port's (inf: its plan's own).
+        self.cap = self.p_rn.copy()
+        self.ext_cap = np.full(n, np.inf)
+        #: Edges and grid ports whose set-points are held as they are (a GER offline).
+        self.frozen = np.zeros(m, dtype=bool)
+        self.ext_frozen = np.zeros(n, dtype=bool)
+        self.limited = False  # any limit or hold in force
+
+    def set_limits(self, cap: FloatArray, ext_cap: FloatArray, frozen: np.ndarray,
+                   ext_frozen: np.ndarray) -> None:  # fmt: skip
+        """Faults' limits: each edge's capacity (<= its rating), each grid port's, and the
+        ports whose set-points hold (:meth:`apply_slots` puts them in force)."""
+        self.cap = np.minimum(np.asarray(cap, dtype=float), self.p_rn)
+        self.ext_cap = np.asarray(ext_cap, dtype=float).copy()
+        self.frozen = np.asarray(frozen, dtype=bool).copy()
+        self.ext_frozen = np.asarray(ext_frozen, dtype=bool).copy()
+        self.limited = bool(np.any(self.cap < self.p_rn) or np.isfinite(self.ext_cap).any()
+                            or self.frozen.any() or self.ext_frozen.any())  # fmt: skip
 
     @property
     def transfers(self) -> FloatArray:
@@ -118,12 +137,21 @@ class Ports:
         controller's).  Compensation agreed under the previous schedule is trimmed where
         the new one leaves it less headroom, so ``|scheduled + compensation| <= P_RN``
         still holds (a plan may take effect during an exchange period)."""
-        self.fleet.ext = self.plan_ext[np.arange(self.n), slot]
+        ext = self.plan_ext[np.arange(self.n), slot]
         sched = self.plan_sched[np.arange(self.m), slot[self.controller]]
+        limit = self.p_rn
+        if self.limited:  # faults: capacities below the ratings, set-points held
+            limit = self.cap
+            ext = np.where(self.ext_frozen, self.fleet.ext,
+                           np.clip(ext, -self.ext_cap, self.ext_cap))  # fmt: skip
+            sched = np.where(self.frozen, self.fleet.port_sched, np.clip(sched, -limit, limit))
+        self.fleet.ext = ext
         self.fleet.port_sched = sched
         comp = self.fleet.port_comp
-        for k in np.flatnonzero(np.abs(sched + comp) > self.p_rn):  # only where it is past
-            trimmed = np.copysign(self.p_rn[k], sched[k] + comp[k]) - sched[k]
+        for k in np.flatnonzero(np.abs(sched + comp) > limit):  # only where it is past
+            if self.frozen[k]:
+                continue
+            trimmed = np.copysign(limit[k], sched[k] + comp[k]) - sched[k]
             factor = trimmed / comp[k]  # in [0, 1): the same direction, less of it
             self.transfer_kw[:, k] *= factor
             comp[k] = trimmed
@@ -133,11 +161,11 @@ class Ports:
     def start_exchange_period(self, agents: np.ndarray) -> None:
         """A new 3-min period of ``agents``: the compensation on the ports they control
         ends (it held until the controller's next period)."""
-        if agents.size == self.n:  # everyone (synchronised clocks): all of it
+        if agents.size == self.n and not self.limited:  # everyone: all of it
             self.fleet.port_comp[:] = 0.0
             self.transfer_kw[:] = 0.0
             return
-        mine = np.isin(self.controller, agents)
+        mine = np.isin(self.controller, agents) & ~self.frozen
         self.fleet.port_comp[mine] = 0.0
         self.transfer_kw[:, mine] = 0.0
 
@@ -145,9 +173,11 @@ class Ports:
         """How much more the port between ``giver`` and ``receiver`` may carry from the giver
         into the receiver now, before ``|scheduled + compensation|`` reaches its P_RN."""
         k = self.index[(giver, receiver)]
+        if self.frozen[k]:
+            return 0.0
         flow = float(self.fleet.port_sched[k] + self.fleet.port_comp[k])  # into the first GER
         into_first = self.edges[k][0] == receiver
-        return max(self.p_rn[k] - flow if into_first else self.p_rn[k] + flow, 0.0)
+        return max(self.cap[k] - flow if into_first else self.cap[k] + flow, 0.0)
 
     def headroom_matrix(self, port_comp: np.ndarray) -> FloatArray:
         """(n, n) kW: ``[i, j]`` the headroom from j into i (as :meth:`headroom_kw`) with
@@ -156,8 +186,8 @@ class Ports:
         out = np.zeros((self.n, self.n))
         flow = self.fleet.port_sched + port_comp
         for k, (a, b) in enumerate(self.edges):
-            out[a, b] = max(self.p_rn[k] - float(flow[k]), 0.0)
-            out[b, a] = max(self.p_rn[k] + float(flow[k]), 0.0)
+            out[a, b] = max(self.cap[k] - float(flow[k]), 0.0)
+            out[b, a] = max(self.cap[k] + float(flow[k]), 0.0)
         return out
 
     def agreed(self, by: int, giver: int, receiver: int, kw: float) -> None:
@@ -166,7 +196,7 @@ class Ports:
         controls the port, never past its rating (the agreed value is already trimmed to
         the headroom; this holds the limit whatever a protocol agreed)."""
         k = self.index[(giver, receiver)]
-        if by not in (giver, receiver) or self.controller[k] != by:
+        if by not in (giver, receiver) or self.controller[k] != by or self.frozen[k]:
             return
         self._before_change()
         kw = min(kw, self.headroom_kw(giver, receiver))

@@ -122,8 +122,9 @@ class Recorder:
 
 class MessageLog:
     """Every message sent: kind, sender, receiver, send time, delay (-1: not delivered)
-    and status (``delivered``, ``lost``, ``down``, or ``in_flight``: not delivered yet,
-    at the run's end still on the way).
+    and status (``delivered``, ``lost``, ``down``, ``offline``: its receiver was offline
+    when it arrived, or ``in_flight``: not delivered yet, at the run's end still on the
+    way).
 
     Register :meth:`observe` with :class:`~ger_abm.engine.network.MessageNetwork`: a
     message's row is written when it is sent and, if it was in flight, completed when it
@@ -156,15 +157,16 @@ class MessageLog:
         return code
 
     def observe(self, msg: Message, delay: int | None, status: str = "delivered") -> None:
-        if status == "delivered":
+        if status in ("delivered", "offline"):  # an in-flight message arrives
             rows = self._in_flight.get((id(msg), delay))
             if rows:
                 row = rows.pop(0)
                 if not rows:
                     del self._in_flight[(id(msg), delay)]
                 assert delay is not None
-                self._delay[row] = delay
-                self._status[row] = self._code("status", "delivered")
+                if status == "delivered":
+                    self._delay[row] = delay
+                self._status[row] = self._code("status", status)
                 return
         elif status == "in_flight":
             self._in_flight.setdefault((id(msg), delay), []).append(len(self._src))
@@ -222,6 +224,7 @@ def message_report(
                           "delivered": int((mine & (status == "delivered")).sum()),
                           "lost": int((mine & (status == "lost")).sum()),
                           "dropped_down": int((mine & (status == "down")).sum()),
+                          "dropped_offline": int((mine & (status == "offline")).sum()),
                           "in_flight": int((mine & (status == "in_flight")).sum()),
                           "late": int((late or {}).get(kind, 0))}  # fmt: skip
     ok = status == "delivered"

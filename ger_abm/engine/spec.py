@@ -15,6 +15,7 @@ import numpy as np
 
 from ger_abm.control._checks import FloatArray
 from ger_abm.device.fleet import DeviceParams
+from ger_abm.engine.faults import FaultSpec, validate_faults
 from ger_abm.engine.kernel import MMPC_PERIOD_MS, TRACKING_PERIOD_MS
 from ger_abm.engine.network import LinkSpec
 from ger_abm.engine.protocol import FcsTimings
@@ -177,6 +178,7 @@ class NetworkScenario:
         device: the device model's parameters, or None for the energy-level integrator.
         timing: compute times and the slaves' plan deadline (default: decisions take
             effect at once).
+        faults: faults in the run (:mod:`ger_abm.engine.faults`), in their order.
     """
 
     name: str
@@ -192,6 +194,7 @@ class NetworkScenario:
     seed: int = 0
     device: DeviceParams | None = None
     timing: TimingSpec = field(default_factory=TimingSpec)
+    faults: tuple[FaultSpec, ...] = ()
 
     def validate(
         self,
@@ -306,6 +309,10 @@ class NetworkScenario:
         if self.device is not None:
             self.device.validate("device", p)
         self.timing.validate(p, "timing")
+        if not isinstance(self.faults, tuple):
+            p.add("faults", self.faults, "must be a tuple of FaultSpec")
+        else:
+            validate_faults(p, self.faults, self.gers, self.edges)
         # Clock offsets may exceed the FCS deadlines: the protocol matches messages by
         # their exchange, so a neighbour's P_c or offer that arrives after the round it
         # feeds has closed counts as late (and that GER's exchange as incomplete); it is

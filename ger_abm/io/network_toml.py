@@ -31,6 +31,7 @@ import numpy as np
 
 from ger_abm.device.fleet import MAX_CAPTURE_MS, DeviceParams
 from ger_abm.engine.kernel import MS_PER_MIN
+from ger_abm.engine.faults import FAULT_KINDS, TARGET, FaultSpec
 from ger_abm.engine.network import BurstSpec, LinkSpec
 from ger_abm.engine.protocol import FcsTimings
 from ger_abm.engine.spec import (
@@ -145,7 +146,7 @@ _BURST_KEYS = {"p_enter", "p_exit", "loss_bad"}
 _TIMING_KEYS = {"mmpc_compute_ms", "flc_compute_ms"}
 _DELAY_KEYS = {"ms", "jitter", "jitter_ms"}
 _DEVICE_KEYS = {"enabled", "u_bus_v", "j_per_kw", "tau_r_ms", "tau_b_ms", "bandwidth_rad_s",
-                "window_ms", "capture_s"}  # fmt: skip
+                "window_ms", "capture_s", "trip_band_pct"}  # fmt: skip
 _TABLES: dict[str, set[str] | None] = {
     "case": _CASE_KEYS,
     "run": _RUN_KEYS,
@@ -163,6 +164,7 @@ _TABLES: dict[str, set[str] | None] = {
     "forecast_error": None,  # checked by ger_abm.io.profiles.read_error_params
     "simbench": None,  # checked by ger_abm.io.simbench
     "power_flow": None,  # checked by ger_abm.io.simbench
+    "fault": None,  # [[fault]]: each checked on its own (_faults)
 }
 _WHAT = {"defaults": "GER field", "edge_defaults": "edge field", "device": "device field"}
 #: The bound of the profiles' amplitudes, kW (their sum stays within the spec's +-1e6 kW).
@@ -515,6 +517,7 @@ def network_from_dict(
         edges.append(EdgeSpec(a=ends[0], b=ends[1], p_ref_kw=ref, p_rn_kw=e_rn or 0.0,
                               alpha_a=a_a or 0.0, alpha_b=a_b or 0.0, link=_make_link(link)))  # fmt: skip
 
+    faults = _faults(r, raw.get("fault", []), index_of, edges, gers, names)
     timing = _timing(r, r.table(raw, "timing"), mmpc)
     timings = {key: r.integer(fcs, key, "fcs", getattr(FcsTimings(), key)) for key in _FCS_KEYS}
     device = _device_params(r, dev_table) if "device" in raw else None
@@ -536,6 +539,7 @@ def network_from_dict(
         seed=seed,
         device=device,
         timing=timing,
+        faults=faults,
     )
     try:
         sc.validate(known_tracking=("flc", "none"), names=names)
@@ -740,6 +744,132 @@ def _down(r: _Reader, v: Any, where: str) -> tuple[tuple[int, int], ...]:
     return tuple(out)
 
 
+#: A ``[[fault]]``'s keys: every fault's, then each kind's own.
+_FAULT_COMMON = {"kind", "start_min", "end_min"}
+_FAULT_KEYS = {
+    "ger_offline": {"ger", "hold_ms"},
+    "converter": {"ger", "layer", "port", "fallback_kw"},
+    "link_flap": {"edge", "mean_up_s", "mean_down_s"},
+    "loss_burst": {"edge", "loss"},
+    "solver": {"ger", "mode", "budget_ms"},
+    "bad_measurement": {"ger", "mode", "bias_kwh"},
+}
+
+
+def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeSpec],
+            gers: list[GerSpec], names: dict[str, str]) -> tuple[FaultSpec, ...]:  # fmt: skip
+    """``[[fault]]``: each fault's kind, window (minutes), target by name (``ger = "DER3"``,
+    ``edge = ["DER2", "DER3"]``, ``port = "DER2"`` or ``"grid"``) and parameters (ms, s,
+    kW, kWh as their names say); the windows and ranges are checked here in the file's
+    units, the rest by :meth:`NetworkScenario.validate` under the file's names."""
+    p = r.p
+    if not isinstance(tables, list):
+        p.add("fault", tables, "must be an array of tables [[fault]]")
+        return ()
+    pair_index = {}
+    for k, e in enumerate(edges):
+        pair_index[(e.a, e.b)] = pair_index[(e.b, e.a)] = k
+    out: list[FaultSpec] = []
+    for j, t in enumerate(tables):
+        w = f"fault[{j}]"
+        if not isinstance(t, dict):
+            p.add(w, t, "must be a table ([[fault]])")
+            continue
+        kind = t.get("kind")
+        if kind not in FAULT_KINDS:
+            p.add(f"{w}.kind", kind if kind is not None else "<missing>",
+                  f"must be one of {', '.join(FAULT_KINDS)}")  # fmt: skip
+            continue
+        r.unknown(t, w, _FAULT_COMMON | _FAULT_KEYS[kind], f"field of a {kind} fault")
+        for attr, key in (("start_ms", "start_min"), ("end_ms", "end_min"), ("ger", "ger"),
+                          ("edge", "edge"), ("port", "port"), ("layer", "layer"),
+                          ("fallback_kw", "fallback_kw"), ("hold_ms", "hold_ms"),
+                          ("mean_up_ms", "mean_up_s"), ("mean_down_ms", "mean_down_s"),
+                          ("loss", "loss"), ("mode", "mode"), ("budget_ms", "budget_ms"),
+                          ("bias_kwh", "bias_kwh")):  # fmt: skip
+            names[f"faults[{len(out)}].{attr}"] = f"{w}.{key}"
+        kw: dict[str, Any] = {"kind": kind}
+        ok = True
+        start = r.number(t, "start_min", w)
+        end = r.number(t, "end_min", w, math.inf) if "end_min" in t else None
+        if start is None or ("end_min" in t and end is None):
+            continue
+        if not (math.isfinite(start) and 0 <= start <= _MAX_DURATION_MIN):
+            p.add(f"{w}.start_min", t["start_min"],
+                  f"must be a finite number of minutes in [0, {_MAX_DURATION_MIN}]")  # fmt: skip
+            continue
+        kw["start_ms"] = round(start * MS_PER_MIN)
+        if end is not None:
+            if not (math.isfinite(end) and start < end <= _MAX_DURATION_MIN
+                    and round(end * MS_PER_MIN) > kw["start_ms"]):  # fmt: skip
+                p.add(f"{w}.end_min", t["end_min"],
+                      f"must be a finite number of minutes in (start_min = {start:g}, "
+                      f"{_MAX_DURATION_MIN}]")  # fmt: skip
+                continue
+            kw["end_ms"] = round(end * MS_PER_MIN)
+        if TARGET[kind] == "ger":
+            who = t.get("ger", "<missing>")
+            i = _ger_ref(who, index_of, len(gers))
+            if i is None:
+                p.add(f"{w}.ger", who, "must name a GER of [[ger]] (its name, or its 0-based "
+                      "index)")  # fmt: skip
+                continue
+            kw["ger"] = i
+        else:
+            pair = t.get("edge", "<missing>")
+            ends = [_ger_ref(x, index_of, len(gers)) for x in pair] if (
+                isinstance(pair, list) and len(pair) == 2) else [None]  # fmt: skip
+            e = pair_index.get(tuple(ends)) if None not in ends else None  # type: ignore[arg-type]
+            if e is None:
+                p.add(f"{w}.edge", pair, "must be a link [a, b] of the topology, by the GERs' "
+                      "names or 0-based indices")  # fmt: skip
+                continue
+            kw["edge"] = e
+        if kind == "converter":
+            layer = r.string(t, "layer", w, "R")
+            kw["layer"] = layer
+            if layer in ("R", "F"):
+                port = t.get("port", "<missing>")
+                if port == "grid":
+                    kw["port"] = -1
+                else:
+                    nb = _ger_ref(port, index_of, len(gers))
+                    e = pair_index.get((kw["ger"], nb)) if nb is not None else None
+                    if e is None:
+                        p.add(f"{w}.port", port, f"must be 'grid' or the name of a neighbour of "
+                              f"{gers[kw['ger']].name if kw['ger'] < len(gers) else kw['ger']}")  # fmt: skip
+                        continue
+                    kw["port"] = e
+            elif "port" in t:
+                p.add(f"{w}.port", t["port"], "is not a field of a B-layer fault (the buffer's)")
+            kw["fallback_kw"] = r.number(t, "fallback_kw", w, 0.0)
+        for key in ("hold_ms", "budget_ms"):
+            if key in _FAULT_KEYS[kind]:
+                kw[key] = r.integer(t, key, w, 1_000 if key == "hold_ms" else 60_000)
+        for key, attr in (("mean_up_s", "mean_up_ms"), ("mean_down_s", "mean_down_ms")):
+            if key in _FAULT_KEYS[kind]:
+                v = r.number(t, key, w, 600.0 if key == "mean_up_s" else 60.0)
+                kw[attr] = None if v is None else v * 1000.0
+        for key in ("loss", "bias_kwh"):
+            if key in _FAULT_KEYS[kind]:
+                kw[key] = r.number(t, key, w, 1.0 if key == "loss" else 0.0)
+        if "mode" in _FAULT_KEYS[kind]:
+            kw["mode"] = r.string(t, "mode", w, "fail" if kind == "solver" else "bias")
+        if any(v is None for v in kw.values()) or not ok:
+            continue
+        out.append(FaultSpec(**kw))
+    return tuple(out)
+
+
+def _ger_ref(v: Any, index_of: dict[str, int], n: int) -> int | None:
+    """A GER named in a file: its name, or its 0-based index."""
+    if isinstance(v, str):
+        return index_of.get(v)
+    if isinstance(v, int) and not isinstance(v, bool) and 0 <= v < n:
+        return v
+    return None
+
+
 def _timing(r: _Reader, t: dict[str, Any], mmpc: dict[str, Any]) -> TimingSpec:
     """``[timing]`` compute times (ms, or ``{ ms, jitter, jitter_ms }``) and
     ``[mmpc] plan_deadline_ms`` (taken out of the solver's options)."""
@@ -777,7 +907,8 @@ def _device_params(r: _Reader, table: dict[str, Any]) -> DeviceParams | None:
     if not isinstance(enabled, bool):
         p.add("device.enabled", enabled, "must be true or false")
     kw: dict[str, Any] = {}
-    for key in ("u_bus_v", "j_per_kw", "tau_r_ms", "tau_b_ms", "bandwidth_rad_s"):
+    for key in ("u_bus_v", "j_per_kw", "tau_r_ms", "tau_b_ms", "bandwidth_rad_s",
+                "trip_band_pct"):  # fmt: skip
         if key in table:
             kw[key] = r.number(table, key, "device")
     if "window_ms" in table:

@@ -74,7 +74,12 @@ def run_summary(res: SimulationResult) -> dict[str, Any]:
 
     ``partial`` is True when the run was stopped early (a signal): its results then hold the
     intervals completed by ``stopped_at_ms``.  ``success``: the run reached its end and
-    every MMPC solve succeeded; ``mmpc_failures`` lists the solves that did not.
+    every MMPC solve succeeded (but those a solver fault made fail); ``mmpc_failures``
+    lists the solves that did not.  ``kernel_events``: events the kernel scheduled.
+    ``faults``: each fault with its window and the response taken; ``invariants``: each
+    check, how often, its violations and worst value; ``events``: what happened (faults,
+    responses, protections, trips, invariant violations) with times and GERs
+    (:class:`~ger_abm.engine.SimulationResult`).
     ``network`` and ``plans``: see :class:`~ger_abm.engine.SimulationResult`."""
     partial = _partial(res)
     failures = _failures(res)
@@ -87,7 +92,11 @@ def run_summary(res: SimulationResult) -> dict[str, Any]:
         "mmpc_failures": failures,
         **u_bus_summary(res),
         "energy_residual_kwh": res.energy_residual_kwh,
-        "events": res.events,
+        "kernel_events": res.events,
+        # Faults and what the model did; every invariant checked while running.
+        "faults": [dict(f) for f in res.faults],
+        "invariants": res.invariants,
+        "events": [dict(e) for e in res.event_log],
         "wall_s": res.wall_s,
         "sim_ms": res.sim_ms,
         "intervals": int(res.t_ms.size),
@@ -149,7 +158,7 @@ def pair_summary(
         "energy_residual_kwh": max(
             with_.energy_residual_kwh, without.energy_residual_kwh if without else 0.0
         ),
-        "events": with_.events,
+        "kernel_events": with_.events,
         "wall_s": with_.wall_s + (without.wall_s if without else 0.0),
         "sim_ms": with_.sim_ms,
         **u_bus_summary(with_),
