@@ -65,6 +65,8 @@ LAYERS = ("R", "F", "B")
 MODES = {"solver": ("fail", "timeout"), "bad_measurement": ("bias", "frozen")}
 #: The longest hold, flap mean and solver budget, ms (a day).
 MAX_FAULT_MS = 86_400_000
+#: The shortest mean up or down time of a flapping link, ms (a second).
+MIN_FLAP_MS = 1_000.0
 #: At most this many faults in a scenario (each is a few events).
 MAX_FAULTS = 10_000
 
@@ -166,9 +168,9 @@ def validate_faults(p: Problems, faults: tuple[FaultSpec, ...], gers: tuple[GerS
                 p.add(f"{w}.fallback_kw", f.fallback_kw, "must be a number of kW in [0, 1e6]")
         if f.kind == "link_flap":
             for attr in ("mean_up_ms", "mean_down_ms"):
-                if not _number_in(getattr(f, attr), 1.0, MAX_FAULT_MS):
+                if not _number_in(getattr(f, attr), MIN_FLAP_MS, MAX_FAULT_MS):
                     p.add(f"{w}.{attr}", getattr(f, attr),
-                          f"must be a number of ms in [1, {MAX_FAULT_MS}]")  # fmt: skip
+                          f"must be a number of ms in [{MIN_FLAP_MS:g}, {MAX_FAULT_MS}]")  # fmt: skip
         if f.kind == "loss_burst" and not _number_in(f.loss, 0.0, 1.0):
             p.add(f"{w}.loss", f.loss, "must be a probability in [0, 1]")
         if f.kind in MODES and f.mode not in MODES[f.kind]:

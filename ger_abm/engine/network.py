@@ -18,6 +18,7 @@ sender does not know), and dropped.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -173,19 +174,44 @@ class Link:
     last_arrival: dict[int, tuple[int, int]] = field(default_factory=dict)
     #: Loss bursts (faults): ``(from_ms, to_ms or None, loss)``, the loss in force then.
     loss_windows: list[tuple[int, int | None, float]] = field(default_factory=list)
+    _merged: tuple[Any, list[int], list[int]] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.spec.burst is not None:  # start in the chain's stationary distribution
             self.bad = bool(self.rng.random() < self.spec.burst.share_bad)
 
+    def _outages(self) -> tuple[list[int], list[int]]:
+        """The outages merged and sorted, as (starts, ends), built once per ``spec.down``
+        (a fault's flaps add hundreds: a message's check is then a bisection)."""
+        down = self.spec.down
+        if self._merged is None or self._merged[0] is not down:
+            lo: list[int] = []
+            hi: list[int] = []
+            for a, b in sorted(down):
+                if lo and a <= hi[-1]:
+                    hi[-1] = max(hi[-1], b)
+                else:
+                    lo.append(a)
+                    hi.append(b)
+            self._merged = (down, lo, hi)
+        return self._merged[1], self._merged[2]
+
     def is_up(self, t_ms: int) -> bool:
         """Whether the link carries messages at ``t_ms``."""
-        return not any(lo <= t_ms < hi for lo, hi in self.spec.down)
+        if not self.spec.down:
+            return True
+        lo, hi = self._outages()
+        k = bisect.bisect_right(lo, t_ms) - 1
+        return not (k >= 0 and t_ms < hi[k])
 
     def down_during(self, from_ms: float, to_ms: float) -> bool:
         """Whether the link is down at any instant of ``[from_ms, to_ms]`` (a message's
         time on it: from the start of its serialisation to its arrival)."""
-        return any(lo <= to_ms and from_ms < hi for lo, hi in self.spec.down)
+        if not self.spec.down:
+            return False
+        lo, hi = self._outages()
+        k = bisect.bisect_right(lo, to_ms) - 1  # the last outage starting by to_ms
+        return k >= 0 and from_ms < hi[k]
 
     def draw_delay_ms(self) -> int:
         """One delay, whole ms."""

@@ -86,7 +86,8 @@ class Ports:
         #: (:meth:`set_limits`); (n,) each grid port's (inf: its plan's own).
         self.cap = self.p_rn.copy()
         self.ext_cap = np.full(n, np.inf)
-        #: Edges and grid ports whose set-points are held as they are (a GER offline).
+        #: Edges and grid ports whose set-points are held as they are (a GER offline),
+        #: within their capacity still (the other end's fault may lower it).
         self.frozen = np.zeros(m, dtype=bool)
         self.ext_frozen = np.zeros(n, dtype=bool)
         self.limited = False  # any limit or hold in force
@@ -144,13 +145,12 @@ class Ports:
             limit = self.cap
             ext = np.where(self.ext_frozen, self.fleet.ext,
                            np.clip(ext, -self.ext_cap, self.ext_cap))  # fmt: skip
-            sched = np.where(self.frozen, self.fleet.port_sched, np.clip(sched, -limit, limit))
+            held = np.where(self.frozen, self.fleet.port_sched, sched)
+            sched = np.clip(held, -limit, limit)  # a held set-point, too, within capacity
         self.fleet.ext = ext
         self.fleet.port_sched = sched
         comp = self.fleet.port_comp
         for k in np.flatnonzero(np.abs(sched + comp) > limit):  # only where it is past
-            if self.frozen[k]:
-                continue
             trimmed = np.copysign(limit[k], sched[k] + comp[k]) - sched[k]
             factor = trimmed / comp[k]  # in [0, 1): the same direction, less of it
             self.transfer_kw[:, k] *= factor

@@ -848,8 +848,10 @@ def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeS
                 kw[key] = r.integer(t, key, w, 1_000 if key == "hold_ms" else 60_000)
         for key, attr in (("mean_up_s", "mean_up_ms"), ("mean_down_s", "mean_down_ms")):
             if key in _FAULT_KEYS[kind]:
-                v = r.number(t, key, w, 600.0 if key == "mean_up_s" else 60.0)
-                kw[attr] = None if v is None else v * 1000.0
+                default = 600.0 if key == "mean_up_s" else 60.0
+                before = len(p.items)
+                v = r.bounded(t, key, w, default, 1.0, 86_400.0)
+                kw[attr] = None if len(p.items) > before else v * 1000.0
         for key in ("loss", "bias_kwh"):
             if key in _FAULT_KEYS[kind]:
                 kw[key] = r.number(t, key, w, 1.0 if key == "loss" else 0.0)
