@@ -264,6 +264,12 @@ class SimulationResult:
         timings_s: wall time spent per part of the model, s.
         positions: (n, 2) the GERs' places on the scenario's map (``[[ger]] position``),
             or None where it gives none.
+        event_log: what happened during the run, in time order: each event a dict of
+            ``t_ms`` (int, ms since the start), ``end_ms`` (int, or None: instantaneous or
+            still open at the end), ``kind`` (``fault``, ``response``, ``protection``,
+            ``trip`` or ``invariant``), ``ger`` (a GER's name or None), ``edge``
+            (``"<a>-<b>"`` by GER names, or None), ``fault`` (the fault's index in the
+            scenario, or None) and ``text`` (one line).
     """
 
     t_ms: np.ndarray
@@ -302,6 +308,7 @@ class SimulationResult:
     plans: dict[str, Any] | None = None
     positions: FloatArray | None = None
     network: dict[str, Any] | None = None
+    event_log: tuple[dict[str, Any], ...] = ()
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-interval arrays by name, every recorded column (for saving and
