@@ -298,3 +298,136 @@ def test_the_scenario_s_map_places_the_gers_in_the_picture_and_the_figure(tmp_pa
     (nodes,) = ax.collections  # the GERs, one scatter
     plt.close(fig)
     np.testing.assert_allclose(nodes.get_offsets(), fit_positions(np.array(where)))
+
+
+# ------------------------------------------------------------ the run's events
+
+
+def _text_logs(path: Path) -> dict[str, list[tuple[int, str, str]]]:
+    """Every TextLog row of a recording: ``{entity: [(t_ms, level, text), ...]}``."""
+    import rerun.chunk as rc
+
+    out: dict[str, list[tuple[int, str, str]]] = {}
+    for chunk in rc.RrdReader(str(path)).stream():
+        b = chunk.to_record_batch()
+        if "TextLog:text" not in b.schema.names:
+            continue
+        t = b.column("sim_time").to_numpy().astype("timedelta64[ms]").astype(np.int64)
+        lv = b.column("TextLog:level").to_pylist() if "TextLog:level" in b.schema.names \
+            else [None] * b.num_rows  # fmt: skip
+        rows = out.setdefault(chunk.entity_path, [])
+        for ti, level, text in zip(t, lv, b.column("TextLog:text").to_pylist(), strict=True):
+            rows.append((int(ti), level[0] if level else "", text[0]))
+    return out
+
+
+def _with_events(res):  # type: ignore[no-untyped-def]
+    """``res`` with a fault of G1 (and the response), a protection episode of G2, a link
+    flap and an invariant violation, out of time order."""
+    a, b = res.names[res.edges[0][0]], res.names[res.edges[0][1]]
+    ev = (
+        {"t_ms": 900_000, "end_ms": 960_000, "kind": "protection", "ger": "G2", "edge": None,
+         "fault": None, "text": "B-layer limited P_B at E_max"},
+        {"t_ms": 400_000, "end_ms": 700_000, "kind": "fault", "ger": "G1", "edge": None,
+         "fault": 0, "text": "G1 offline"},
+        {"t_ms": 400_000, "end_ms": None, "kind": "response", "ger": "G1", "edge": None,
+         "fault": 0, "text": "set-points held"},
+        {"t_ms": 500_000, "end_ms": 520_000, "kind": "fault", "ger": None, "edge": f"{a}-{b}",
+         "fault": 1, "text": "link down"},
+        {"t_ms": 1_000_000, "end_ms": None, "kind": "invariant", "ger": None, "edge": None,
+         "fault": None, "text": "energy residual 0.2 kWh"},
+        {"t_ms": 1_500_000, "end_ms": None, "kind": "protection", "ger": "G2", "edge": None,
+         "fault": None, "text": "B-layer limited P_B at P_BN"},
+    )  # fmt: skip
+    return dataclasses.replace(res, event_log=ev), f"{a}-{b}"
+
+
+def test_events_are_text_logs_on_the_timeline(tmp_path: Path) -> None:
+    res, link = _with_events(_small_run())
+    logs = _text_logs(write_recording(res, tmp_path / "ev.rrd"))
+    assert logs["/network/events"] == [
+        (400_000, "WARN", "G1: G1 offline (until 700.000 s)"),
+        (400_000, "INFO", "G1: set-points held"),
+        (500_000, "WARN", f"link {link}: link down (until 520.000 s)"),
+        (900_000, "INFO", "G2: B-layer limited P_B at E_max (until 960.000 s)"),
+        (1_000_000, "WARN", "network: energy residual 0.2 kWh"),
+        (1_500_000, "INFO", "G2: B-layer limited P_B at P_BN"),
+    ]
+    assert logs["/ger/G1/events"] == [(400_000, "WARN", "G1 offline (until 700.000 s)"),
+                                      (400_000, "INFO", "set-points held")]  # fmt: skip
+    assert logs["/ger/G2/events"] == [(900_000, "INFO", "B-layer limited P_B at E_max (until "
+                                       "960.000 s)"),
+                                      (1_500_000, "INFO", "B-layer limited P_B at P_BN")]  # fmt: skip
+    assert not {"/ger/G0/events", "/ger/G3/events"} & set(logs)
+    # Without events: no event log, no marker series, the same tabs.
+    plain = write_recording(_small_run(), tmp_path / "plain.rrd")
+    assert not [p for p in _text_logs(plain) if p.endswith("/events")]
+    assert not [p for p in read_scalars(plain) if "event" in p or "fault" in p]
+
+
+def test_events_are_marked_in_the_time_series(tmp_path: Path) -> None:
+    res, link = _with_events(_small_run())
+    data = read_scalars(write_recording(res, tmp_path / "ev.rrd"))
+    end_s = res.sim_ms / 1000
+    # 1 while a fault or protection episode of the GER is open (open at the end: to the end).
+    t, v = data["/ger/G1/fault_active"]
+    np.testing.assert_array_equal(t, [0, 400, 700, end_s])
+    np.testing.assert_array_equal(v, [0, 1, 0, 0])
+    t, v = data["/ger/G2/fault_active"]
+    np.testing.assert_array_equal(t, [0, 900, 960, 1500, end_s])
+    np.testing.assert_array_equal(v, [0, 1, 0, 1, 1])
+    t, v = data[f"/network/fault_active/{link}"]
+    np.testing.assert_array_equal(t, [0, 500, 520, end_s])
+    np.testing.assert_array_equal(v, [0, 1, 0, 0])
+    t, v = data["/network/faults_open"]
+    np.testing.assert_array_equal(t, [0, 400, 500, 520, 700, 900, 960, 1500, end_s])
+    np.testing.assert_array_equal(v, [0, 1, 2, 1, 0, 1, 0, 1, 1])
+    assert "/ger/G0/fault_active" not in data and "/ger/G3/fault_active" not in data
+    # Each event a marker on its GER's SOC line, by kind.
+    soc_t, soc = data["/ger/G2/soc"]
+    t, v = data["/ger/G2/soc_events/protection"]
+    np.testing.assert_array_equal(t, [900, 1500])
+    np.testing.assert_allclose(v, np.interp(t, soc_t, soc))
+    for kind in ("fault", "response"):
+        t, v = data[f"/ger/G1/soc_events/{kind}"]
+        np.testing.assert_array_equal(t, [400])
+        np.testing.assert_allclose(v, np.interp(t, *data["/ger/G1/soc"]))
+    assert not [p for p in data if p.startswith("/ger/G2/soc_events/") and "protection" not in p]
+
+
+def test_the_events_tab_and_the_logs_beside_their_ger(tmp_path: Path) -> None:
+    import rerun.blueprint as rrb
+
+    from ger_abm.io.recording import PER_GER_MAX, blueprint, focus_gers
+
+    def origins(c: object) -> set[str]:
+        return {str(v.origin) for v in _views(c) if isinstance(v, rrb.TextLogView)}
+
+    base = _small_run()
+    focus = base.names[focus_gers(base)[0]]
+    res, _ = _with_events(base)
+    trip = {"t_ms": 60_000, "end_ms": None, "kind": "trip", "ger": focus, "edge": None,
+            "fault": None, "text": "u_bus left its band"}  # fmt: skip
+    res = dataclasses.replace(res, event_log=(*res.event_log, trip))
+    tabs = blueprint(res).root_container.contents
+    assert [c.name for c in tabs] == ["Overview", "Energy", "Powers", "Messages", "Network",
+                                      "Events"]  # fmt: skip
+    assert [c.name for c in blueprint(base).root_container.contents][-1] == "Network"
+    events = tabs[-1]
+    assert origins(events) == {"/network/events"} | {f"/ger/{n}/events"
+                                                     for n in ("G1", "G2", focus)}  # fmt: skip
+    series = [v for v in _views(events) if isinstance(v, rrb.TimeSeriesView)]
+    exprs = {str(e) for v in series
+             for e in ([v.contents] if isinstance(v.contents, str) else v.contents)}  # fmt: skip
+    assert {"/ger/G1/fault_active", "/ger/G2/fault_active", "/ger/G2/soc_events/**"} <= exprs
+    assert f"/ger/{focus}/events" in origins(tabs[1])  # beside its E_B panel in Energy
+    assert blueprint(res, active="Events").root_container.active_tab == 5
+    # A large network: the network's log and the count of episodes open, no GER's view.
+    big = simulate(random_scenario(4, n=PER_GER_MAX + 8, p_edge=0.15, duration_ms=540_000))
+    big = dataclasses.replace(big, event_log=res.event_log)
+    tabs = blueprint(big).root_container.contents
+    assert not [o for t in tabs for o in origins(t) if o.startswith("/ger/")]
+    views = _views(tabs[-1])
+    assert origins(tabs[-1]) == {"/network/events"} and len(views) == 2
+    logs = _text_logs(write_recording(big, tmp_path / "big.rrd"))
+    assert len(logs["/network/events"]) == len(big.event_log)

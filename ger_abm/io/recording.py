@@ -169,10 +169,14 @@ def _ts(name: str, contents: list[str] | str, origin: str = "/",
                               plot_legend=rrb.PlotLegend(visible=legend))  # fmt: skip
 
 
-def _per_ger(res: SimulationResult, q: str, title: str, unit: str) -> rrb.TimeSeriesView:
-    """Every GER's ``q`` (a small network) or the network's min, mean and max (a large one)."""
+def _per_ger(res: SimulationResult, q: str, title: str, unit: str,
+             marks: tuple[str, ...] = ()) -> rrb.TimeSeriesView:  # fmt: skip
+    """Every GER's ``q`` (a small network) or the network's min, mean and max (a large one);
+    ``marks``: the GERs whose events are marked on their line (``ger/<name>/<q>_events``)."""
     if len(res.names) <= PER_GER_MAX:
-        return _ts(f"{title} of each GER ({unit})", [f"/ger/{n}/{q}" for n in res.names],
+        return _ts(f"{title} of each GER ({unit})" + (", events marked" if marks else ""),
+                   [f"/ger/{n}/{q}" for n in res.names]
+                   + [f"/ger/{n}/{q}_events/**" for n in marks],
                    origin="/ger", legend=len(res.names) <= 4)
     return _ts(f"{title}: network min, mean, max ({unit})", "$origin/**", origin=f"/network/{q}")
 
@@ -182,12 +186,22 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
     time cursor at the run's end, playing the run in about :data:`PLAY_S` s.
 
     Tabs: Overview (network SOC, dE_ref and u_bus as min/mean/max, the picture), Energy,
-    Powers, Voltages (with the device model), Messages, Network; ``active`` names the tab
-    shown first (default Overview)."""
+    Powers, Voltages (with the device model), Messages, Network, and Events where the run
+    has any (:func:`_events_tab`); ``active`` names the tab shown first (default Overview).
+    Up to :data:`PER_GER_MAX` GERs, a GER's panel of its own (E_B of a focus GER, u_bus of
+    the worst) has its event log beside it, and the SOC view marks the events."""
     names = res.names
     focus = [names[i] for i in focus_gers(res)]
     small = len(names) <= PER_GER_MAX
     has_u = res.u_bus is not None and res.u_bus["t_ms"].size > 0
+    with_events = set(event_gers(res)[0]) & set(names) if small else set()
+
+    def beside_log(view: rrb.TimeSeriesView, name: str) -> rrb.View | rrb.Container:
+        """``view`` with GER ``name``'s event log on its right, where it has events."""
+        if name not in with_events:
+            return view
+        return rrb.Horizontal(view, _event_log_view(f"{name}: events", f"/ger/{name}/events"),
+                              column_shares=[2, 1])  # fmt: skip
 
     def network_map() -> rrb.Spatial2DView:
         return rrb.Spatial2DView(
@@ -204,10 +218,11 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
         network_map(),
     ]  # fmt: skip
     energy = [
-        _per_ger(res, "soc", "SOC", "1"),
+        _per_ger(res, "soc", "SOC", "1", tuple(n for n in names if n in with_events)),
         _per_ger(res, "de_ref", "ΔE_ref", "kWh"),
-        *[_ts(f"{n}: E_B, E_ref, ME_ref (kWh)", [f"/ger/{n}/{q}" for q in ("e_b", "e_ref", "me_ref")],
-              origin=f"/ger/{n}") for n in focus],
+        *[beside_log(_ts(f"{n}: E_B, E_ref, ME_ref (kWh)",
+                         [f"/ger/{n}/{q}" for q in ("e_b", "e_ref", "me_ref")],
+                         origin=f"/ger/{n}"), n) for n in focus],
     ]  # fmt: skip
     if small:
         energy.append(_ts("m_a of each GER (1)", [f"/ger/{n}/m_a" for n in names], origin="/ger",
@@ -231,9 +246,10 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
         worst = names[worst_u_bus_ger(res) or 0]
         tabs.append(rrb.Vertical(
             _ts("u_bus: network min, mean, max, ±1 % (V)", "$origin/**", origin="/network/u_bus"),
-            _ts(f"u_bus of {worst} (furthest from rated) with its min and max per sample (V)",
+            beside_log(_ts(
+                f"u_bus of {worst} (furthest from rated) with its min and max per sample (V)",
                 [f"/ger/{worst}/u_bus", f"/ger/{worst}/u_bus_min", f"/ger/{worst}/u_bus_max"],
-                origin=f"/ger/{worst}"),
+                origin=f"/ger/{worst}"), worst),
             *_capture_view(res),
             name="Voltages",
         ))  # fmt: skip
@@ -258,6 +274,8 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
         if small else _ts("P_B: network min, mean, max (kW)", "$origin/**", origin="/network/p_b"),
         column_shares=[3, 2], name="Network",
     ))  # fmt: skip
+    if res.event_log:
+        tabs.append(_events_tab(res))
     titles = [t.name for t in tabs]
     if active is not None and active not in titles:
         raise ValueError(f"active = {active!r} must be one of {titles}")
@@ -269,6 +287,43 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )  # fmt: skip
+
+
+def _event_log_view(name: str, origin: str) -> rrb.TextLogView:
+    """A TextLog view of ``origin``: level and text (and the time)."""
+    columns = rrb.TextLogColumns(text_log_columns=["loglevel", "body"])
+    return rrb.TextLogView(name=name, origin=origin, columns=columns)
+
+
+def _events_tab(res: SimulationResult) -> rrb.Container:
+    """The Events tab: the network's event log; beside it, up to :data:`PER_GER_MAX` GERs,
+    each GER's and link's fault or protection episodes as 0/1 steps, the SOC of the GERs
+    with events with the events marked, and each GER's own log (a tab each); above, the
+    number of episodes open."""
+    log = _event_log_view("Events: GER or link, what happened", "/network/events")
+    gers, episode_gers, links = event_gers(res)
+    if len(res.names) > PER_GER_MAX:
+        if not episode_gers and not links:
+            return rrb.Horizontal(log, name="Events")
+        return rrb.Horizontal(log, _ts("Fault or protection episodes open, all GERs and links",
+                                       "/network/faults_open", legend=False),
+                              column_shares=[3, 2], name="Events")  # fmt: skip
+    known = [n for n in gers if n in res.names]
+    right: list[rrb.View | rrb.Container] = []
+    if episode_gers or links:
+        right.append(_ts("Fault or protection open (1) or not (0), per GER and link",
+                         [f"/ger/{n}/fault_active" for n in episode_gers]
+                         + [f"/network/fault_active/{e}" for e in links],
+                         legend=len(episode_gers) + len(links) <= 6))  # fmt: skip
+    if known and soc_of(res) is not None:
+        right.append(_ts("SOC of the GERs with events (1), events marked",
+                         [f"/ger/{n}/{q}" for n in known for q in ("soc", "soc_events/**")],
+                         origin="/ger", legend=len(known) <= 2))  # fmt: skip
+    if gers:
+        right.append(rrb.Tabs(*[_event_log_view(n, f"/ger/{n}/events") for n in gers]))
+    if not right:
+        return rrb.Horizontal(log, name="Events")
+    return rrb.Horizontal(log, rrb.Vertical(*right), column_shares=[2, 3], name="Events")
 
 
 def _capture_view(res: SimulationResult) -> list[rrb.TimeSeriesView]:
@@ -348,6 +403,135 @@ def _aggregates(rec: rr.RecordingStream, base: str, t_s: np.ndarray, x: np.ndarr
     for a, v in (("min", x.min(axis=1)), ("mean", x.mean(axis=1)), ("max", x.max(axis=1))):
         (dense_series if dense else _series)(rec, f"{base}/{a}", t_s, v)
         _style(rec, f"{base}/{a}", a, _AGG_COLOURS[a], 2.0 if a == "mean" else 1.5)
+
+
+# ------------------------------------------------------------------ the run's events
+#
+# ``res.event_log``: faults, the model's responses, protection (curtailment), trips and
+# invariant violations, each a dict (``SimulationResult.event_log``).
+
+#: Event kinds logged at level WARN (the others at INFO).
+WARN_KINDS = frozenset({"fault", "trip", "invariant"})
+#: Event kinds whose episodes (``t_ms`` to ``end_ms``) a ``fault_active`` series marks.
+EPISODE_KINDS = frozenset({"fault", "protection"})
+#: Each kind's marker on the SOC lines: colour and shape.
+_SHAPE = rr.components.MarkerShape
+EVENT_MARKERS = {"fault": ((255, 60, 60), _SHAPE.Down), "response": ((90, 230, 120), _SHAPE.Up),
+                 "protection": ((255, 170, 60), _SHAPE.Diamond),
+                 "trip": ((255, 60, 220), _SHAPE.Cross),
+                 "invariant": ((255, 235, 40), _SHAPE.Asterisk)}  # fmt: skip
+
+
+def _events(res: SimulationResult) -> list[dict[str, Any]]:
+    """The run's events by start time (stable: the log's order among equal times)."""
+    return sorted(res.event_log, key=lambda e: int(e["t_ms"]))
+
+
+def event_gers(res: SimulationResult) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """The GERs with events (in the network's order, then any other name as met), those
+    with fault or protection episodes, and the links with episodes of their own (no GER)."""
+    order = {n: i for i, n in enumerate(res.names)}
+    gers: dict[str, bool] = {}
+    links: dict[str, None] = {}
+    for e in _events(res):
+        episode = e["kind"] in EPISODE_KINDS
+        if e.get("ger") is not None:
+            gers[e["ger"]] = gers.get(e["ger"], False) or episode
+        elif e.get("edge") is not None and episode:
+            links[e["edge"]] = None
+    named = sorted(gers, key=lambda n: order.get(n, len(order)))
+    return (tuple(named), tuple(n for n in named if gers[n]), tuple(links))
+
+
+def _event_line(e: dict[str, Any]) -> str:
+    """An event's text, with its end where it has one (``(until 12.345 s)``)."""
+    end = e.get("end_ms")
+    if end is None or int(end) == int(e["t_ms"]):
+        return str(e["text"])
+    return f"{e['text']} (until {int(end) / 1000:.3f} s)"
+
+
+def _event_who(e: dict[str, Any]) -> str:
+    """Whom an event concerns, for the network's log: the GER, the link or the network."""
+    ger, edge = e.get("ger"), e.get("edge")
+    if ger is not None:
+        return f"{ger}, link {edge}" if edge is not None else str(ger)
+    return f"link {edge}" if edge is not None else "network"
+
+
+def episodes_open(events: list[dict[str, Any]], run_end_ms: int) -> tuple[np.ndarray, np.ndarray]:
+    """How many of ``events``' episodes are open, as a step function: (times ms, count)
+    at 0, at each start and end, and at ``run_end_ms``.  An episode is open from ``t_ms``
+    to ``end_ms`` (at least 1 ms; ``end_ms`` None: to the run's end and beyond)."""
+    starts = np.sort(np.array([int(e["t_ms"]) for e in events], dtype=np.int64))
+    ends = np.sort(np.array([max(int(e["end_ms"]), int(e["t_ms"]) + 1) for e in events
+                             if e.get("end_ms") is not None], dtype=np.int64))  # fmt: skip
+    times = np.unique(np.concatenate([[0], starts, ends, [run_end_ms]]))
+    count = np.searchsorted(starts, times, "right") - np.searchsorted(ends, times, "right")
+    keep = np.concatenate([[True], np.diff(count) != 0])
+    keep[-1] = True
+    return times[keep], count[keep].astype(np.float64)
+
+
+def _step_style(rec: rr.RecordingStream, path: str, name: str) -> None:
+    rr.log(path, rr.SeriesLines(names=name, interpolation_mode="StepAfter", widths=2.0),
+           static=True, recording=rec)  # fmt: skip
+
+
+def _ms(t_ms: np.ndarray) -> rr.TimeColumn:
+    """A ``sim_time`` column of ``t_ms`` (int ms)."""
+    return rr.TimeColumn(TIMELINE,
+                         duration=np.asarray(t_ms, dtype=np.int64).astype("timedelta64[ms]"))
+
+
+def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray | None) -> None:
+    """``network/events`` and ``ger/<name>/events`` (TextLogs), ``ger/<name>/fault_active``,
+    ``network/fault_active/<a>-<b>``, ``network/faults_open`` (steps) and
+    ``ger/<name>/soc_events/<kind>`` (markers on the SOC line); nothing without events."""
+    events = _events(res)
+    if not events:
+        return
+
+    def text_log(path: str, evs: list[dict[str, Any]], lines: list[str]) -> None:
+        rr.send_columns(path, indexes=[_ms(np.array([int(e["t_ms"]) for e in evs]))],
+                        columns=rr.TextLog.columns(
+                            text=lines, level=["WARN" if e["kind"] in WARN_KINDS else "INFO"
+                                               for e in evs]), recording=rec)  # fmt: skip
+
+    text_log("network/events", events, [f"{_event_who(e)}: {_event_line(e)}" for e in events])
+    run_end = max([res.sim_ms] + [int(e["t_ms"]) for e in events]
+                  + [int(e["end_ms"]) for e in events if e.get("end_ms") is not None])  # fmt: skip
+    episodes = [e for e in events if e["kind"] in EPISODE_KINDS]
+    if episodes:
+        t, n = episodes_open(episodes, run_end)
+        dense_series(rec, "network/faults_open", t, n)
+        _step_style(rec, "network/faults_open", "episodes open")
+    index = {n: i for i, n in enumerate(res.names)}
+    t_end_ms = res.t_ms.astype(np.float64) + 180_000.0
+    gers, _, links = event_gers(res)
+    for name in gers:
+        mine = [e for e in events if e.get("ger") == name]
+        text_log(f"ger/{name}/events", mine, [_event_line(e) for e in mine])
+        open_ = [e for e in mine if e["kind"] in EPISODE_KINDS]
+        if open_:
+            t, n = episodes_open(open_, run_end)
+            dense_series(rec, f"ger/{name}/fault_active", t, np.minimum(n, 1.0))
+            _step_style(rec, f"ger/{name}/fault_active", name)
+        if soc is None or name not in index or not res.t_ms.size:
+            continue
+        for kind, (colour, shape) in EVENT_MARKERS.items():
+            t = np.array([int(e["t_ms"]) for e in mine if e["kind"] == kind], dtype=np.int64)
+            if not t.size:
+                continue
+            path = f"ger/{name}/soc_events/{kind}"
+            dense_series(rec, path, t, np.interp(t, t_end_ms, soc[:, index[name]]))
+            rr.log(path, rr.SeriesPoints(names=f"{name} {kind}", colors=[colour], markers=shape,
+                                         marker_sizes=5.0), static=True, recording=rec)  # fmt: skip
+    for edge in links:
+        mine = [e for e in episodes if e.get("ger") is None and e.get("edge") == edge]
+        t, n = episodes_open(mine, run_end)
+        dense_series(rec, f"network/fault_active/{edge}", t, np.minimum(n, 1.0))
+        _step_style(rec, f"network/fault_active/{edge}", f"link {edge}")
 
 
 def write_recording(
@@ -463,6 +647,7 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
            rr.GraphEdges([(res.names[a], res.names[b]) for a, b in res.edges],
                          graph_type="undirected"), static=True, recording=rec)  # fmt: skip
     _network_picture(rec, res, xy * MAP_SCALE, soc, t_end)
+    _log_events(rec, res, soc)
     log = res.message_log
     if messages and log is not None and log["kind"].size:
         order = np.argsort(log["sent_ms"], kind="stable")
