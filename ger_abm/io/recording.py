@@ -35,7 +35,23 @@ path                               what                                         
 ``network/lost/<a>-<b>``, ``all``   messages lost or dropped so far                     1
 ``network/map/...``                the network picture (nodes, names, links, flow,     -
                                    messages on their way); ``network/key`` its key
+``network/events``                 TextLog: every event of ``res.event_log`` at its    -
+                                   ``t_ms``, prefixed by its GER, ``link <a>-<b>`` or
+                                   ``network``; WARN (fault, trip, invariant) or INFO
+``ger/<name>/events``              TextLog: the events of GER ``<name>`` (those that   -
+                                   have any)
+``ger/<name>/fault_active``        1 while a fault or protection episode of the GER    1
+                                   is open, else 0 (steps; GERs that have any)
+``network/fault_active/<a>-<b>``   the same for a link's own episodes (no GER)         1
+``network/faults_open``            fault and protection episodes open, all GERs and    1
+                                   links (steps)
+``ger/<name>/soc_events/<kind>``   a marker at each event of the kind, on the GER's    1
+                                   SOC line (interpolated between interval ends)
 =================================  =================================================  =====
+
+A fault or protection episode is open from ``t_ms`` to ``end_ms`` (at least 1 ms;
+``end_ms`` None: to the run's end); a TextLog line of an event with an end reads
+``... (until 12.345 s)``.  A run without events writes none of these paths.
 
 A device case (case 4.3) records, per sub-case ``<sub>``, at every millisecond:
 ``ger/<sub>/u_bus`` (V), ``ger/<sub>/p_b`` and ``ger/<sub>/p_u`` (kW),
@@ -48,8 +64,9 @@ of all GERs go in one Arrow batch per time vector (:func:`_many_series`), so a d
 GERs writes in well under a second and a 1,000-GER hour in a few seconds.
 ``set_log_time_enabled(False)`` keeps wall-clock times out of the file.  A blueprint
 (:func:`blueprint`) lays the recording out: a tab per topic, every time-series view on the
-whole run, the time cursor at the run's end; above :data:`PER_GER_MAX` GERs the default
-views draw the network's aggregates and the focus GERs.  ``docs/viewing.md`` describes
+whole run, the time cursor at the run's end, an Events tab where the run has events; above
+:data:`PER_GER_MAX` GERs the default views draw the network's aggregates and the focus
+GERs (and no GER's own event log).  ``docs/viewing.md`` describes
 every view.
 
 A live viewer gets the same data on a stream of its own, once it has been reached within a
@@ -172,12 +189,13 @@ def _ts(name: str, contents: list[str] | str, origin: str = "/",
 def _per_ger(res: SimulationResult, q: str, title: str, unit: str,
              marks: tuple[str, ...] = ()) -> rrb.TimeSeriesView:  # fmt: skip
     """Every GER's ``q`` (a small network) or the network's min, mean and max (a large one);
-    ``marks``: the GERs whose events are marked on their line (``ger/<name>/<q>_events``)."""
+    ``marks``: the GERs whose events are marked on their line (``ger/<name>/<q>_events``;
+    the legend is then left off, hovering names a line or a marker)."""
     if len(res.names) <= PER_GER_MAX:
         return _ts(f"{title} of each GER ({unit})" + (", events marked" if marks else ""),
                    [f"/ger/{n}/{q}" for n in res.names]
                    + [f"/ger/{n}/{q}_events/**" for n in marks],
-                   origin="/ger", legend=len(res.names) <= 4)
+                   origin="/ger", legend=len(res.names) <= 4 and not marks)
     return _ts(f"{title}: network min, mean, max ({unit})", "$origin/**", origin=f"/network/{q}")
 
 
@@ -201,7 +219,7 @@ def blueprint(res: SimulationResult, *, active: str | None = None) -> rrb.Bluepr
         if name not in with_events:
             return view
         return rrb.Horizontal(view, _event_log_view(f"{name}: events", f"/ger/{name}/events"),
-                              column_shares=[2, 1])  # fmt: skip
+                              column_shares=[3, 2])  # fmt: skip
 
     def network_map() -> rrb.Spatial2DView:
         return rrb.Spatial2DView(
@@ -473,8 +491,16 @@ def episodes_open(events: list[dict[str, Any]], run_end_ms: int) -> tuple[np.nda
     return times[keep], count[keep].astype(np.float64)
 
 
-def _step_style(rec: rr.RecordingStream, path: str, name: str) -> None:
-    rr.log(path, rr.SeriesLines(names=name, interpolation_mode="StepAfter", widths=2.0),
+#: The ``fault_active`` steps' colours, in turn (GERs, then links).
+_STEP_COLOURS = ((255, 110, 90), (90, 150, 255), (90, 230, 120), (230, 110, 255),
+                 (255, 210, 60), (60, 210, 255), (235, 235, 235))  # fmt: skip
+
+
+def _step_style(rec: rr.RecordingStream, path: str, name: str, k: int = -1) -> None:
+    """A step series' style: drawn as steps (the value holds until the next), colour ``k``
+    of :data:`_STEP_COLOURS` in turn."""
+    rr.log(path, rr.SeriesLines(names=name, interpolation_mode="StepAfter", widths=2.0,
+                                colors=[_STEP_COLOURS[k % len(_STEP_COLOURS)]]),
            static=True, recording=rec)  # fmt: skip
 
 
@@ -508,7 +534,7 @@ def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray 
         _step_style(rec, "network/faults_open", "episodes open")
     index = {n: i for i, n in enumerate(res.names)}
     t_end_ms = res.t_ms.astype(np.float64) + 180_000.0
-    gers, _, links = event_gers(res)
+    gers, episode_gers, links = event_gers(res)
     for name in gers:
         mine = [e for e in events if e.get("ger") == name]
         text_log(f"ger/{name}/events", mine, [_event_line(e) for e in mine])
@@ -516,7 +542,7 @@ def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray 
         if open_:
             t, n = episodes_open(open_, run_end)
             dense_series(rec, f"ger/{name}/fault_active", t, np.minimum(n, 1.0))
-            _step_style(rec, f"ger/{name}/fault_active", name)
+            _step_style(rec, f"ger/{name}/fault_active", name, episode_gers.index(name))
         if soc is None or name not in index or not res.t_ms.size:
             continue
         for kind, (colour, shape) in EVENT_MARKERS.items():
@@ -526,12 +552,12 @@ def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray 
             path = f"ger/{name}/soc_events/{kind}"
             dense_series(rec, path, t, np.interp(t, t_end_ms, soc[:, index[name]]))
             rr.log(path, rr.SeriesPoints(names=f"{name} {kind}", colors=[colour], markers=shape,
-                                         marker_sizes=5.0), static=True, recording=rec)  # fmt: skip
-    for edge in links:
+                                         marker_sizes=6.0), static=True, recording=rec)  # fmt: skip
+    for k, edge in enumerate(links, start=len(episode_gers)):
         mine = [e for e in episodes if e.get("ger") is None and e.get("edge") == edge]
         t, n = episodes_open(mine, run_end)
         dense_series(rec, f"network/fault_active/{edge}", t, np.minimum(n, 1.0))
-        _step_style(rec, f"network/fault_active/{edge}", f"link {edge}")
+        _step_style(rec, f"network/fault_active/{edge}", f"link {edge}", k)
 
 
 def write_recording(
@@ -603,7 +629,7 @@ def per_ger_series(res: SimulationResult) -> tuple[dict[str, np.ndarray], dict[s
 def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = True,
             positions: np.ndarray | None = None, active: str | None = None) -> None:  # fmt: skip
     """Log a run into ``rec`` (a file or a viewer): the blueprint, every series, the
-    network's aggregates, the network picture and the message log."""
+    network's aggregates, the network picture, the event log and the message log."""
     rr.send_blueprint(blueprint(res, active=active), recording=rec)
     # Series are stamped at the end of their interval, references at its start.
     t0 = res.t_ms / 1000.0
