@@ -535,8 +535,15 @@ def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray 
     index = {n: i for i, n in enumerate(res.names)}
     t_end_ms = res.t_ms.astype(np.float64) + 180_000.0
     gers, episode_gers, links = event_gers(res)
+    by_ger: dict[str, list[dict[str, Any]]] = {}
+    by_link: dict[str, list[dict[str, Any]]] = {}
+    for e in events:
+        if e.get("ger") is not None:
+            by_ger.setdefault(e["ger"], []).append(e)
+        elif e.get("edge") is not None and e["kind"] in EPISODE_KINDS:
+            by_link.setdefault(e["edge"], []).append(e)
     for name in gers:
-        mine = [e for e in events if e.get("ger") == name]
+        mine = by_ger[name]
         text_log(f"ger/{name}/events", mine, [_event_line(e) for e in mine])
         open_ = [e for e in mine if e["kind"] in EPISODE_KINDS]
         if open_:
@@ -554,8 +561,7 @@ def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray 
             rr.log(path, rr.SeriesPoints(names=f"{name} {kind}", colors=[colour], markers=shape,
                                          marker_sizes=6.0), static=True, recording=rec)  # fmt: skip
     for k, edge in enumerate(links, start=len(episode_gers)):
-        mine = [e for e in episodes if e.get("ger") is None and e.get("edge") == edge]
-        t, n = episodes_open(mine, run_end)
+        t, n = episodes_open(by_link[edge], run_end)
         dense_series(rec, f"network/fault_active/{edge}", t, np.minimum(n, 1.0))
         _step_style(rec, f"network/fault_active/{edge}", f"link {edge}", k)
 
