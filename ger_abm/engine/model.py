@@ -279,11 +279,14 @@ class SimulationResult:
         timings_s: wall time spent per part of the model, s.
         positions: (n, 2) the GERs' places on the scenario's map (``[[ger]] position``),
             or None where it gives none.
-        event_log: what happened, in time order: ``fault`` windows, the model's
-            ``response`` to each, ``protection`` episodes (curtailment at a buffer's bound
-            or rating), ``trip`` (u_bus out of its band) and ``invariant`` violations; each
-            a dict of ``t_ms``, ``end_ms`` (an episode's end, or None), ``kind``, ``ger``
-            and ``edge`` (names, or None), ``fault`` (its index, or None) and ``text``.
+        event_log: what happened during the run, in time order: each event a dict of
+            ``t_ms`` (int, ms since the start), ``end_ms`` (int, or None: instantaneous or
+            still open at the end), ``kind`` (``fault`` windows, the model's ``response``
+            to each, ``protection`` episodes (curtailment at a buffer's bound or rating),
+            ``trip`` (u_bus out of its band) or ``invariant`` violations), ``ger`` (a
+            GER's name or None), ``edge`` (``"<a>-<b>"`` by GER names, or None), ``fault``
+            (the fault's index in the scenario, or None) and ``text`` (one line); a
+            protection event also holds its ``curtailed_kwh``.
         faults: every fault of the scenario with its window, target, the response taken
             and its figures (:meth:`~ger_abm.engine.faults.FaultRuntime.report`).
         invariants: each invariant checked while running: how often, its violations and
