@@ -139,6 +139,10 @@ def test_flatten_and_wall_fields() -> None:
     assert is_wall_field("wall_s") and is_wall_field("with.timings_s.mmpc")
     assert not is_wall_field("network.delay_ms.p50")
     assert set(comparable(data)) == {"a.b", "a.c", "d.0.x"}
+    # A run's events and faults vary in number and fields: JSON text, not ragged columns.
+    events = [{"t_ms": 0, "kind": "fault"}, {"t_ms": 5, "kind": "protection", "kwh": 1.0}]
+    assert flatten({"events": events, "faults": events[:1]}) == {
+        "events": json.dumps(events), "faults": json.dumps(events[:1])}  # fmt: skip
 
 
 def test_t_quantile() -> None:

@@ -43,7 +43,8 @@ import functools
 import logging
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -51,11 +52,52 @@ from ger_abm.control._checks import FloatArray
 from ger_abm.engine.kernel import Priority
 from ger_abm.errors import Problems
 
-if TYPE_CHECKING:
-    from ger_abm.engine.model import GridModel
-    from ger_abm.engine.spec import EdgeSpec, GerSpec
-
 log = logging.getLogger("ger_abm")
+
+
+class _Ger(Protocol):
+    """What the checks read of a GER (:class:`~ger_abm.engine.spec.GerSpec`)."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def grid(self) -> object | None: ...
+
+
+class _Edge(Protocol):
+    """What the checks read of an edge (:class:`~ger_abm.engine.spec.EdgeSpec`)."""
+
+    @property
+    def a(self) -> int: ...
+    @property
+    def b(self) -> int: ...
+
+
+class FaultHost(Protocol):
+    """All the faults see of the model (:class:`~ger_abm.engine.model.GridModel`): its
+    sizes, clock, state arrays, ports and links, its agents (their own converter limits),
+    and four calls."""
+
+    n_agents: int
+    edge_list: tuple[tuple[int, int], ...]
+    scenario: Any
+    kernel: Any
+    fleet: Any
+    ports: Any
+    net: Any
+    ger_agents: list[Any]
+
+    def advance_to_now(self) -> None:
+        """Integrate up to now (before any set-point changes)."""
+
+    def apply_slots(self) -> None:
+        """Put the plans' slots in force (within the ports' limits)."""
+
+    def stop_deciding(self, i: int) -> None:
+        """GER i goes offline: forget what it was about to solve."""
+
+    def rejoin(self, i: int) -> str:
+        """GER i is back: it re-plans now; says what came of it."""
 
 FAULT_KINDS = ("ger_offline", "converter", "link_flap", "loss_burst", "solver", "bad_measurement")
 #: The target each kind needs: a GER or a link (edge).
@@ -125,8 +167,8 @@ def _number_in(v: object, lo: float, hi: float) -> bool:
     return ok and math.isfinite(float(v)) and lo <= float(v) <= hi  # type: ignore[arg-type]
 
 
-def validate_faults(p: Problems, faults: tuple[FaultSpec, ...], gers: tuple[GerSpec, ...],
-                    edges: tuple[EdgeSpec, ...]) -> None:  # fmt: skip
+def validate_faults(p: Problems, faults: tuple[FaultSpec, ...], gers: Sequence[_Ger],
+                    edges: Sequence[_Edge]) -> None:  # fmt: skip
     """Record every problem of ``faults`` as ``faults[k].<field>``."""
     n, m = len(gers), len(edges)
     if len(faults) > MAX_FAULTS:
@@ -236,14 +278,14 @@ class FaultRuntime:
     and the buffers' ratings (:meth:`_apply_limits`) and takes GERs off and back on.
 
     Args:
-        model: the :class:`~ger_abm.engine.model.GridModel` (its kernel, fleet, ports,
-            network, agents).
+        model: the model, as :class:`FaultHost` (the
+            :class:`~ger_abm.engine.model.GridModel`).
         specs: the scenario's faults.
         seed: the run's stream for faults: one child per fault (a fault's draws do not
             move another's).
     """
 
-    def __init__(self, model: GridModel, specs: tuple[FaultSpec, ...],
+    def __init__(self, model: FaultHost, specs: tuple[FaultSpec, ...],
                  seed: np.random.SeedSequence) -> None:  # fmt: skip
         self.model = model
         self.specs = specs
@@ -292,6 +334,8 @@ class FaultRuntime:
             t_ms: int | None = None) -> dict[str, Any]:  # fmt: skip
         """Append an event to the run's log (and the Python log); returns it."""
         now = self.model.kernel.now_ms if t_ms is None else t_ms
+        if ger is not None:  # the event names its GER: the text need not
+            text = _unnamed(text, self.names[ger])
         ev: dict[str, Any] = {
             "t_ms": int(now), "end_ms": end_ms, "kind": kind,
             "ger": None if ger is None else self.names[ger],
@@ -300,7 +344,8 @@ class FaultRuntime:
         }  # fmt: skip
         self.events.append(ev)
         level = logging.WARNING if kind in ("fault", "trip", "invariant") else logging.INFO
-        log.log(level, "t = %d ms: %s", now, text)
+        who = f"{ev['ger']}: " if ger is not None else ""
+        log.log(level, "t = %d ms: %s%s", now, who, text)
         return ev
 
     def _edge_name(self, k: int) -> str:
@@ -319,6 +364,8 @@ class FaultRuntime:
         model.advance_to_now()
         self.active.add(k)
         text = describe(f, self.names, self.edges)
+        if f.ger >= 0:
+            text = _unnamed(text, self.names[f.ger])
         self._open[k] = self.log("fault", f"fault {k} begins: {text}", fault=k, **self._target(f))
         self._open[k]["end_ms"] = f.end_ms
         st = self.stats[k]
@@ -385,7 +432,7 @@ class FaultRuntime:
         self.active.discard(k)
         st = self.stats[k]
         if f.kind in ("ger_offline", "converter"):
-            st["curtailed_kwh"] = float(model.fleet.ledger.curtailed[f.ger]
+            st["curtailed_in_window_kwh"] = float(model.fleet.ledger.curtailed[f.ger]
                                         - self._curtailed_at.pop(k))  # fmt: skip
         if f.kind == "ger_offline":
             i = f.ger
@@ -449,9 +496,9 @@ class FaultRuntime:
                     ext_cap[i] = 0.0
         ports.set_limits(cap, ext_cap, frozen, ext_frozen)
         model.fleet.set_p_bn(p_bn)
-        for i, agent in enumerate(model.ger_agents):
-            agent.port_limits = own[i]
-            agent.p_bn_limit = None if p_bn[i] == self._p_bn[i] else float(p_bn[i])
+        for j, agent in enumerate(model.ger_agents):
+            agent.port_limits = own[j]
+            agent.p_bn_limit = None if p_bn[j] == self._p_bn[j] else float(p_bn[j])
         model.apply_slots()
 
     # ------------------------------------------------------------------ what is asked
@@ -500,7 +547,13 @@ class FaultRuntime:
 
     def report(self, log: dict[str, np.ndarray], until_ms: int,
                failures: list[dict[str, Any]]) -> list[dict[str, Any]]:  # fmt: skip
-        """Every fault with its window, target, the response taken and its figures."""
+        """Every fault with its window, target, the response taken and its figures:
+        ``curtailed_in_window_kwh`` (a GER's: all its curtailment in the window, whatever
+        the cause; < 0 load shed), messages on a link in the window (``messages_sent``,
+        ``lost``, ``dropped_down``), a flap's ``outages`` and ``down_s``, an offline GER's
+        ``messages_dropped_on_arrival``, ``solves_skipped``, ``tracking_ticks_skipped``,
+        ``rejoined_ms``, a solver fault's ``failed_solves``, a sensor's ``ticks_misread``
+        and ``worst_error_kwh``."""
         out = []
         for k, f in enumerate(self.specs):
             end = f.end_ms if f.end_ms is not None else until_ms
@@ -513,7 +566,7 @@ class FaultRuntime:
                 "what": describe(f, self.names, self.edges),
             }  # fmt: skip
             if k in self.active and f.kind in ("ger_offline", "converter"):  # open at the end
-                st["curtailed_kwh"] = float(self.model.fleet.ledger.curtailed[f.ger]
+                st["curtailed_in_window_kwh"] = float(self.model.fleet.ledger.curtailed[f.ger]
                                             - self._curtailed_at.get(k, 0.0))  # fmt: skip
             if f.kind in ("link_flap", "loss_burst") and started:
                 a, b = self.edges[f.edge]
@@ -535,6 +588,14 @@ class FaultRuntime:
             row.update(st)
             out.append(row)
         return out
+
+
+def _unnamed(text: str, name: str) -> str:
+    """``text`` without its leading GER name (``"DER3: ..."``, ``"DER3 held ..."``)."""
+    for head in (f"{name}: ", f"{name} "):
+        if text.startswith(head):
+            return text[len(head):]
+    return text
 
 
 def _response(f: FaultSpec, st: dict[str, Any], started: bool) -> str:

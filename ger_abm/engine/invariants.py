@@ -54,6 +54,10 @@ class InvariantError(GerAbmError, RuntimeError):
         super().__init__(message)
         self.ger, self.quantity, self.t_ms = ger, quantity, t_ms
         self.args = (message, ger, quantity, t_ms)  # SimPy re-raises type(e)(*e.args)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
 
 
 class Invariants:
@@ -156,7 +160,7 @@ class Invariants:
         tol = REL_TOL * np.maximum(np.abs(self.e_max), 1.0)
         outside = np.maximum(self.e_min - e_b, e_b - self.e_max)
         b["worst_outside_kwh"] = max(b["worst_outside_kwh"], float(outside.max(initial=0.0)))
-        for i in np.flatnonzero(outside > tol):
+        for i in map(int, np.flatnonzero(outside > tol)):
             b["violations"] += 1
             self.log("invariant", f"{self.names[i]}: E_B = {e_b[i]:.9g} kWh outside "
                      f"[{self.e_min[i]:g}, {self.e_max[i]:g}]", ger=int(i), t_ms=t_ms)  # fmt: skip
@@ -169,8 +173,8 @@ class Invariants:
         self._curtailed = curtailed.copy()
         active = np.abs(d) > PROTECTION_MIN_KWH
         b = self.checks["buffer_bounds"]
-        for i in np.flatnonzero(active):
-            ev = self._protect.get(int(i))
+        for i in map(int, np.flatnonzero(active)):
+            ev = self._protect.get(i)
             if ev is None:
                 tol = 1e-6 * max(abs(float(self.e_max[i])), 1.0)
                 if e_b[i] <= self.e_min[i] + tol:

@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from ger_abm.device.fleet import MAX_CAPTURE_MS, DeviceParams
-from ger_abm.engine.kernel import MS_PER_MIN
 from ger_abm.engine.faults import FAULT_KINDS, TARGET, FaultSpec
+from ger_abm.engine.kernel import MS_PER_MIN
 from ger_abm.engine.network import BurstSpec, LinkSpec
 from ger_abm.engine.protocol import FcsTimings
 from ger_abm.engine.spec import (
@@ -766,9 +766,9 @@ def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeS
     if not isinstance(tables, list):
         p.add("fault", tables, "must be an array of tables [[fault]]")
         return ()
-    pair_index = {}
-    for k, e in enumerate(edges):
-        pair_index[(e.a, e.b)] = pair_index[(e.b, e.a)] = k
+    pair_index: dict[tuple[int, int], int] = {}
+    for k, edge in enumerate(edges):
+        pair_index[(edge.a, edge.b)] = pair_index[(edge.b, edge.a)] = k
     out: list[FaultSpec] = []
     for j, t in enumerate(tables):
         w = f"fault[{j}]"
@@ -819,12 +819,12 @@ def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeS
             pair = t.get("edge", "<missing>")
             ends = [_ger_ref(x, index_of, len(gers)) for x in pair] if (
                 isinstance(pair, list) and len(pair) == 2) else [None]  # fmt: skip
-            e = pair_index.get(tuple(ends)) if None not in ends else None  # type: ignore[arg-type]
-            if e is None:
+            ek = pair_index.get(tuple(ends)) if None not in ends else None  # type: ignore[arg-type]
+            if ek is None:
                 p.add(f"{w}.edge", pair, "must be a link [a, b] of the topology, by the GERs' "
                       "names or 0-based indices")  # fmt: skip
                 continue
-            kw["edge"] = e
+            kw["edge"] = ek
         if kind == "converter":
             layer = r.string(t, "layer", w, "R")
             kw["layer"] = layer
@@ -834,33 +834,39 @@ def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeS
                     kw["port"] = -1
                 else:
                     nb = _ger_ref(port, index_of, len(gers))
-                    e = pair_index.get((kw["ger"], nb)) if nb is not None else None
-                    if e is None:
+                    ek = pair_index.get((kw["ger"], nb)) if nb is not None else None
+                    if ek is None:
                         p.add(f"{w}.port", port, f"must be 'grid' or the name of a neighbour of "
                               f"{gers[kw['ger']].name if kw['ger'] < len(gers) else kw['ger']}")  # fmt: skip
                         continue
-                    kw["port"] = e
+                    kw["port"] = ek
             elif "port" in t:
                 p.add(f"{w}.port", t["port"], "is not a field of a B-layer fault (the buffer's)")
-            kw["fallback_kw"] = r.number(t, "fallback_kw", w, 0.0)
+            kw["fallback_kw"] = _bounded(r, t, "fallback_kw", w, 0.0, 0.0, 1e6)
         for key in ("hold_ms", "budget_ms"):
             if key in _FAULT_KEYS[kind]:
                 kw[key] = r.integer(t, key, w, 1_000 if key == "hold_ms" else 60_000)
         for key, attr in (("mean_up_s", "mean_up_ms"), ("mean_down_s", "mean_down_ms")):
             if key in _FAULT_KEYS[kind]:
-                default = 600.0 if key == "mean_up_s" else 60.0
-                before = len(p.items)
-                v = r.bounded(t, key, w, default, 1.0, 86_400.0)
-                kw[attr] = None if len(p.items) > before else v * 1000.0
-        for key in ("loss", "bias_kwh"):
+                v = _bounded(r, t, key, w, 600.0 if key == "mean_up_s" else 60.0, 1.0, 86_400.0)
+                kw[attr] = None if v is None else v * 1000.0
+        for key, default, lo, hi in (("loss", 1.0, 0.0, 1.0), ("bias_kwh", 0.0, -1e6, 1e6)):
             if key in _FAULT_KEYS[kind]:
-                kw[key] = r.number(t, key, w, 1.0 if key == "loss" else 0.0)
+                kw[key] = _bounded(r, t, key, w, default, lo, hi)
         if "mode" in _FAULT_KEYS[kind]:
             kw["mode"] = r.string(t, "mode", w, "fail" if kind == "solver" else "bias")
         if any(v is None for v in kw.values()) or not ok:
             continue
         out.append(FaultSpec(**kw))
     return tuple(out)
+
+
+def _bounded(r: _Reader, t: dict[str, Any], key: str, where: str, default: float, lo: float,
+             hi: float) -> float | None:  # fmt: skip
+    """A number in ``[lo, hi]`` as the file gives it, or None (the problem recorded)."""
+    before = len(r.p.items)
+    v = r.bounded(t, key, where, default, lo, hi)
+    return None if len(r.p.items) > before else v
 
 
 def _ger_ref(v: Any, index_of: dict[str, int], n: int) -> int | None:

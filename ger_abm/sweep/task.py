@@ -61,6 +61,9 @@ def is_wall_field(name: str) -> bool:
 
 #: The longest list of tables that :func:`flatten` spreads into columns by position.
 MAX_LISTED = 32
+#: Lists kept as JSON text whatever they hold: a run's log of events and its faults (their
+#: number and fields vary from run to run; by position they would make ragged columns).
+AS_TEXT = ("events", "faults")
 
 
 def _named_tables(value: list[Any]) -> bool:
@@ -74,8 +77,8 @@ def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested dicts as dotted keys; a list of tables with distinct names as
     ``key.<name>.field``, other lists of up to :data:`MAX_LISTED` tables as
     ``key.<i>.field``; a non-empty list of numbers stays a list (a Parquet list column);
-    any other list as JSON text, an empty one as null (so that a column keeps one type
-    whether a run's list is empty or not)."""
+    any other list (and :data:`AS_TEXT`'s) as JSON text, an empty one as null (so that a
+    column keeps one type whether a run's list is empty or not)."""
     out: dict[str, Any] = {}
     for key, value in data.items():
         name = f"{prefix}{key}"
@@ -86,6 +89,8 @@ def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         if isinstance(value, list):
             if not value:
                 out[name] = None
+            elif key in AS_TEXT:
+                out[name] = json.dumps(value)
             elif _named_tables(value):
                 out[name] = json.dumps([v["name"] for v in value])
                 for v in value:

@@ -31,7 +31,7 @@ def test_sharing_lowers_rms(out: Path) -> None:
     )
     assert s["energy_residual_kwh"] < 1e-6
     assert s["with"]["intervals"] == 100 and len(s["gers"]) == 10
-    for key in ("energy_residual_kwh", "events", "wall_s", "sim_ms"):
+    for key in ("energy_residual_kwh", "kernel_events", "wall_s", "sim_ms"):
         assert key in s and key in s["with"] and key in s["without"]
     assert s["sim_ms"] == 100 * 180_000
 

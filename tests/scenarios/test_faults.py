@@ -181,7 +181,7 @@ def test_a_b_layer_fault_limits_the_buffer_and_curtails_the_rest() -> None:
     assert np.all(np.abs(res.p_b_kw[inside, i]) <= 3.0 + 1e-9)
     assert np.max(np.abs(base.p_b_kw[inside, i])) > 10.0
     f = res.faults[0]
-    assert abs(f["curtailed_kwh"]) > 1.0
+    assert abs(f["curtailed_in_window_kwh"]) > 1.0
     prot = [e for e in res.event_log if e["kind"] == "protection" and e["ger"] == "DER5"]
     assert prot and "rating" in prot[0]["text"] and 30 * MIN <= prot[0]["t_ms"] < 90 * MIN
     closes(res)
@@ -342,8 +342,8 @@ def fault_schedule(draw: st.DrawFn) -> list[FaultSpec]:
         elif kind == "converter":
             kw["layer"] = draw(st.sampled_from(["R", "F", "B"]))
             kw["fallback_kw"] = draw(st.sampled_from([0.0, 2.0, 50.0]))
-            kw["port"] = -1 if kw["ger"] == 0 else [k for k, (a, b) in enumerate(_EDGES)
-                                                    if kw["ger"] in (a, b)][0]  # fmt: skip
+            kw["port"] = -1 if kw["ger"] == 0 else next(
+                k for k, (a, b) in enumerate(_EDGES) if kw["ger"] in (a, b))  # fmt: skip
         elif kind == "link_flap":
             kw["mean_up_ms"] = draw(st.sampled_from([1_000.0, 30_000.0, 600_000.0]))
             kw["mean_down_ms"] = draw(st.sampled_from([1_000.0, 10_000.0, 300_000.0]))
@@ -359,10 +359,11 @@ def fault_schedule(draw: st.DrawFn) -> list[FaultSpec]:
     return out
 
 
-_SMALL = random_scenario(7, n=4, p_edge=0.0, duration_ms=3_600_000, sigma_kw=15.0)
-_EDGES = tuple((e.a, e.b) for e in _SMALL.edges) + ((0, 3),)
-_SMALL = dataclasses.replace(_SMALL, edges=(*_SMALL.edges, dataclasses.replace(
-    _SMALL.edges[0], a=0, b=3)))  # a ring of four, G0 the master with the grid port
+_PATH = random_scenario(7, n=4, p_edge=0.0, duration_ms=3_600_000, sigma_kw=15.0)
+#: A ring of four, G0 the master with the grid port.
+_SMALL = dataclasses.replace(_PATH, edges=(*_PATH.edges, dataclasses.replace(
+    _PATH.edges[0], a=0, b=3)))  # fmt: skip
+_EDGES = tuple((e.a, e.b) for e in _SMALL.edges)
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -17,7 +17,8 @@ def test_feeder_lte_reports_what_a_study_reads(tmp_path: Path) -> None:
     kinds = net["per_kind"]
     assert set(kinds) == {"pc", "offer", "accept", "plan"}
     for k in kinds.values():
-        assert set(k) == {"sent", "delivered", "lost", "dropped_down", "in_flight", "late"}
+        assert set(k) == {"sent", "delivered", "lost", "dropped_down", "dropped_offline",
+                          "in_flight", "late"}
         assert k["sent"] == k["delivered"] + k["lost"] + k["dropped_down"] + k["in_flight"]
         assert 0 <= k["in_flight"] <= 10  # sent just before the run's end
     # The link DER4-DER5 is down for an hour: 20 exchanges x 2 directions of P_c dropped.
