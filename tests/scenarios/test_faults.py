@@ -108,14 +108,14 @@ def test_a_ger_offline_holds_then_opens_its_ports_stops_talking_and_rejoins() ->
 
 
 def test_after_an_hour_offline_the_buffer_is_back_on_its_me_ref_within_15_min() -> None:
-    """DER4 (a load: it drains while it is an island) is offline 60-120 min; the plan it
-    held is stale by then (its ME_ref kWh away from its buffer).  Rejoining, it re-plans
-    from its measured energy: within the next 15-min period its dE_ref stays within the
-    band the same GER keeps before the fault (the variation is small here: the physics
-    allows it)."""
-    t0, t1 = 60 * MIN, 120 * MIN
+    """DER4 (a load: it drains while it is an island) is offline 60-126 min; the plan it
+    held is stale by then (its ME_ref kWh away from its buffer).  Rejoining between two
+    ticks, it re-plans at once from its measured energy: within the next 15-min period its
+    dE_ref stays within the band the same GER keeps before the fault (the variation is
+    small here: the physics allows it)."""
+    t0, t1 = 60 * MIN, 126 * MIN  # it rejoins between two 15-min ticks
     base = ten_ger(2.5, [{"kind": "ger_offline", "ger": "DER4", "start_min": 60,
-                          "end_min": 120}])  # fmt: skip
+                          "end_min": 126}])  # fmt: skip
     base["defaults"]["sigma_kw"] = 2.0
     for g in base["ger"]:
         g.pop("sigma_kw", None)
@@ -130,6 +130,22 @@ def test_after_an_hour_offline_the_buffer_is_back_on_its_me_ref_within_15_min() 
     assert after.size == 5
     gap = np.abs(res.delta_e_ref_kwh[after, i])
     assert np.all(gap <= max(band, 0.2)), (gap, band)
+    closes(res)
+
+
+def test_a_port_between_two_offline_gers_opens_when_either_end_does() -> None:
+    """DER3 holds its set-points for 10 min, DER4 opens its ports at once: their shared
+    edge carries nothing (one end open), DER3's other edges keep their held values."""
+    res = run(ten_ger(1.5, [
+        {"kind": "ger_offline", "ger": "DER3", "start_min": 30, "end_min": 60,
+         "hold_ms": 600_000},
+        {"kind": "ger_offline", "ger": "DER4", "start_min": 30, "end_min": 60, "hold_ms": 0},
+    ]), (*COLUMNS, EDGE_NOW))  # fmt: skip
+    shared, other = res.edges.index((2, 3)), res.edges.index((1, 2))
+    rows = rows_in(res, 30 * MIN, 39 * MIN)
+    assert np.all(res.edge_kw[rows, shared] == 0.0)
+    held = res.columns["edge_now_kw"][rows[0], other]
+    assert abs(held) > 0.1 and np.all(res.edge_kw[rows, other] == held)
     closes(res)
 
 
@@ -162,6 +178,14 @@ def test_an_r_layer_converter_fault_limits_its_port_to_the_fallback() -> None:
     k = res.edges.index((0, 1))
     inside = rows_in(res, 30 * MIN, 90 * MIN)
     assert np.all(np.abs(res.edge_kw[inside, k]) <= 5.0 + 1e-9)
+    # DER1's own MMPC knows its converter: its plan keeps the port within 5 kW.
+    model = GridModel(network_from_dict(ten_ger(2, [{"kind": "converter", "ger": "DER1",
+        "layer": "R", "port": "DER2", "fallback_kw": 5.0, "start_min": 30, "end_min": 90}]),
+        str(TEN)))  # fmt: skip
+    model.run(until_ms=75 * MIN)
+    plan = model.ger_agents[0].plan
+    assert plan is not None and model.ger_agents[0].ports[0] == ("edge", k, 1.0)
+    assert np.max(np.abs(plan.p_r[0])) <= 5.0 + 1e-6 < np.max(np.abs(base.edge_kw[:, k]))
     assert np.max(np.abs(base.edge_kw[inside, k])) > 10.0
     after = rows_in(res, 90 * MIN, 120 * MIN)
     assert np.max(np.abs(res.edge_kw[after, k])) > 5.0
