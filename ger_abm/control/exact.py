@@ -747,7 +747,12 @@ def _branch_and_bound(
             counter += 1
 
         def visit(fixed: np.ndarray, parent_bound: float) -> None:
-            """Bound a node, round it, and keep it open if it may still hold a better plan."""
+            """Bound a node, round it, and keep it open if it may still hold a better plan.
+
+            A node's plans are some of its parent's, so its bound is the larger of its own
+            relaxation's and its parent's: a relaxation's dual bound may come out below
+            its parent's (the solver's tolerance, a hull node on the split bound), and
+            taken alone it would let the tree's lower bound fall as the tree grows."""
             nonlocal bound_floor
             rec = relax(fixed)
             if rec is None:  # the solve limit: the node stays open with its parent's bound
@@ -759,6 +764,7 @@ def _branch_and_bound(
             if not _solved(status):  # neither relaxation solved: unproven
                 unresolved.append(parent_bound)
                 return
+            bound = max(bound, parent_bound)
             rounded = round_to_incumbent(fixed, net_kw)
             if bound >= best - tol(best):
                 bound_floor = min(bound_floor, bound)
