@@ -10,7 +10,7 @@ instances whose solve took at least ``--hard`` solves (``hard_*.pkl``) and up to
 ``--ordinary`` of the others (``ordinary_*.pkl``, evenly spaced in time; a share of them
 needed the tree), one ``(problem, qp_solves, cpu_s)`` per file.
 
-``bench``: solves every pickled instance ``--repeat`` times (a fresh ``SolverCache`` each,
+``bench``: solves with this tree's ``ger_abm`` (or ``PYTHONPATH``'s, if set) every pickled instance ``--repeat`` times (a fresh ``SolverCache`` each,
 so every solve builds its own solvers; the options of the ten-GER day's ``[mmpc]``, or
 ``--max-nodes``) and prints per instance the solves, the median CPU time (s), the proof,
 the lower bound and the objective; then, per set (hard, ordinary), the median and the
@@ -35,6 +35,8 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+if "PYTHONPATH" not in os.environ:  # this tree's ger_abm (PYTHONPATH=OTHER times another's)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 

@@ -181,7 +181,8 @@ def test_hull_bound_is_valid_and_tighter(seed: int) -> None:
     qh = _Qp(hull, 200)
     xh, ok_h, msg, _ = qh.solve()
     assert ok_s and ok_h, msg
-    hull_bound = (float(hull.q @ xh) - hull.mu * float(np.sum(xh[hull.d] + xh[hull.c]))) * base**2
+    mu_term = hull.mu * float(np.sum(xh[hull.d] + xh[hull.c]))
+    hull_bound = (float(hull.q @ xh) / hull.scale - mu_term) * base**2
     scale = max(best, 1.0)
     assert split_bound - 1e-6 * scale <= hull_bound <= best + 1e-6 * scale
 
@@ -272,6 +273,71 @@ def test_max_nodes_below_two_is_refused() -> None:
 
     with pytest.raises(ConfigError, match="max_nodes = 1 must be an int >= 2"):
         solve_mmpc(random_master(0), "exact", max_nodes=1)
+
+
+def _full_buffer_master(seed: int, t: int = 24) -> MmpcProblem:
+    """A master like the hard ones of the scale runs (``benchmarks/bench_hard_mmpc.py``):
+    its buffer full (E_init = E_max), smooth references, a small U-layer variation, so (2)
+    is small (0-30 kW^2) and many intervals' directions nearly indifferent."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(t)
+    p_ref = np.vstack(
+        [
+            rng.uniform(-20, 0) + rng.uniform(-1, 1) * k,
+            rng.uniform(-5, 5) + 4 * np.sin(k / rng.uniform(3, 8)),
+            np.full(t, rng.choice([20.0, -15.0])),
+        ]
+    )
+    return MmpcProblem(
+        p_ref=p_ref,
+        alpha=[0.15] * 3,
+        p_rn=[160.0, 160.0, 200.0],
+        p_u_var=rng.normal(0, 5, t),
+        e_init=40.0,
+        e_min=10.0,
+        e_max=40.0,
+        p_bn=80.0,
+        eta_ch=0.9,
+        eta_dis=0.9,
+        dt_h=0.25,
+        role="master",
+    )
+
+
+@pytest.mark.parametrize("seed", [13, 14, 28])
+def test_hard_full_buffer_masters_are_proven_within_the_budget(seed: int) -> None:
+    """With the hull's objective in base units these spent all 400 solves, unproven (the
+    solver's dual ~0.01 kW^2 short, above gap_abs); scaled, they prove in tens."""
+    res = solve_mmpc(_full_buffer_master(seed), "exact", max_nodes=400)
+    assert res.extras["proven_optimal"], res.message
+    assert res.extras["qp_solves"] <= 100
+    assert res.extras["lower_bound"] <= res.objective
+
+
+def test_the_lower_bound_never_falls_as_the_tree_grows(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A node's bound is at least its parent's, so more solves never lower the reported
+    bound.  The hull unscaled keeps this instance in the tree for hundreds of solves,
+    where a node's own dual bound came out up to 0.02 kW^2 below its parent's."""
+    from ger_abm.control import exact
+
+    monkeypatch.setattr(exact, "_HULL_SCALE", 1.0)
+    prob = _full_buffer_master(13)
+    lbs = [
+        float(solve_mmpc(prob, "exact", max_nodes=k).extras["lower_bound"])  # type: ignore[arg-type]
+        for k in range(8, 48, 3)
+    ]
+    assert all(b >= a for a, b in itertools.pairwise(lbs)), lbs
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_full_buffer_masters_match_enumeration(seed: int) -> None:
+    """Differential test of the proof on small full-buffer masters, all 2^8 patterns."""
+    prob = _full_buffer_master(seed, t=8)
+    best = _enumerated_optimum(prob)
+    res = solve_mmpc(prob, "exact")
+    assert res.success and res.extras["proven_optimal"], res.message
+    assert abs(res.objective - best) <= max(1e-4 * best, 1e-3)
+    assert res.extras["lower_bound"] <= best + 1e-6 * max(best, 1.0)  # type: ignore[operator]
 
 
 def _scipy_csc(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]):

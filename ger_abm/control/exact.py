@@ -208,7 +208,8 @@ class _Model:
     c: np.ndarray  # columns of c
     lam_lo: np.ndarray | None = None  # hull only: rows of -lam <= -lb
     lam_hi: np.ndarray | None = None  # hull only: rows of lam <= ub
-    mu: float = 0.0  # weight of the throughput term mu (d + c) in q (the hull's; 0 split)
+    mu: float = 0.0  # weight of the throughput term mu (d + c) (the hull's; 0 split)
+    scale: float = 1.0  # the objective's factor: q' x is scale x the cost in base units
     floor_d: np.ndarray | None = None  # split only: rows of -d <= 0
     floor_c: np.ndarray | None = None  # split only: rows of -c <= 0
 
@@ -361,6 +362,13 @@ def _capped(model: _Model, fixed: np.ndarray, bn: float) -> np.ndarray:
     return b
 
 
+#: The hull's objective factor: its cost (2) in base units times this.  In base units a
+#: plan's (2) is about 1e-5 (kW^2 / base^2, base ~ 100 kW) against constraints of order 1;
+#: there Clarabel stalls (AlmostSolved) with a primal-dual gap of ~3e-7, about 0.01 kW^2,
+#: ten times gap_abs, so nodes at the incumbent's cost were never closed and hard instances
+#: spent max_nodes (benchmarks/bench_hard_mmpc.py).  Times 1e3 the gap is ~1e-6 kW^2.
+_HULL_SCALE = 1e3
+
 #: One entry of a cone's vector z per row: (terms (cols (T,), coef (T,)), const (T,)).
 _ZEntry = tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]
 
@@ -377,7 +385,8 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     this relaxation cannot burn energy for free; at the paper's size it is tight or within
     0.1 % where the split relaxation is not.
 
-    It bounds stage 1, (2).  Fixing an interval's direction sets ``lam`` to 1 (discharge)
+    It bounds stage 1, (2); its objective is that bound in base units times
+    :data:`_HULL_SCALE` (``scale``).  Fixing an interval's direction sets ``lam`` to 1 (discharge)
     or 0 (charge) through the rows ``lam_lo`` / ``lam_hi``.
     """
 
@@ -391,8 +400,8 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     lam, d, c, e, j_d, j_c = (np.arange(4 * n + i * t, 4 * n + (i + 1) * t) for i in range(6))
     n_vars = 4 * n + 6 * t
     q = np.zeros(n_vars)
-    q[d] = q[c] = _mu(problem)
-    q[j_d] = q[j_c] = 1.0  # the copies' epigraphs of (2)
+    q[d] = q[c] = _mu(problem) * _HULL_SCALE
+    q[j_d] = q[j_c] = _HULL_SCALE  # the copies' epigraphs of (2)
     eq, ineq = _Rows(), _Rows()
     if master:
         lo, hi = (v.ravel() / base for v in port_band(problem.p_ref, problem.alpha))
@@ -475,6 +484,7 @@ def _hull_model(problem: MmpcProblem) -> _Model:
         lam_lo + eq.m,
         lam_hi + eq.m,
         _mu(problem),
+        _HULL_SCALE,
     )
 
 
@@ -714,7 +724,8 @@ def _branch_and_bound(
             xx, _, _, it = hqp.solve(b)
             n_it += it
             d, c = xx[hull.d], xx[hull.c]
-            bound = min(float(hull.q @ xx), hqp.dual) * base**2 - mu_slack(fixed, hull.mu)
+            bound = min(float(hull.q @ xx), hqp.dual) / hull.scale * base**2
+            bound -= mu_slack(fixed, hull.mu)
             return bound, hqp.status, np.minimum(d, c) * base, (d - c) * base
 
         counter = 0
