@@ -6,20 +6,23 @@ time their solves.
 every master's :class:`ger_abm.control.MmpcProblem` as the engine makes it (a wrapper of
 ``GerAgent.solve``) with the CPU time (``time.process_time``, s) and the solves
 (``extras["qp_solves"]``, both stages) its solve took.  It pickles to ``--dir`` the
-instances whose solve took at least ``--hard`` solves (``hard_*.pkl``) and up to
-``--ordinary`` of the others (``ordinary_*.pkl``, evenly spaced in time; a share of them
-needed the tree), one ``(problem, qp_solves, cpu_s)`` per file.
+instances whose solve took at least ``--hard`` solves (``hard_*.pkl``), those that took
+``--medium`` to ``--hard`` (``medium_*.pkl``) and up to ``--ordinary`` of the others
+(``ordinary_*.pkl``, evenly spaced in time), one ``(problem, qp_solves, cpu_s)`` per file.
 
-``bench``: solves with this tree's ``ger_abm`` (or ``PYTHONPATH``'s, if set) every pickled instance ``--repeat`` times (a fresh ``SolverCache`` each,
-so every solve builds its own solvers; the options of the ten-GER day's ``[mmpc]``, or
-``--max-nodes``) and prints per instance the solves, the median CPU time (s), the proof,
-the lower bound and the objective; then, per set (hard, ordinary), the median and the
+``bench``: solves with this tree's ``ger_abm`` (or ``PYTHONPATH``'s, if set) every pickled
+instance ``--repeat`` times (a fresh ``SolverCache`` each, so every solve builds its solvers;
+the options of the ten-GER day's ``[mmpc]``, or ``--max-nodes``) and prints per instance the solves, the median CPU time (s), the proof,
+the lower bound and the objective; then, per set (hard, medium, ordinary), the median and the
 maximum solves and CPU time and how many proved.  ``--json PATH`` writes the rows.
 
+``day``: the ten-GER day, its CPU time and (``--save``) its arrays; ``--compare`` two saves.
+
 Usage: python benchmarks/bench_hard_mmpc.py capture [--n 1000] [--hours 2] [--seed 1]
-           [--dir /tmp/hard_mmpc] [--hard 100] [--ordinary 60]
+           [--dir /tmp/hard_mmpc] [--hard 100] [--medium 10] [--ordinary 60]
        python benchmarks/bench_hard_mmpc.py bench [--dir /tmp/hard_mmpc] [--repeat 3]
            [--max-nodes 400] [--json PATH]
+       python benchmarks/bench_hard_mmpc.py day [--save A.npz | --compare A.npz B.npz]
 """
 
 from __future__ import annotations
@@ -65,10 +68,11 @@ def capture(args: argparse.Namespace) -> None:
     GridModel(sc).run()
     cpu = time.process_time() - cpu0
     hard = [s for s in seen if s[1] >= args.hard]
-    rest = [s for s in seen if s[1] < args.hard]
+    medium = [s for s in seen if args.medium <= s[1] < args.hard]
+    rest = [s for s in seen if s[1] < args.medium]
     step = max(1, len(rest) // max(args.ordinary, 1))
     ordinary = rest[::step][: args.ordinary]
-    for name, items in (("hard", hard), ("ordinary", ordinary)):
+    for name, items in (("hard", hard), ("medium", medium), ("ordinary", ordinary)):
         for i, item in enumerate(items):
             (out / f"{name}_s{args.seed}_{i:03d}.pkl").write_bytes(pickle.dumps(item))
     mmpc_cpu = sum(s[2] for s in seen)
@@ -111,7 +115,7 @@ def bench(args: argparse.Namespace) -> None:
         print(f"{row['name']:22s} {row['solves']:5d} solves {row['cpu_s']:7.3f} s "
               f"proven={row['proven']!s:5s} lb={row['lower_bound']:.6f} "
               f"obj={row['objective']:.6f}", flush=True)  # fmt: skip
-    for name in ("hard", "ordinary"):
+    for name in ("hard", "medium", "ordinary"):
         sub = [r for r in rows if r["set"] == name]
         if not sub:
             continue
@@ -123,6 +127,30 @@ def bench(args: argparse.Namespace) -> None:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 
 
+def day(args: argparse.Namespace) -> None:
+    """The ten-GER day once (this process): its CPU time (s) and, with ``--save``, its
+    ``p_b_kw``, ``e_b_kwh`` and ``edge_kw`` as an ``.npz``; ``--compare A.npz B.npz`` prints
+    their max absolute differences instead."""
+    import numpy as np
+
+    keys = ("p_b_kw", "e_b_kwh", "edge_kw")
+    if args.compare:
+        a, b = (np.load(p) for p in args.compare)
+        for k in keys:
+            print(f"{k}: max |diff| {float(np.max(np.abs(a[k] - b[k]))):.3g}")
+        return
+    from ger_abm.engine import GridModel
+    from ger_abm.io.network_toml import load_network
+
+    sc = load_network(Path(__file__).resolve().parents[1] / "ger_abm/scenarios/ten_ger_day.toml")
+    model = GridModel(sc)
+    cpu0 = time.process_time()
+    res = model.run()
+    print(f"CPU {time.process_time() - cpu0:.3f} s")
+    if args.save:
+        np.savez(args.save, **{k: getattr(res, k) for k in keys})
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -132,14 +160,18 @@ def main() -> None:
     cap.add_argument("--seed", type=int, default=1)
     cap.add_argument("--dir", default="/tmp/hard_mmpc")
     cap.add_argument("--hard", type=int, default=100)
+    cap.add_argument("--medium", type=int, default=10)
     cap.add_argument("--ordinary", type=int, default=60)
     b = sub.add_parser("bench")
     b.add_argument("--dir", default="/tmp/hard_mmpc")
     b.add_argument("--repeat", type=int, default=3)
     b.add_argument("--max-nodes", type=int, default=None)
     b.add_argument("--json", default=None)
+    d = sub.add_parser("day")
+    d.add_argument("--save", default=None)
+    d.add_argument("--compare", nargs=2, default=None)
     args = ap.parse_args()
-    capture(args) if args.cmd == "capture" else bench(args)
+    {"capture": capture, "bench": bench, "day": day}[args.cmd](args)
 
 
 if __name__ == "__main__":

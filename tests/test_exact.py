@@ -314,6 +314,15 @@ def test_hard_full_buffer_masters_are_proven_within_the_budget(seed: int) -> Non
     assert res.extras["lower_bound"] <= res.objective
 
 
+@pytest.mark.parametrize("seed", [14, 28, 33])
+def test_strong_branching_tries_the_earliest_intervals_first(seed: int) -> None:
+    """On full-buffer masters the first interval's direction is the one that raises the
+    bound; tried in order of overlap, last, these took 36-41 solves; earliest first, 10-11."""
+    res = solve_mmpc(_full_buffer_master(seed), "exact", max_nodes=400)
+    assert res.extras["proven_optimal"], res.message
+    assert res.extras["qp_solves"] <= 20
+
+
 def test_the_lower_bound_never_falls_as_the_tree_grows(monkeypatch: pytest.MonkeyPatch) -> None:
     """A node's bound is at least its parent's, so more solves never lower the reported
     bound.  The hull unscaled keeps this instance in the tree for hundreds of solves,

@@ -613,8 +613,8 @@ def _branch_and_bound(
     zero cap in ``b``): it cannot overlap, so it is feasible for the true recursion (6)-(7).
     If the split bound does not prove it, the proof switches to the hull relaxation
     (:func:`_hull_model`), whose bound is tight or nearly so: best bound first, branching on
-    the interval whose copies overlap most (``lam`` fixed to 1 or 0), each node rounded to a
-    new incumbent, until every open node's bound is within ``gap_rel`` (relative) or
+    an interval whose copies overlap (strong branching, ``lam`` fixed to 1 or 0; a child's
+    bound at least its parent's), each node rounded to a new incumbent, until every open node's bound is within ``gap_rel`` (relative) or
     ``gap_abs`` (kW^2, absolute) of the incumbent -- "optimal" means optimal within these --
     or ``max_nodes`` QPs and cone programs have been solved.  Every bound is the solver's
     dual objective (valid even where it stops short of its tolerance; its primal value is
@@ -796,15 +796,18 @@ def _branch_and_bound(
         def choose(fixed: np.ndarray, ov: np.ndarray, bound: float) -> int:
             """Strong branching: the candidate whose weaker child has the highest bound.
 
-            Candidates are the free intervals that overlap most.  The largest overlap alone
-            can be an interval whose two directions are equally good (both children keep
-            the parent's bound), which makes the tree exponential on such plateaus; those
-            intervals are remembered for the rest of the tree and passed over, up to
-            ``_STRONG`` candidates a node.  The children solved here are reused."""
+            Candidates are the free intervals whose copies overlap, earliest first: an
+            interval's direction moves the energy of every later one (with the buffer at
+            E_max the first decides whether there is room), and on the hard instances of
+            ``benchmarks/bench_hard_mmpc.py`` the interval that raised the bound was often
+            the earliest, tried last in order of overlap (at most 58 solves an instance
+            that way, 12 earliest first).  An interval whose two directions are equally
+            good (both children keep the parent's bound) makes the tree exponential on
+            such plateaus; those intervals are remembered for the rest of the tree and
+            passed over, up to ``_STRONG`` candidates a node.  The children solved here
+            are reused."""
             free_ov = np.where(fixed < 0, ov, -1.0)
-            order = [
-                int(k) for k in np.argsort(-free_ov, kind="stable") if free_ov[k] > _OVERLAP_KW
-            ]
+            order = [k for k in range(t) if free_ov[k] > _OVERLAP_KW]
             if not order:
                 return int(np.argmax(fixed < 0))
             fresh = [k for k in order if k not in idle] or order
@@ -908,7 +911,7 @@ def _released_bound(qp: _Qp, split: _Model, fixed: np.ndarray, bn: float) -> flo
 #: before guesses (a guess that does not prove would take a node from a small budget).
 _GUESS_NODES = 8
 _INFEASIBLE = ("PrimalInfeasible",)
-#: Most candidates strong branching tries a node (the free intervals that overlap most).
+#: Most candidates strong branching tries a node (the free intervals whose copies overlap).
 _STRONG = 64
 
 
