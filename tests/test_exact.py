@@ -323,6 +323,16 @@ def test_strong_branching_tries_the_earliest_intervals_first(seed: int) -> None:
     assert res.extras["qp_solves"] <= 20
 
 
+def test_strong_branching_stops_at_a_candidate_with_a_pruned_child() -> None:
+    """A plateau (every node's bound ~0, the first incumbents 30-90 kW^2): trying every
+    interval at every node took 156 solves; a candidate with a child to prune ends the
+    search, and the tree dives to the zero optimum."""
+    res = solve_mmpc(_full_buffer_master(39), "exact", max_nodes=400)
+    assert res.extras["proven_optimal"], res.message
+    assert res.objective <= 1e-3
+    assert res.extras["qp_solves"] <= 30
+
+
 def test_the_lower_bound_never_falls_as_the_tree_grows(monkeypatch: pytest.MonkeyPatch) -> None:
     """A node's bound is at least its parent's, so more solves never lower the reported
     bound.  The hull unscaled keeps this instance in the tree for hundreds of solves,

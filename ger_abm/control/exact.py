@@ -804,8 +804,11 @@ def _branch_and_bound(
             that way, 12 earliest first).  An interval whose two directions are equally
             good (both children keep the parent's bound) makes the tree exponential on
             such plateaus; those intervals are remembered for the rest of the tree and
-            passed over, up to ``_STRONG`` candidates a node.  The children solved here
-            are reused."""
+            passed over, up to ``_STRONG`` candidates a node.  The search stops at a
+            candidate that raises the bound or one of whose children will be pruned (a
+            step down the tree that adds no node: on a plateau of zero bounds the tree
+            had tried every interval at every node, 156 solves, 16 so).  The children
+            solved here are reused."""
             free_ov = np.where(fixed < 0, ov, -1.0)
             order = [k for k in range(t) if free_ov[k] > _OVERLAP_KW]
             if not order:
@@ -825,13 +828,19 @@ def _branch_and_bound(
                     scores.append(
                         np.inf if status in _INFEASIBLE else b if _solved(status) else -np.inf
                     )
-                score = (min(scores), max(scores))
+                # A weaker child that does not rise is no better than the parent's bound:
+                # among those candidates the stronger child decides (the least noise of
+                # the weaker did before).
+                weaker = min(scores)
+                score = (weaker if weaker > bound + rise else bound, max(scores))
                 if score > best_score:
                     best_k, best_score = k, score
                 if score[0] >= best - tol(best):
                     break  # both children will be pruned
                 if score[0] > bound + rise:
                     break  # a candidate that raises the bound: good enough
+                if score[1] >= best - tol(best):
+                    break  # one child will be pruned: the node goes on as the other alone
                 idle.add(k)
             return best_k
 
