@@ -12,9 +12,10 @@ instances whose solve took at least ``--hard`` solves (``hard_*.pkl``), those th
 
 ``bench``: solves with this tree's ``ger_abm`` (or ``PYTHONPATH``'s, if set) every pickled
 instance ``--repeat`` times (a fresh ``SolverCache`` each, so every solve builds its solvers;
-the options of the ten-GER day's ``[mmpc]``, or ``--max-nodes``) and prints per instance the solves, the median CPU time (s), the proof,
-the lower bound and the objective; then, per set (hard, medium, ordinary), the median and the
-maximum solves and CPU time and how many proved.  ``--json PATH`` writes the rows.
+the options of the ten-GER day's ``[mmpc]``, or ``--max-nodes``) and prints per instance
+the solves, the median CPU time (s), the proof, the lower bound and the objective; then,
+per set (hard, medium, ordinary), the median and the maximum solves and CPU time and how
+many proved.  ``--json PATH`` writes the rows.
 
 ``day``: the ten-GER day, its CPU time and (``--save``) its arrays; ``--compare`` two saves.
 

@@ -341,10 +341,7 @@ def test_the_lower_bound_never_falls_as_the_tree_grows(monkeypatch: pytest.Monke
 
     monkeypatch.setattr(exact, "_HULL_SCALE", 1.0)
     prob = _full_buffer_master(13)
-    lbs = [
-        float(solve_mmpc(prob, "exact", max_nodes=k).extras["lower_bound"])  # type: ignore[arg-type]
-        for k in range(8, 48, 3)
-    ]
+    lbs = [solve_mmpc(prob, "exact", max_nodes=k).extras["lower_bound"] for k in range(8, 48, 3)]
     assert all(b >= a for a, b in itertools.pairwise(lbs)), lbs
 
 

@@ -614,10 +614,10 @@ def _branch_and_bound(
     If the split bound does not prove it, the proof switches to the hull relaxation
     (:func:`_hull_model`), whose bound is tight or nearly so: best bound first, branching on
     an interval whose copies overlap (strong branching, ``lam`` fixed to 1 or 0; a child's
-    bound at least its parent's), each node rounded to a new incumbent, until every open node's bound is within ``gap_rel`` (relative) or
-    ``gap_abs`` (kW^2, absolute) of the incumbent -- "optimal" means optimal within these --
-    or ``max_nodes`` QPs and cone programs have been solved.  Every bound is the solver's
-    dual objective (valid even where it stops short of its tolerance; its primal value is
+    bound at least its parent's), each node rounded to a new incumbent, until every open
+    node's bound is within ``gap_rel`` (relative) or ``gap_abs`` (kW^2, absolute) of the
+    incumbent -- "optimal" means optimal within these -- or ``max_nodes`` QPs and cone
+    programs have been solved.  Every bound is the solver's dual objective (valid even where it stops short of its tolerance; its primal value is
     not) less the most the throughput term can add.  A node whose relaxation is infeasible
     holds no plan and is closed; a hull node that the solver does not finish falls back to
     the split bound of the same node, and a node that neither solves leaves the stage
