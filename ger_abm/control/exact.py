@@ -617,11 +617,11 @@ def _branch_and_bound(
     bound at least its parent's), each node rounded to a new incumbent, until every open
     node's bound is within ``gap_rel`` (relative) or ``gap_abs`` (kW^2, absolute) of the
     incumbent -- "optimal" means optimal within these -- or ``max_nodes`` QPs and cone
-    programs have been solved.  Every bound is the solver's dual objective (valid even where it stops short of its tolerance; its primal value is
-    not) less the most the throughput term can add.  A node whose relaxation is infeasible
-    holds no plan and is closed; a hull node that the solver does not finish falls back to
-    the split bound of the same node, and a node that neither solves leaves the stage
-    unproven.
+    programs have been solved.  Every bound is the solver's dual objective (valid even where
+    it stops short of its tolerance; its primal value is not) less the most the throughput
+    term can add.  A node whose relaxation is infeasible holds no plan and is closed; a hull
+    node that the solver does not finish falls back to the split bound of the same node, and
+    a node that neither solves leaves the stage unproven.
     """
     t = problem.horizon
     base = _base(problem)
