@@ -386,8 +386,8 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     0.1 % where the split relaxation is not.
 
     It bounds stage 1, (2); its objective is that bound in base units times
-    :data:`_HULL_SCALE` (``scale``).  Fixing an interval's direction sets ``lam`` to 1 (discharge)
-    or 0 (charge) through the rows ``lam_lo`` / ``lam_hi``.
+    :data:`_HULL_SCALE` (``scale``).  Fixing an interval's direction sets ``lam`` to 1
+    (discharge) or 0 (charge) through the rows ``lam_lo`` / ``lam_hi``.
     """
 
     ns, t = problem.n_ports, problem.horizon
@@ -800,8 +800,8 @@ def _branch_and_bound(
             interval's direction moves the energy of every later one (with the buffer at
             E_max the first decides whether there is room), and on the hard instances of
             ``benchmarks/bench_hard_mmpc.py`` the interval that raised the bound was often
-            the earliest, tried last in order of overlap (at most 58 solves an instance
-            that way, 12 earliest first).  An interval whose two directions are equally
+            the earliest, tried last in order of overlap (on 19 of them at most 58 solves
+            an instance that way, 12 earliest first).  An interval whose two directions are equally
             good (both children keep the parent's bound) makes the tree exponential on
             such plateaus; those intervals are remembered for the rest of the tree and
             passed over, up to ``_STRONG`` candidates a node.  The search stops at a
