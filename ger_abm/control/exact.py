@@ -208,7 +208,8 @@ class _Model:
     c: np.ndarray  # columns of c
     lam_lo: np.ndarray | None = None  # hull only: rows of -lam <= -lb
     lam_hi: np.ndarray | None = None  # hull only: rows of lam <= ub
-    mu: float = 0.0  # weight of the throughput term mu (d + c) in q (the hull's; 0 split)
+    mu: float = 0.0  # weight of the throughput term mu (d + c) (the hull's; 0 split)
+    scale: float = 1.0  # the objective's factor: q' x is scale x the cost in base units
     floor_d: np.ndarray | None = None  # split only: rows of -d <= 0
     floor_c: np.ndarray | None = None  # split only: rows of -c <= 0
 
@@ -361,6 +362,13 @@ def _capped(model: _Model, fixed: np.ndarray, bn: float) -> np.ndarray:
     return b
 
 
+#: The hull's objective factor: its cost (2) in base units times this.  In base units a
+#: plan's (2) is about 1e-5 (kW^2 / base^2, base ~ 100 kW) against constraints of order 1;
+#: there Clarabel stalls (AlmostSolved) with a primal-dual gap of ~3e-7, about 0.01 kW^2,
+#: ten times gap_abs, so nodes at the incumbent's cost were never closed and hard instances
+#: spent max_nodes (benchmarks/bench_hard_mmpc.py).  Times 1e3 the gap is ~1e-6 kW^2.
+_HULL_SCALE = 1e3
+
 #: One entry of a cone's vector z per row: (terms (cols (T,), coef (T,)), const (T,)).
 _ZEntry = tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]
 
@@ -377,8 +385,9 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     this relaxation cannot burn energy for free; at the paper's size it is tight or within
     0.1 % where the split relaxation is not.
 
-    It bounds stage 1, (2).  Fixing an interval's direction sets ``lam`` to 1 (discharge)
-    or 0 (charge) through the rows ``lam_lo`` / ``lam_hi``.
+    It bounds stage 1, (2); its objective is that bound in base units times
+    :data:`_HULL_SCALE` (``scale``).  Fixing an interval's direction sets ``lam`` to 1
+    (discharge) or 0 (charge) through the rows ``lam_lo`` / ``lam_hi``.
     """
 
     ns, t = problem.n_ports, problem.horizon
@@ -391,8 +400,8 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     lam, d, c, e, j_d, j_c = (np.arange(4 * n + i * t, 4 * n + (i + 1) * t) for i in range(6))
     n_vars = 4 * n + 6 * t
     q = np.zeros(n_vars)
-    q[d] = q[c] = _mu(problem)
-    q[j_d] = q[j_c] = 1.0  # the copies' epigraphs of (2)
+    q[d] = q[c] = _mu(problem) * _HULL_SCALE
+    q[j_d] = q[j_c] = _HULL_SCALE  # the copies' epigraphs of (2)
     eq, ineq = _Rows(), _Rows()
     if master:
         lo, hi = (v.ravel() / base for v in port_band(problem.p_ref, problem.alpha))
@@ -475,6 +484,7 @@ def _hull_model(problem: MmpcProblem) -> _Model:
         lam_lo + eq.m,
         lam_hi + eq.m,
         _mu(problem),
+        _HULL_SCALE,
     )
 
 
@@ -603,15 +613,15 @@ def _branch_and_bound(
     zero cap in ``b``): it cannot overlap, so it is feasible for the true recursion (6)-(7).
     If the split bound does not prove it, the proof switches to the hull relaxation
     (:func:`_hull_model`), whose bound is tight or nearly so: best bound first, branching on
-    the interval whose copies overlap most (``lam`` fixed to 1 or 0), each node rounded to a
-    new incumbent, until every open node's bound is within ``gap_rel`` (relative) or
-    ``gap_abs`` (kW^2, absolute) of the incumbent -- "optimal" means optimal within these --
-    or ``max_nodes`` QPs and cone programs have been solved.  Every bound is the solver's
-    dual objective (valid even where it stops short of its tolerance; its primal value is
-    not) less the most the throughput term can add.  A node whose relaxation is infeasible
-    holds no plan and is closed; a hull node that the solver does not finish falls back to
-    the split bound of the same node, and a node that neither solves leaves the stage
-    unproven.
+    an interval whose copies overlap (strong branching, ``lam`` fixed to 1 or 0; a child's
+    bound at least its parent's), each node rounded to a new incumbent, until every open
+    node's bound is within ``gap_rel`` (relative) or ``gap_abs`` (kW^2, absolute) of the
+    incumbent -- "optimal" means optimal within these -- or ``max_nodes`` QPs and cone
+    programs have been solved.  Every bound is the solver's dual objective (valid even where
+    it stops short of its tolerance; its primal value is not) less the most the throughput
+    term can add.  A node whose relaxation is infeasible holds no plan and is closed; a hull
+    node that the solver does not finish falls back to the split bound of the same node, and
+    a node that neither solves leaves the stage unproven.
     """
     t = problem.horizon
     base = _base(problem)
@@ -714,7 +724,8 @@ def _branch_and_bound(
             xx, _, _, it = hqp.solve(b)
             n_it += it
             d, c = xx[hull.d], xx[hull.c]
-            bound = min(float(hull.q @ xx), hqp.dual) * base**2 - mu_slack(fixed, hull.mu)
+            bound = min(float(hull.q @ xx), hqp.dual) / hull.scale * base**2
+            bound -= mu_slack(fixed, hull.mu)
             return bound, hqp.status, np.minimum(d, c) * base, (d - c) * base
 
         counter = 0
@@ -747,7 +758,12 @@ def _branch_and_bound(
             counter += 1
 
         def visit(fixed: np.ndarray, parent_bound: float) -> None:
-            """Bound a node, round it, and keep it open if it may still hold a better plan."""
+            """Bound a node, round it, and keep it open if it may still hold a better plan.
+
+            A node's plans are some of its parent's, so its bound is the larger of its own
+            relaxation's and its parent's: a relaxation's dual bound may come out below
+            its parent's (the solver's tolerance, a hull node on the split bound), and
+            taken alone it would let the tree's lower bound fall as the tree grows."""
             nonlocal bound_floor
             rec = relax(fixed)
             if rec is None:  # the solve limit: the node stays open with its parent's bound
@@ -759,6 +775,7 @@ def _branch_and_bound(
             if not _solved(status):  # neither relaxation solved: unproven
                 unresolved.append(parent_bound)
                 return
+            bound = max(bound, parent_bound)
             rounded = round_to_incumbent(fixed, net_kw)
             if bound >= best - tol(best):
                 bound_floor = min(bound_floor, bound)
@@ -779,15 +796,21 @@ def _branch_and_bound(
         def choose(fixed: np.ndarray, ov: np.ndarray, bound: float) -> int:
             """Strong branching: the candidate whose weaker child has the highest bound.
 
-            Candidates are the free intervals that overlap most.  The largest overlap alone
-            can be an interval whose two directions are equally good (both children keep
-            the parent's bound), which makes the tree exponential on such plateaus; those
-            intervals are remembered for the rest of the tree and passed over, up to
-            ``_STRONG`` candidates a node.  The children solved here are reused."""
+            Candidates are the free intervals whose copies overlap, earliest first: an
+            interval's direction moves the energy of every later one (with the buffer at
+            E_max the first decides whether there is room), and on the hard instances of
+            ``benchmarks/bench_hard_mmpc.py`` the interval that raised the bound was often
+            the earliest, tried last in order of overlap (on 19 of them at most 58 solves
+            an instance that way, 12 earliest first).  An interval whose two directions are equally
+            good (both children keep the parent's bound) makes the tree exponential on
+            such plateaus; those intervals are remembered for the rest of the tree and
+            passed over, up to ``_STRONG`` candidates a node.  The search stops at a
+            candidate that raises the bound or one of whose children will be pruned (a
+            step down the tree that adds no node: on a plateau of zero bounds the tree
+            had tried every interval at every node, 156 solves, 16 so).  The children
+            solved here are reused."""
             free_ov = np.where(fixed < 0, ov, -1.0)
-            order = [
-                int(k) for k in np.argsort(-free_ov, kind="stable") if free_ov[k] > _OVERLAP_KW
-            ]
+            order = [k for k in range(t) if free_ov[k] > _OVERLAP_KW]
             if not order:
                 return int(np.argmax(fixed < 0))
             fresh = [k for k in order if k not in idle] or order
@@ -805,13 +828,19 @@ def _branch_and_bound(
                     scores.append(
                         np.inf if status in _INFEASIBLE else b if _solved(status) else -np.inf
                     )
-                score = (min(scores), max(scores))
+                # A weaker child that does not rise is no better than the parent's bound:
+                # among those candidates the stronger child decides (the least noise of
+                # the weaker did before).
+                weaker = min(scores)
+                score = (weaker if weaker > bound + rise else bound, max(scores))
                 if score > best_score:
                     best_k, best_score = k, score
                 if score[0] >= best - tol(best):
                     break  # both children will be pruned
                 if score[0] > bound + rise:
                     break  # a candidate that raises the bound: good enough
+                if score[1] >= best - tol(best):
+                    break  # one child will be pruned: the node goes on as the other alone
                 idle.add(k)
             return best_k
 
@@ -891,7 +920,7 @@ def _released_bound(qp: _Qp, split: _Model, fixed: np.ndarray, bn: float) -> flo
 #: before guesses (a guess that does not prove would take a node from a small budget).
 _GUESS_NODES = 8
 _INFEASIBLE = ("PrimalInfeasible",)
-#: Most candidates strong branching tries a node (the free intervals that overlap most).
+#: Most candidates strong branching tries a node (the free intervals whose copies overlap).
 _STRONG = 64
 
 
