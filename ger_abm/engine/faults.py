@@ -295,6 +295,8 @@ class FaultRuntime:
         #: Which GERs are offline now (shared with the message network).
         self.offline = np.zeros(n, dtype=bool)
         self._held = np.zeros(n, dtype=bool)  # offline and still holding their set-points
+        self._holding: set[int] = set()  # the ger_offline faults whose hold runs
+        self._frozen_at: dict[int, float] = {}  # a frozen sensor fault -> its reading
         #: Which GERs re-plan at their next 15-min tick (after a rejoin).
         self.replan_next = np.zeros(n, dtype=bool)
         self.active: set[int] = set()
@@ -373,13 +375,17 @@ class FaultRuntime:
             self._curtailed_at[k] = float(model.fleet.ledger.curtailed[f.ger])
         if f.kind == "ger_offline":
             i = f.ger
+            already = bool(self.offline[i])
             self.offline[i] = True
-            self._held[i] = f.hold_ms > 0
             model.stop_deciding(i)
             st.update(suppressed_sends=0, solves_skipped=0, tracking_ticks_skipped=0)
+            if already:  # offline already: this fault extends it, its ports stay as they are
+                return
             if f.hold_ms > 0:
+                self._holding.add(k)
                 model.kernel.call_at(model.kernel.now_ms + f.hold_ms, Priority.FAULT,
                                      functools.partial(self._open_ports, k))  # fmt: skip
+            self._held[i] = f.hold_ms > 0
             self._apply_limits()
             if f.hold_ms == 0:
                 self._log_open(k)
@@ -398,20 +404,19 @@ class FaultRuntime:
         elif f.kind == "solver":
             st.setdefault("failed_solves", 0)
         elif f.kind == "bad_measurement":
-            i = f.ger
             self._measuring += 1
             if f.mode == "frozen":
-                self._frozen[i] = float(model.fleet.e_b[i])
-            else:
-                self._bias[i] += f.bias_kwh
+                self._frozen_at[k] = float(model.fleet.e_b[f.ger])
+            self._sensors()
             st.setdefault("ticks_misread", 0)
             st.setdefault("worst_error_kwh", 0.0)
 
     def _open_ports(self, k: int) -> None:
         """A ``ger_offline``'s hold has run out: its R-ports go to 0 kW."""
         f = self.specs[k]
-        if k not in self.active:
+        if k not in self._holding:  # its GER rejoined first
             return
+        self._holding.discard(k)
         self.model.advance_to_now()
         self._held[f.ger] = False
         self._apply_limits()
@@ -435,29 +440,44 @@ class FaultRuntime:
             st["curtailed_in_window_kwh"] = float(model.fleet.ledger.curtailed[f.ger]
                                         - self._curtailed_at.pop(k))  # fmt: skip
         if f.kind == "ger_offline":
-            i = f.ger
+            i = f.ger  # (a hold still running times out as set: another fault keeps it off)
             if not any(self.specs[j].kind == "ger_offline" and self.specs[j].ger == i
                        for j in self.active):  # fmt: skip
                 self.offline[i] = False
                 self._held[i] = False
+                self._holding -= {j for j in self._holding if self.specs[j].ger == i}
                 self._apply_limits()
-                ok = model.rejoin(i)
+                # It re-plans at its next 15-min tick; at once, too, unless that tick is
+                # now (after the faults, at the MMPC's priority): the rejoin's own solve
+                # waits for the instant's ticks (Priority.FOLLOW) and is not made twice.
                 self.replan_next[i] = True
+                model.kernel.call_at(model.kernel.now_ms, Priority.FOLLOW,
+                                     functools.partial(model.rejoin, i))  # fmt: skip
                 st["rejoined_ms"] = model.kernel.now_ms
-                self.log("response", f"{self.names[i]} rejoined and re-planned from its "
-                         f"measured energy ({ok})", ger=i, fault=k)  # fmt: skip
+                self.log("response", f"{self.names[i]} rejoined: it re-plans from its "
+                         "measured energy", ger=i, fault=k)  # fmt: skip
         elif f.kind == "converter":
             self._apply_limits()
             self.log("response", f"{self.names[f.ger]}: converter repaired, ratings restored",
                      ger=f.ger, fault=k)  # fmt: skip
         elif f.kind == "bad_measurement":
             self._measuring -= 1
+            self._frozen_at.pop(k, None)
+            self._sensors()
+
+    def _sensors(self) -> None:
+        """Every GER's sensor error from the measurement faults in force: the biases add
+        up; a frozen sensor reads what it read when its (latest) freeze began."""
+        self._bias[:] = 0.0
+        self._frozen[:] = np.nan
+        for k in sorted(self.active, key=lambda j: (self.specs[j].start_ms, j)):
+            f = self.specs[k]
+            if f.kind != "bad_measurement":
+                continue
             if f.mode == "frozen":
-                self._frozen[f.ger] = np.nan
+                self._frozen[f.ger] = self._frozen_at[k]
             else:
-                self._bias[f.ger] -= f.bias_kwh
-                if abs(self._bias[f.ger]) < 1e-12:
-                    self._bias[f.ger] = 0.0
+                self._bias[f.ger] += f.bias_kwh
 
     # ------------------------------------------------------------------ limits
 

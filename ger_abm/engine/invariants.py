@@ -7,8 +7,8 @@
   is curtailed (:class:`~ger_abm.engine.fleet.Fleet`); each such episode is logged as a
   ``protection`` event (its GER, when it began and ended, the bound, the energy curtailed);
 * **edge_rating**: every edge's power ``|scheduled + compensation|`` within its capacity
-  (its rating P_RN, or a fault's lower limit), checked whenever set-points are put in
-  force and at every interval's end;
+  (its rating P_RN, or a fault's lower limit), and every grid port within a fault's
+  limit, checked whenever set-points are put in force and at every interval's end;
 * **u_bus_band** (device model on): every GER's bus voltage within ``trip_band_pct`` of
   its rating; each excursion is logged as a ``trip`` event;
 * **finite**: no NaN or inf in the state, the recorded means, the FLC's outputs, the
@@ -122,8 +122,17 @@ class Invariants:
 
     # ------------------------------------------------------------------ edges
 
-    def edges(self, flow: FloatArray, cap: FloatArray, t_ms: int) -> None:
-        """Every edge within its capacity; a violation is counted and logged."""
+    def edges(self, flow: FloatArray, cap: FloatArray, t_ms: int,
+              grid: FloatArray | None = None, grid_cap: FloatArray | None = None) -> None:
+        """Every edge within its capacity, and every grid port within its fault's limit
+        (``grid``, ``grid_cap``: (n,) kW, inf where none); a violation is counted and
+        logged."""
+        if grid is not None and grid_cap is not None:
+            over = np.flatnonzero(np.abs(grid) > grid_cap * (1 + REL_TOL) + 1e-9)
+            for i in map(int, over):
+                self.checks["edge_rating"]["violations"] += 1
+                self.log("invariant", f"grid port of {self.names[i]} carries {grid[i]:.6g} kW, "
+                         f"above its limit {grid_cap[i]:.6g} kW", ger=i, t_ms=t_ms)  # fmt: skip
         c = self.checks["edge_rating"]
         c["checked"] += 1
         mag = np.abs(flow)

@@ -488,6 +488,7 @@ class GridModel(mesa.Model):
                            "missing_used_own_ref": 0}  # fmt: skip
         self.plan_log: list[dict[str, Any]] = []
         self._mmpc_tick = np.zeros(n, dtype=np.int64)  # each agent's latest 15-min tick
+        self._tick_ms = np.full(n, -1, dtype=np.int64)  # and when it came
         self._plan_tick = np.zeros(n, dtype=np.int64)  # the tick its plan in force solved
         self._u_cycle: np.ndarray | None = None  # the U-layers' forecast over one cycle
         self._masters = [  # each agent's neighbouring masters
@@ -620,6 +621,7 @@ class GridModel(mesa.Model):
         t0 = time.perf_counter()
         self.advance_to_now()
         self._mmpc_tick[agents] = ks
+        self._tick_ms[agents] = self.kernel.now_ms
         self.plans.next_slot(agents[ks > 0])  # the first tick starts the first slot
         every = self.scenario.mmpc_period_ms // MMPC_PERIOD_MS
         solving = ks % every == 0
@@ -852,9 +854,9 @@ class GridModel(mesa.Model):
         rows = np.arange(self.n_agents)
         self.ports.apply_slots(k)
         self.p_b_plan = self.plans.p_b[rows, k]
-        fleet = self.fleet
-        self.invariants.edges(fleet.port_sched + fleet.port_comp, self.ports.cap,
-                              self.kernel.now_ms)  # fmt: skip
+        fleet, ports = self.fleet, self.ports
+        self.invariants.edges(fleet.port_sched + fleet.port_comp, ports.cap, self.kernel.now_ms,
+                              fleet.ext if ports.limited else None, ports.ext_cap)  # fmt: skip
 
     # ------------------------------------------------------------------ tracking
 
@@ -984,7 +986,8 @@ class GridModel(mesa.Model):
         inv.finite("mean P_B", means["p_b"], now)
         inv.finite("mean grid-port power", means["ext"], now)
         inv.finite("mean edge power", means["edge"], now, per="edge")
-        inv.edges(fleet.port_sched + fleet.port_comp, self.ports.cap, now)
+        inv.edges(fleet.port_sched + fleet.port_comp, self.ports.cap, now,
+                  fleet.ext if self.ports.limited else None, self.ports.ext_cap)
         inv.interval(now, self._interval_t0, fleet.e_b, fleet.ledger, fleet.bus_stored_kwh(),
                      fleet.p_bn)  # fmt: skip
         if isinstance(fleet, DeviceLevelFleet):
@@ -998,19 +1001,24 @@ class GridModel(mesa.Model):
 
     def rejoin(self, i: int) -> str:
         """GER i is back online: it re-plans now from its measured energy (a slave with
-        the latest plans it holds); returns what came of it."""
+        the latest plans it holds), unless its 15-min tick was at this instant (it solved,
+        or waits for its masters' plans, then); returns which."""
+        if self.offline[i]:  # offline again at this instant
+            return "offline again"
+        now = self.kernel.now_ms
+        if self._tick_ms[i] == now:
+            return "re-planned at its tick"
         agent = self.ger_agents[i]
         k = int(self._mmpc_tick[i])
-        now = self.kernel.now_ms
         e = float(self.faults.measured(self.fleet.e_b)[i])
+        self.advance_to_now()
         if agent.role == "master":
-            before = len(self.mmpc_failures)
             self._decide(agent, k, now, e, {})
             self.apply_slots()
-            return "solved" if len(self.mmpc_failures) == before else "its solve failed"
+            return "re-planned at once"
         self._waiting[i] = (k, now, e)
         self._ready(i)
-        return "solving with the latest plans it holds"
+        return "re-planned at once with the latest plans it holds"
 
     def _tracking_row(self, row: int) -> None:
         """The tracking columns of interval ``row``, by tick index, not true time: each

@@ -143,8 +143,8 @@ class Ports:
         limit = self.p_rn
         if self.limited:  # faults: capacities below the ratings, set-points held
             limit = self.cap
-            ext = np.where(self.ext_frozen, self.fleet.ext,
-                           np.clip(ext, -self.ext_cap, self.ext_cap))  # fmt: skip
+            ext = np.clip(np.where(self.ext_frozen, self.fleet.ext, ext), -self.ext_cap,
+                          self.ext_cap)  # fmt: skip
             held = np.where(self.frozen, self.fleet.port_sched, sched)
             sched = np.clip(held, -limit, limit)  # a held set-point, too, within capacity
         self.fleet.ext = ext

@@ -840,7 +840,7 @@ def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeS
                               f"{gers[kw['ger']].name if kw['ger'] < len(gers) else kw['ger']}")  # fmt: skip
                         continue
                     kw["port"] = ek
-            elif "port" in t:
+            elif layer == "B" and "port" in t:
                 p.add(f"{w}.port", t["port"], "is not a field of a B-layer fault (the buffer's)")
             kw["fallback_kw"] = _bounded(r, t, "fallback_kw", w, 0.0, 0.0, 1e6)
         for key in ("hold_ms", "budget_ms"):

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from ger_abm.engine import GridModel, SimulationResult, simulate
 from ger_abm.engine.faults import FAULT_KINDS, FaultSpec
 from ger_abm.engine.recorder import COLUMNS, Column
+from ger_abm.engine.timing import Delay, TimingSpec
 from ger_abm.io.network_toml import load_network, network_from_dict, read_toml
 from tests.engine_helpers import random_scenario
 
@@ -130,6 +131,47 @@ def test_after_an_hour_offline_the_buffer_is_back_on_its_me_ref_within_15_min() 
     assert after.size == 5
     gap = np.abs(res.delta_e_ref_kwh[after, i])
     assert np.all(gap <= max(band, 0.2)), (gap, band)
+    closes(res)
+
+
+def test_a_rejoin_on_a_tick_solves_once_and_its_plan_starts_at_that_tick() -> None:
+    """The master DER6 offline 20-60 min rejoins at its own tick (60 min) with a compute
+    time of 60 s +- 30 s: it solves once there (two ticks skipped, no extra solve), and the
+    plan in force at 69 min is the tick's, in its first slot.  Its slave DER7, offline over
+    the same window, solves at 60 min as it does without the fault."""
+    faults = [{"kind": "ger_offline", "ger": name, "start_min": 20, "end_min": 60}
+              for name in ("DER6", "DER7")]  # fmt: skip
+    raw = ten_ger(1.5, faults)
+    raw["timing"] = {"mmpc_compute_ms": {"ms": 60_000, "jitter": "uniform", "jitter_ms": 30_000}}
+    base = dict(raw, fault=[])
+    calls, used = [], []
+    for r in (raw, base):
+        model = GridModel(network_from_dict(r, str(TEN)))
+        model.run(until_ms=69 * MIN)
+        calls.append(model.mmpc_calls)
+        used.append([p for p in model.plan_log if p["ger"] == "DER7" and p["t_ms"] >= 60 * MIN])
+        if r is raw:
+            i = 5
+            assert model.plans.t0_ms[i] == 60 * MIN and model.plans.slot[i] == 0
+            assert model.ger_agents[i].plan is not None
+    assert calls[0] == calls[1] - 2 * 2  # each skipped its ticks at 30 and 45 min, no more
+    # DER7's solve at 60 min waits for DER6's plan of that period as without the fault (the
+    # compute time may still make it take the previous one at its deadline, in both).
+    assert used[0] == used[1]
+
+
+def test_a_held_grid_port_still_obeys_its_converter_fault() -> None:
+    """DER1 offline from 6 min, holding for 20 min; its grid converter fails at 12 min
+    without a route: the held grid port carries nothing from then."""
+    res = run(ten_ger(1, [
+        {"kind": "ger_offline", "ger": "DER1", "start_min": 6, "end_min": 40,
+         "hold_ms": 1_200_000},
+        {"kind": "converter", "ger": "DER1", "layer": "R", "port": "grid", "start_min": 12,
+         "end_min": 30},
+    ]))  # fmt: skip
+    assert res.ext_kw is not None
+    assert np.all(np.abs(res.ext_kw[rows_in(res, 6 * MIN, 12 * MIN), 0]) > 1.0)  # held
+    assert np.all(res.ext_kw[rows_in(res, 12 * MIN, 30 * MIN), 0] == 0.0)
     closes(res)
 
 
@@ -304,6 +346,30 @@ def test_a_solver_fault_keeps_the_plan_in_force_shifted(mode: str) -> None:
 # ------------------------------------------------------------------ measurement
 
 
+def test_the_mmpc_plans_from_the_reading_and_overlapping_freezes_hold() -> None:
+    """DER9's sensor reads 3 kWh high 30-60 min: its plan of 45 min starts from the
+    reading.  DER3's sensor freezes at 9 and again at 15 min (to 24 and 30 min): from 24
+    to 30 min it still reads what it read at 15 min."""
+    model = GridModel(network_from_dict(ten_ger(1, [
+        {"kind": "bad_measurement", "ger": "DER9", "mode": "bias", "bias_kwh": 3.0,
+         "start_min": 30, "end_min": 60},
+        {"kind": "bad_measurement", "ger": "DER3", "mode": "frozen", "start_min": 9,
+         "end_min": 24},
+        {"kind": "bad_measurement", "ger": "DER3", "mode": "frozen", "start_min": 15,
+         "end_min": 30},
+    ]), str(TEN)))  # fmt: skip
+    res = model.run(until_ms=48 * MIN)
+    at = {int(t) // MIN: k for k, t in enumerate(res.t_ms)}
+    assert model.plans.t0_ms[8] == 45 * MIN
+    assert model.plans.e_points[8, 0] == min(res.e_b_kwh[at[42], 8] + 3.0, 40.0)
+    frozen_15 = res.e_b_kwh[at[12], 2]  # the energy at 15 min: the end of 12-15
+    for t in (24, 27):  # the FLC's input at the ticks of 24 and 27 min
+        k = at[t]
+        assert res.me_ref_kwh is not None
+        assert res.delta_e_ref_in_kwh[k, 2] == res.me_ref_kwh[k, 2] - frozen_15
+    assert model.faults.stats[2]["ticks_misread"] == 5
+
+
 @pytest.mark.parametrize("mode", ["bias", "frozen"])
 def test_a_bad_measurement_is_what_the_flc_sees_not_the_physics(mode: str) -> None:
     """DER9's E_B reads 3 kWh high (or frozen) 30-60 min: the FLC's input dE_ref (16) is
@@ -390,12 +456,17 @@ _SMALL = dataclasses.replace(_PATH, edges=(*_PATH.edges, dataclasses.replace(
 _EDGES = tuple((e.a, e.b) for e in _SMALL.edges)
 
 
+#: Compute times that make solves and FCS starts land after faults begin or end.
+_SLOW = TimingSpec(mmpc_compute=Delay(60_000.0, "uniform", 30_000.0),
+                   flc_compute=Delay(100.0, "exponential", 50.0))  # fmt: skip
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(faults=fault_schedule(), seed=st.integers(0, 3))
+@given(faults=fault_schedule(), seed=st.integers(0, 3), slow=st.booleans())
 def test_random_fault_schedules_end_close_their_ledger_and_hide_nothing(
-    faults: list[FaultSpec], seed: int
+    faults: list[FaultSpec], seed: int, slow: bool
 ) -> None:
-    sc = dataclasses.replace(_SMALL, faults=tuple(faults))
+    sc = dataclasses.replace(_SMALL, faults=tuple(faults), timing=_SLOW if slow else TimingSpec())
     res = simulate(sc, seed=seed)
     assert not res.partial and res.t_ms.size == 20
     closes(res)
