@@ -118,3 +118,52 @@ def test_the_network_residual_is_summed_exactly() -> None:
     naive = float(led.port_in.sum())
     assert naive == 0.0  # the float sum rounds the 1 kWh away
     assert led.network_residual(np.zeros(3), np.zeros(3)) == 1.0
+
+
+def _deliverable_one_at_a_time(f: Fleet, demand: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The sequential route, one GER and one sample at a time (the reference)."""
+    p_b = np.clip(demand, -f.p_bn, f.p_bn)
+    for i in range(f.n):
+        e = f.e_b[i]
+        for s in range(p_b.shape[0]):
+            p = p_b[s, i]
+            d = (p / f.eta_dis[i] if p > 0 else p * f.eta_ch[i]) * w[s] / KWMS_PER_KWH
+            if e - d < f.e_min[i]:
+                p = (e - f.e_min[i]) * KWMS_PER_KWH / w[s] * f.eta_dis[i]
+                d = e - f.e_min[i]
+            elif e - d > f.e_max[i]:
+                p = (e - f.e_max[i]) * KWMS_PER_KWH / w[s] / f.eta_ch[i]
+                d = e - f.e_max[i]
+            p_b[s, i] = p
+            e -= d
+    return p_b
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12), samples=st.integers(1, 180),
+       across=st.booleans())
+def test_bound_crossings_equal_the_numpy_scalar_route_bit_for_bit(seed: int, n: int,
+                                                                  samples: int,
+                                                                  across: bool) -> None:  # fmt: skip
+    """Buffers near their bounds with large demands (most cross a bound within the block,
+    some more than once): both routes of the engine (one GER at a time in Python floats,
+    and ``across`` the fleet at once) give the numpy scalar route's powers exactly."""
+    import ger_abm.engine.fleet as fleet_module
+
+    fleet_module._VECTOR_FROM, before = (1 if across else 10**9), fleet_module._VECTOR_FROM
+    try:
+        _check_bound_crossings(seed, n, samples)
+    finally:
+        fleet_module._VECTOR_FROM = before
+
+
+def _check_bound_crossings(seed: int, n: int, samples: int) -> None:
+    rng = np.random.default_rng(seed)
+    f = Fleet(e_b=rng.choice([10.0, 10.2, 25.0, 39.9, 40.0], n), e_min=np.full(n, 10.0),
+              e_max=np.full(n, 40.0), p_bn=rng.uniform(20, 200, n),
+              eta_ch=rng.uniform(0.85, 1.0, n), eta_dis=rng.uniform(0.85, 1.0, n),
+              edges=np.zeros((0, 2), dtype=int), sample_ms=1_000)  # fmt: skip
+    demand = rng.normal(0, 150, (samples, n)) + rng.choice([-100.0, 0.0, 100.0], n)
+    w = rng.choice([1_000.0, 250.0, 17.0], samples)
+    got = f._deliverable(demand.copy(), w)
+    np.testing.assert_array_equal(got, _deliverable_one_at_a_time(f, demand, w))

@@ -25,6 +25,9 @@ import numpy as np
 from ger_abm.control._checks import FloatArray
 
 KWMS_PER_KWH = 3_600_000.0
+#: From this many GERs crossing a bound in one block on, :meth:`Fleet._deliverable` steps
+#: them across the fleet at once (below, numpy's cost per call outweighs the loop's).
+_VECTOR_FROM = 192
 
 
 def ar1_filter(x: FloatArray, a: FloatArray, y_prev: FloatArray) -> FloatArray:
@@ -226,24 +229,51 @@ class Fleet:
         bad = np.any((path < self.e_min - 1e-12) | (path > self.e_max + 1e-12), axis=0)
         if not np.any(bad):
             return p_b
-        for i in np.flatnonzero(bad):  # rare: the sequential route for those GERs only
-            e = self.e_b[i]
-            for s in range(p_b.shape[0]):
-                p = p_b[s, i]
-                d = (p / self.eta_dis[i] if p > 0 else p * self.eta_ch[i]) * w[s] / KWMS_PER_KWH
-                if e - d < self.e_min[i]:
-                    p = (e - self.e_min[i]) * KWMS_PER_KWH / w[s] * self.eta_dis[i]
-                    d = e - self.e_min[i]
-                elif e - d > self.e_max[i]:
-                    p = (e - self.e_max[i]) * KWMS_PER_KWH / w[s] / self.eta_ch[i]
-                    d = e - self.e_max[i]
-                p_b[s, i] = p
-                e -= d
+        # The GERs whose path leaves the bounds, sample by sample: a few one at a time in
+        # Python floats, many across all of them at once.  Both do the same operations in
+        # the same order per GER (IEEE doubles either way): the powers are bit for bit
+        # those of the sequential route (a differential test holds it).
+        cols = np.flatnonzero(bad)
+        if cols.size < _VECTOR_FROM:
+            self._one_at_a_time(p_b, cols, w)
+            return p_b
+        e = self.e_b[cols].copy()
+        lo, hi = self.e_min[cols], self.e_max[cols]
+        e_dis, e_ch = self.eta_dis[cols], self.eta_ch[cols]
+        for s in range(p_b.shape[0]):
+            p = p_b[s, cols]
+            d = np.where(p > 0, p / e_dis, p * e_ch) * w[s] / KWMS_PER_KWH
+            low = e - d < lo
+            high = ~low & (e - d > hi)
+            p = np.where(low, (e - lo) * KWMS_PER_KWH / w[s] * e_dis,
+                         np.where(high, (e - hi) * KWMS_PER_KWH / w[s] / e_ch, p))  # fmt: skip
+            d = np.where(low, e - lo, np.where(high, e - hi, d))
+            p_b[s, cols] = p
+            e = e - d
         return p_b
 
     def set_p_bn(self, p_bn: FloatArray) -> None:
         """The buffers' ratings now, kW (a B-layer converter fault lowers one)."""
         self.p_bn = np.asarray(p_bn, dtype=float).copy()
+
+    def _one_at_a_time(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray) -> None:
+        """:meth:`_deliverable`'s bound crossings of GERs ``cols``, in place, one GER and
+        one sample at a time, in Python floats."""
+        ws = w.tolist()
+        for i in cols.tolist():
+            e, lo, hi = float(self.e_b[i]), float(self.e_min[i]), float(self.e_max[i])
+            e_dis, e_ch = float(self.eta_dis[i]), float(self.eta_ch[i])
+            col = p_b[:, i].tolist()
+            for s, p in enumerate(col):
+                d = (p / e_dis if p > 0 else p * e_ch) * ws[s] / KWMS_PER_KWH
+                if e - d < lo:
+                    col[s] = (e - lo) * KWMS_PER_KWH / ws[s] * e_dis
+                    d = e - lo
+                elif e - d > hi:
+                    col[s] = (e - hi) * KWMS_PER_KWH / ws[s] / e_ch
+                    d = e - hi
+                e -= d
+            p_b[:, i] = col
 
     def bus_stored_kwh(self) -> FloatArray:
         """(n,) kWh stored in the DC links since the start (none at the energy level)."""
