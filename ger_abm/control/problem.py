@@ -133,6 +133,61 @@ class MmpcProblem:
         for name in ("e_init", "e_min", "e_max", "p_bn", "eta_ch", "eta_dis", "dt_h"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
+    @classmethod
+    def prechecked(
+        cls,
+        *,
+        p_ref: FloatArray,
+        alpha: FloatArray,
+        p_rn: FloatArray,
+        p_u_var: FloatArray,
+        e_init: float,
+        e_min: float,
+        e_max: float,
+        p_bn: float,
+        eta_ch: float,
+        eta_dis: float,
+        dt_h: float,
+        role: Role,
+        p_r_given: FloatArray | None = None,
+        tie_break: float = 1e-4,
+        bound_tol_frac: float = 0.005,
+    ) -> MmpcProblem:
+        """The same problem as ``MmpcProblem(...)`` with these fields, for a caller whose
+        constant data are already checked: the simulation engine, from its validated
+        scenario, every period.  Only for such a caller; anything else takes the validating
+        constructor.
+
+        The caller guarantees the shapes (``p_ref`` and a slave's ``p_r_given`` (Ns, T),
+        ``alpha`` and ``p_rn`` (Ns,), ``p_u_var`` (T,)), float64 arrays, and the domains of
+        ``alpha``, ``p_rn``, ``e_min``, ``e_max``, ``p_bn``, the efficiencies, ``dt_h``,
+        ``role``, ``tie_break`` and ``bound_tol_frac``.  What changes from period to period
+        is checked here: the arrays are finite and ``e_init`` is a finite number in
+        ``[e_min, e_max]``; where not, the validating constructor runs and reports it.  The
+        arrays are made read-only (not copied: the caller hands them over).
+        """
+        given_ok = role == "slave" if p_r_given is not None else role == "master"
+        fields = (p_ref, alpha, p_rn, p_u_var) + ((p_r_given,) if p_r_given is not None else ())
+        e0 = float(e_init)
+        if not (
+            given_ok
+            and all(a.dtype == np.float64 and np.isfinite(a).all() for a in fields)
+            and float(e_min) <= e0 <= float(e_max)
+        ):
+            return cls(p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=p_u_var, e_init=e_init,
+                       e_min=e_min, e_max=e_max, p_bn=p_bn, eta_ch=eta_ch, eta_dis=eta_dis,
+                       dt_h=dt_h, role=role, p_r_given=p_r_given, tie_break=tie_break,
+                       bound_tol_frac=bound_tol_frac)  # fmt: skip
+        for a in fields:
+            a.setflags(write=False)
+        self = object.__new__(cls)
+        values = (p_ref, alpha, p_rn, p_u_var, e0, float(e_min), float(e_max), float(p_bn),
+                  float(eta_ch), float(eta_dis), float(dt_h), role, p_r_given, tie_break,
+                  bound_tol_frac)  # fmt: skip
+        for name, value in zip(_FIELDS, values, strict=True):
+            object.__setattr__(self, name, value)
+        return self
+
     @property
     def n_ports(self) -> int:
         """Ns, the number of R-ports."""

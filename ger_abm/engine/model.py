@@ -120,48 +120,76 @@ class GerAgent(FixedAgent):
         self.p_bn_limit: float | None = None
         self.cell = model.grid[index]
         self._edges = model.scenario.edges
+        self._ports_cache: tuple[np.ndarray | None, list[np.ndarray], np.ndarray,
+                                 np.ndarray] | None = None  # fmt: skip
         protocol.bind(AgentHost(model, index))
 
+    def _port_table(self) -> tuple[np.ndarray | None, list[np.ndarray], np.ndarray, np.ndarray]:
+        """What :meth:`port_data` reads of its ports, gathered once (the scenario's edges and
+        grid port do not change during a run): the dispatch profiles signed into the GER,
+        stacked (Ns, L) kW when they share one length L (else None), and each one
+        (L_i,) kW; alpha (Ns,) and the ratings (Ns,) kW as specified."""
+        if self._ports_cache is None:
+            profiles, alphas, rns = [], [], []
+            for kind, k, sign in self.ports:
+                if kind == "edge":
+                    e = self._edges[k]
+                    profiles.append(sign * np.asarray(e.p_ref_kw, dtype=float))
+                    alphas.append(e.alpha_a if e.a == self.index else e.alpha_b)
+                    rns.append(e.p_rn_kw)
+                else:
+                    grid = self.spec.grid
+                    assert grid is not None
+                    profiles.append(np.asarray(grid.p_ref_kw, dtype=float))
+                    alphas.append(grid.alpha)
+                    rns.append(grid.p_rn_kw)
+            same = len({p.size for p in profiles}) == 1
+            stacked = np.array(profiles) if same else None
+            alpha, rn = np.array(alphas), np.array(rns)
+            for a in (stacked, alpha, rn):
+                if a is not None:
+                    a.setflags(write=False)
+            self._ports_cache = (stacked, profiles, alpha, rn)
+        return self._ports_cache
+
     def port_data(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Its ports' dispatch P_ref over ``slots`` (kW into the GER), alpha and rating."""
-        refs, alphas, rns = [], [], []
-        for kind, k, sign in self.ports:
-            if kind == "edge":
-                e = self._edges[k]
-                refs.append(sign * _cyc(e.p_ref_kw, slots))
-                alphas.append(e.alpha_a if e.a == self.index else e.alpha_b)
-                rns.append(e.p_rn_kw)
-            else:
-                grid = self.spec.grid
-                assert grid is not None
-                refs.append(_cyc(grid.p_ref_kw, slots))
-                alphas.append(grid.alpha)
-                rns.append(grid.p_rn_kw)
-            if self.port_limits and k in self.port_limits:  # its converter's fault
-                rns[-1] = max(min(rns[-1], self.port_limits[k]), MIN_RATING)
-        return np.array(refs), np.array(alphas), np.array(rns)
+        """Its ports' dispatch P_ref over ``slots`` (Ns, len(slots)) kW into the GER, alpha
+        (Ns,) and ratings (Ns,) kW (a converter's fault limits its port's).  The P_ref is a
+        new array; alpha and the ratings without a fault are shared and read-only."""
+        stacked, profiles, alpha, rns = self._port_table()
+        if stacked is not None:
+            refs = stacked[:, slots % stacked.shape[1]]
+        else:
+            refs = np.array([p[slots % p.size] for p in profiles])
+        if self.port_limits:  # its converters' faults
+            rns = rns.copy()
+            for row, (_kind, k, _sign) in enumerate(self.ports):
+                if k in self.port_limits:
+                    rns[row] = max(min(rns[row], self.port_limits[k]), MIN_RATING)
+        return refs, alpha, rns
 
     def mmpc_problem(
         self, slots: np.ndarray, e_now_kwh: float, from_masters: dict[int, np.ndarray]
     ) -> MmpcProblem:
         """Its problem (2)-(10) over ``slots``; ``from_masters`` maps an edge to the power
         its master's plan puts into this GER (a slave's given ports; the others carry their
-        reference within the port's rating)."""
+        reference within the port's rating).  Built by :meth:`MmpcProblem.prechecked`:
+        everything but ``e_init`` and the given ports comes from the checked scenario."""
         g = self.spec
         p_ref, alpha, p_rn = self.port_data(slots)
-        kwargs: dict[str, Any] = dict(
-            p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=_cyc(g.p_u_var_kw, slots),
-            e_init=e_now_kwh, e_min=g.e_min_kwh, e_max=g.e_max_kwh,
-            p_bn=g.p_bn_kw if self.p_bn_limit is None else max(self.p_bn_limit, MIN_RATING),
-            eta_ch=g.eta_ch, eta_dis=g.eta_dis, dt_h=0.25, role=g.role,
-        )  # fmt: skip
+        given = None
         if g.role == "slave":
             given = np.clip(p_ref, -p_rn[:, None], p_rn[:, None])
             for row, (kind, k, _sign) in enumerate(self.ports):
                 if kind == "edge" and k in from_masters:
                     given[row] = from_masters[k]
-            kwargs.update(p_r_given=given, alpha=np.maximum(alpha, 0.0))
-        return MmpcProblem(**kwargs)
+            alpha = np.maximum(alpha, 0.0)
+        return MmpcProblem.prechecked(
+            p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=_cyc(g.p_u_var_kw, slots),
+            e_init=e_now_kwh, e_min=g.e_min_kwh, e_max=g.e_max_kwh,
+            p_bn=g.p_bn_kw if self.p_bn_limit is None else max(self.p_bn_limit, MIN_RATING),
+            eta_ch=g.eta_ch, eta_dis=g.eta_dis, dt_h=0.25, role=g.role, p_r_given=given,
+        )  # fmt: skip
 
     def solve(
         self, problem: MmpcProblem, method: str, options: dict[str, object], seed: int,
