@@ -220,9 +220,7 @@ def _buffer_rows(
     """Energy recursion (6)-(7), bounds (8) and the buffer's rating; returns the cap rows
     (d <= P_BN, c <= P_BN) and the floor rows (-d <= 0, then -c <= 0)."""
     t = problem.horizon
-    base = _base(problem)
-    start = np.zeros(t)
-    start[0] = problem.e_init / base
+    start, (e_hi, e_lo, floors, bn, _) = _buffer_rhs(problem)
     eq.add(  # E(k) - E(k-1) + dt (d / eta_dis - eta_ch c) = 0, E(-1) = E_init
         start,
         (e, 1.0),
@@ -230,11 +228,23 @@ def _buffer_rows(
         (c, -problem.dt_h * problem.eta_ch),
     )
     eq.add_terms(eq.m - t + np.arange(1, t), e[:-1], np.full(t - 1, -1.0))
-    ineq.add(np.full(t, problem.e_max / base), (e, 1.0))
-    ineq.add(np.full(t, -problem.e_min / base), (e, -1.0))
-    floor = ineq.add(np.zeros(2 * t), (np.concatenate([d, c]), -1.0))
-    bn = np.full(t, problem.p_bn / base)
+    ineq.add(e_hi, (e, 1.0))
+    ineq.add(e_lo, (e, -1.0))
+    floor = ineq.add(floors, (np.concatenate([d, c]), -1.0))
     return ineq.add(bn, (d, 1.0)), ineq.add(bn, (c, 1.0)), floor
+
+
+def _buffer_rhs(problem: MmpcProblem) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The right-hand sides (base units) of :func:`_buffer_rows`' rows: the recursion's
+    (T,) (``E_init`` in its first), and the inequalities' in their order: ``E_max`` (T,),
+    ``-E_min`` (T,), the floors (2T,) and the caps ``P_BN`` of d and of c (T,) each."""
+    t = problem.horizon
+    base = _base(problem)
+    start = np.zeros(t)
+    start[0] = problem.e_init / base
+    bn = np.full(t, problem.p_bn / base)
+    e_hi, e_lo = np.full(t, problem.e_max / base), np.full(t, -problem.e_min / base)
+    return start, [e_hi, e_lo, np.zeros(2 * t), bn, bn]
 
 
 def _qp_model(
@@ -253,13 +263,14 @@ def _qp_model(
 
     With ``like`` (a model of the same structure, :func:`_structure`), ``eq``/``ineq``
     hold only right-hand sides and the matrices are ``like``'s."""
+    if like is not None:  # its rows are like's; only b is new (no terms, no indices)
+        start, buffer_ineq = _buffer_rhs(problem)
+        b = np.concatenate([*eq.rhs, start, *ineq.rhs, *buffer_ineq])
+        return _Model(like.p_mat, q, like.a, b, like.cones, const, like.cap_d, like.cap_c,
+                      d, c, floor_d=like.floor_d, floor_c=like.floor_c)  # fmt: skip
     n_vars = q.size
     cap_d, cap_c, floor = _buffer_rows(problem, eq, ineq, d, c, e)
-    if like is None:
-        a, b = _stacked(n_vars, eq, ineq)
-    else:
-        a, b = like.a, np.concatenate(eq.rhs + ineq.rhs)
-        p_mat = like.p_mat
+    a, b = _stacked(n_vars, eq, ineq)
     assert p_mat is not None
     return _Model(
         p_mat,

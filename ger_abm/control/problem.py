@@ -371,8 +371,13 @@ def objective_terms(problem: MmpcProblem, p_r: ArrayLike, p_b: ArrayLike) -> tup
     if problem.role == "slave":
         mismatch = p_r.sum(axis=0) + p_b + u_layer_power(problem.p_u_var, problem.p_ref)
         return float(np.sum(mismatch**2)), 0.0
+    return _master_terms(problem, p_r, band_violation(p_r, problem.p_ref, problem.alpha))
+
+
+def _master_terms(problem: MmpcProblem, p_r: FloatArray, j: FloatArray) -> tuple[float, float]:
+    """A master's (2) and tie-break term of :func:`objective_terms` from its plan's ports
+    ``p_r`` (Ns, T) kW and their band violations ``j`` (Ns, T) kW (3)."""
     w = problem.omega[:, None]
-    j = band_violation(p_r, problem.p_ref, problem.alpha)
     dev = p_r - problem.p_ref
     return float(np.sum(w * j**2)), float(problem.tie_break * np.sum(w * dev**2))
 
@@ -399,8 +404,12 @@ def finish_plan(
     p_u = u_layer_power(problem.p_u_var, problem.p_ref)
     e_ref = energy_trajectory(p_b, problem.e_init, problem.dt_h, problem.eta_ch, problem.eta_dis)
     j = band_violation(p_r, problem.p_ref, problem.alpha)
-    obj, tie = objective_terms(problem, p_r, p_b)
     residual = p_r.sum(axis=0) + p_b + p_u
+    # objective_terms(problem, p_r, p_b), from the J and the balance just computed
+    obj, tie = (
+        (float(np.sum(residual**2)), 0.0) if problem.role == "slave"
+        else _master_terms(problem, p_r, j)
+    )  # fmt: skip
     violations = [
         float(np.max(e_ref - problem.e_max, initial=0.0)),
         float(np.max(problem.e_min - e_ref, initial=0.0)),
