@@ -481,7 +481,7 @@ def test_a_cached_model_has_the_matrices_of_a_fresh_one(seed: int) -> None:
             fresh, like = build(p, None), build(p, first)
             _same_arrays(fresh.a, first.a)
             _same_arrays(fresh.p_mat, first.p_mat)
-            for name in ("q", "b", "cap_d", "cap_c", "d", "c"):
+            for name in ("q", "b", "cap_d", "cap_c", "d", "c", "floor_d", "floor_c"):
                 np.testing.assert_array_equal(getattr(like, name), getattr(fresh, name), name)
             assert like.const == fresh.const
 
