@@ -102,6 +102,5 @@ def uncomfortable_index(j: ArrayLike, p_ref: ArrayLike, p_rn: ArrayLike) -> Floa
     """
     j = np.asarray(j, dtype=float)
     p_ref = np.asarray(p_ref, dtype=float)
-    p_rn = np.broadcast_to(np.asarray(p_rn, dtype=float)[:, None], p_ref.shape)
-    base = np.where(p_ref != 0.0, np.abs(p_ref), p_rn)
+    base = np.where(p_ref != 0.0, np.abs(p_ref), np.asarray(p_rn, dtype=float)[:, None])
     return np.asarray(np.sum((j / base) ** 2, axis=1))
