@@ -73,6 +73,7 @@ def test_prechecked_equals_the_validated_problem(seed: int) -> None:
         {"p_r_given": "nan"},
         {"p_r_given": "missing"},
         {"p_r_given": "on a master"},
+        {"role": "neither"},
     ],
 )
 def test_prechecked_reports_bad_period_data_as_the_validated_constructor(

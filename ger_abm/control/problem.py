@@ -148,7 +148,7 @@ class MmpcProblem:
         eta_ch: float,
         eta_dis: float,
         dt_h: float,
-        role: Role,
+        role: str,
         p_r_given: FloatArray | None = None,
         tie_break: float = 1e-4,
         bound_tol_frac: float = 0.005,
@@ -161,10 +161,11 @@ class MmpcProblem:
         The caller guarantees the shapes (``p_ref`` and a slave's ``p_r_given`` (Ns, T),
         ``alpha`` and ``p_rn`` (Ns,), ``p_u_var`` (T,)), float64 arrays, and the domains of
         ``alpha``, ``p_rn``, ``e_min``, ``e_max``, ``p_bn``, the efficiencies, ``dt_h``,
-        ``role``, ``tie_break`` and ``bound_tol_frac``.  What changes from period to period
-        is checked here: the arrays are finite and ``e_init`` is a finite number in
-        ``[e_min, e_max]``; where not, the validating constructor runs and reports it.  The
-        arrays are made read-only (not copied: the caller hands them over).
+        ``tie_break`` and ``bound_tol_frac``.  What changes from period to period
+        is checked here, and the role: the arrays are finite, ``e_init`` is a finite number
+        in ``[e_min, e_max]``, ``role`` is ``"master"`` (no ``p_r_given``) or ``"slave"``
+        (with it); where not, the validating constructor runs and reports it.  The arrays
+        are made read-only (not copied: the caller hands them over).
         """
         given_ok = role == "slave" if p_r_given is not None else role == "master"
         fields = (p_ref, alpha, p_rn, p_u_var) + ((p_r_given,) if p_r_given is not None else ())
@@ -176,8 +177,8 @@ class MmpcProblem:
         ):
             return cls(p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=p_u_var, e_init=e_init,
                        e_min=e_min, e_max=e_max, p_bn=p_bn, eta_ch=eta_ch, eta_dis=eta_dis,
-                       dt_h=dt_h, role=role, p_r_given=p_r_given, tie_break=tie_break,
-                       bound_tol_frac=bound_tol_frac)  # fmt: skip
+                       dt_h=dt_h, role=role, p_r_given=p_r_given,  # type: ignore[arg-type]
+                       tie_break=tie_break, bound_tol_frac=bound_tol_frac)  # fmt: skip
         for a in fields:
             a.setflags(write=False)
         self = object.__new__(cls)
