@@ -133,6 +133,62 @@ class MmpcProblem:
         for name in ("e_init", "e_min", "e_max", "p_bn", "eta_ch", "eta_dis", "dt_h"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
+    @classmethod
+    def prechecked(
+        cls,
+        *,
+        p_ref: FloatArray,
+        alpha: FloatArray,
+        p_rn: FloatArray,
+        p_u_var: FloatArray,
+        e_init: float,
+        e_min: float,
+        e_max: float,
+        p_bn: float,
+        eta_ch: float,
+        eta_dis: float,
+        dt_h: float,
+        role: str,
+        p_r_given: FloatArray | None = None,
+        tie_break: float = 1e-4,
+        bound_tol_frac: float = 0.005,
+    ) -> MmpcProblem:
+        """The same problem as ``MmpcProblem(...)`` with these fields, for a caller whose
+        constant data are already checked: the simulation engine, from its validated
+        scenario, every period.  Only for such a caller; anything else takes the validating
+        constructor.
+
+        The caller guarantees the shapes (``p_ref`` and a slave's ``p_r_given`` (Ns, T),
+        ``alpha`` and ``p_rn`` (Ns,), ``p_u_var`` (T,)), float64 arrays, and the domains of
+        ``alpha``, ``p_rn``, ``e_min``, ``e_max``, ``p_bn``, the efficiencies, ``dt_h``,
+        ``tie_break`` and ``bound_tol_frac``.  What changes from period to period
+        is checked here, and the role: the arrays are finite, ``e_init`` is a finite number
+        in ``[e_min, e_max]``, ``role`` is ``"master"`` (no ``p_r_given``) or ``"slave"``
+        (with it); where not, the validating constructor runs and reports it.  The arrays
+        are made read-only (not copied: the caller hands them over).
+        """
+        given_ok = role == "slave" if p_r_given is not None else role == "master"
+        fields = (p_ref, alpha, p_rn, p_u_var) + ((p_r_given,) if p_r_given is not None else ())
+        e0 = float(e_init)
+        if not (
+            given_ok
+            and all(a.dtype == np.float64 and np.isfinite(a).all() for a in fields)
+            and float(e_min) <= e0 <= float(e_max)
+        ):
+            return cls(p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=p_u_var, e_init=e_init,
+                       e_min=e_min, e_max=e_max, p_bn=p_bn, eta_ch=eta_ch, eta_dis=eta_dis,
+                       dt_h=dt_h, role=role, p_r_given=p_r_given,  # type: ignore[arg-type]
+                       tie_break=tie_break, bound_tol_frac=bound_tol_frac)  # fmt: skip
+        for a in fields:
+            a.setflags(write=False)
+        self = object.__new__(cls)
+        values = (p_ref, alpha, p_rn, p_u_var, e0, float(e_min), float(e_max), float(p_bn),
+                  float(eta_ch), float(eta_dis), float(dt_h), role, p_r_given, tie_break,
+                  bound_tol_frac)  # fmt: skip
+        for name, value in zip(_FIELDS, values, strict=True):
+            object.__setattr__(self, name, value)
+        return self
+
     @property
     def n_ports(self) -> int:
         """Ns, the number of R-ports."""
@@ -316,8 +372,13 @@ def objective_terms(problem: MmpcProblem, p_r: ArrayLike, p_b: ArrayLike) -> tup
     if problem.role == "slave":
         mismatch = p_r.sum(axis=0) + p_b + u_layer_power(problem.p_u_var, problem.p_ref)
         return float(np.sum(mismatch**2)), 0.0
+    return _master_terms(problem, p_r, band_violation(p_r, problem.p_ref, problem.alpha))
+
+
+def _master_terms(problem: MmpcProblem, p_r: FloatArray, j: FloatArray) -> tuple[float, float]:
+    """A master's (2) and tie-break term of :func:`objective_terms` from its plan's ports
+    ``p_r`` (Ns, T) kW and their band violations ``j`` (Ns, T) kW (3)."""
     w = problem.omega[:, None]
-    j = band_violation(p_r, problem.p_ref, problem.alpha)
     dev = p_r - problem.p_ref
     return float(np.sum(w * j**2)), float(problem.tie_break * np.sum(w * dev**2))
 
@@ -344,8 +405,12 @@ def finish_plan(
     p_u = u_layer_power(problem.p_u_var, problem.p_ref)
     e_ref = energy_trajectory(p_b, problem.e_init, problem.dt_h, problem.eta_ch, problem.eta_dis)
     j = band_violation(p_r, problem.p_ref, problem.alpha)
-    obj, tie = objective_terms(problem, p_r, p_b)
     residual = p_r.sum(axis=0) + p_b + p_u
+    # objective_terms(problem, p_r, p_b), from the J and the balance just computed
+    obj, tie = (
+        (float(np.sum(residual**2)), 0.0) if problem.role == "slave"
+        else _master_terms(problem, p_r, j)
+    )  # fmt: skip
     violations = [
         float(np.max(e_ref - problem.e_max, initial=0.0)),
         float(np.max(problem.e_min - e_ref, initial=0.0)),
