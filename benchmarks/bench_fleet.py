@@ -2,9 +2,9 @@
 1-s samples for a fleet in which some buffers sit at a bound, the engine's route
 (:meth:`ger_abm.engine.fleet.Fleet._deliverable`: the crossing GERs one at a time in Python
 floats, or from ``_VECTOR_FROM`` of them on across the fleet at once) against the numpy
-scalar route it replaced (``_one_at_a_time`` below, as ``tests/test_fleet.py``'s
-reference), in this process, medians of ``--repeat``; the two give the same powers bit for
-bit (checked here too).
+scalar route it replaced (``tests/test_fleet.py``'s reference,
+``deliverable_numpy_scalars``), in this process, medians of ``--repeat``; the two give the
+same powers bit for bit (checked here too).
 
 Usage: python benchmarks/bench_fleet.py [--n 1000] [--at-bound 0.1] [--repeat 7]
 """
@@ -13,32 +13,16 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from ger_abm.engine.fleet import KWMS_PER_KWH, Fleet
+from ger_abm.engine.fleet import Fleet
 
-
-def _one_at_a_time(f: Fleet, demand: np.ndarray, w: np.ndarray) -> np.ndarray:
-    p_b = np.clip(demand, -f.p_bn, f.p_bn)
-    drain = np.where(p_b > 0, p_b / f.eta_dis, p_b * f.eta_ch) * w[:, None]
-    path = f.e_b - np.cumsum(drain, axis=0) / KWMS_PER_KWH
-    bad = np.any((path < f.e_min - 1e-12) | (path > f.e_max + 1e-12), axis=0)
-    for i in np.flatnonzero(bad):
-        e = f.e_b[i]
-        for s in range(p_b.shape[0]):
-            p = p_b[s, i]
-            d = (p / f.eta_dis[i] if p > 0 else p * f.eta_ch[i]) * w[s] / KWMS_PER_KWH
-            if e - d < f.e_min[i]:
-                p = (e - f.e_min[i]) * KWMS_PER_KWH / w[s] * f.eta_dis[i]
-                d = e - f.e_min[i]
-            elif e - d > f.e_max[i]:
-                p = (e - f.e_max[i]) * KWMS_PER_KWH / w[s] / f.eta_ch[i]
-                d = e - f.e_max[i]
-            p_b[s, i] = p
-            e -= d
-    return p_b
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests' reference
+from tests.test_fleet import deliverable_numpy_scalars
 
 
 def main() -> None:
@@ -57,11 +41,12 @@ def main() -> None:
               sample_ms=1_000)  # fmt: skip
     demand = rng.normal(0, 10, (180, n)) + np.where(at, 20.0, 0.0)  # the bound's GERs drain
     w = np.full(180, 1_000.0)
-    np.testing.assert_array_equal(f._deliverable(demand.copy(), w), _one_at_a_time(f, demand, w))
+    got = f._deliverable(demand.copy(), w)
+    np.testing.assert_array_equal(got, deliverable_numpy_scalars(f, demand, w))
     times: dict[str, list[float]] = {"engine": [], "before": []}
     for _ in range(args.repeat):
         for name, fn in (("engine", f._deliverable),
-                         ("before", lambda d, w: _one_at_a_time(f, d, w))):  # fmt: skip
+                         ("before", lambda d, w: deliverable_numpy_scalars(f, d, w))):  # fmt: skip
             t0 = time.perf_counter()
             fn(demand.copy(), w)
             times[name].append(time.perf_counter() - t0)

@@ -120,10 +120,15 @@ def test_the_network_residual_is_summed_exactly() -> None:
     assert led.network_residual(np.zeros(3), np.zeros(3)) == 1.0
 
 
-def _deliverable_one_at_a_time(f: Fleet, demand: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """The sequential route, one GER and one sample at a time (the reference)."""
+def deliverable_numpy_scalars(f: Fleet, demand: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The reference: :meth:`Fleet._deliverable` as it was before its bound crossings were
+    stepped in Python floats (or across the fleet), one crossing GER and one sample at a
+    time in numpy scalars (``benchmarks/bench_fleet.py`` times it against the engine)."""
     p_b = np.clip(demand, -f.p_bn, f.p_bn)
-    for i in range(f.n):
+    drain = np.where(p_b > 0, p_b / f.eta_dis, p_b * f.eta_ch) * w[:, None]
+    path = f.e_b - np.cumsum(drain, axis=0) / KWMS_PER_KWH
+    bad = np.any((path < f.e_min - 1e-12) | (path > f.e_max + 1e-12), axis=0)
+    for i in np.flatnonzero(bad):
         e = f.e_b[i]
         for s in range(p_b.shape[0]):
             p = p_b[s, i]
@@ -166,4 +171,4 @@ def _check_bound_crossings(seed: int, n: int, samples: int) -> None:
     demand = rng.normal(0, 150, (samples, n)) + rng.choice([-100.0, 0.0, 100.0], n)
     w = rng.choice([1_000.0, 250.0, 17.0], samples)
     got = f._deliverable(demand.copy(), w)
-    np.testing.assert_array_equal(got, _deliverable_one_at_a_time(f, demand, w))
+    np.testing.assert_array_equal(got, deliverable_numpy_scalars(f, demand, w))
