@@ -789,7 +789,6 @@ def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeS
                           ("bias_kwh", "bias_kwh")):  # fmt: skip
             names[f"faults[{len(out)}].{attr}"] = f"{w}.{key}"
         kw: dict[str, Any] = {"kind": kind}
-        ok = True
         start = r.number(t, "start_min", w)
         end = r.number(t, "end_min", w, math.inf) if "end_min" in t else None
         if start is None or ("end_min" in t and end is None):
@@ -855,7 +854,7 @@ def _faults(r: _Reader, tables: Any, index_of: dict[str, int], edges: list[EdgeS
                 kw[key] = _bounded(r, t, key, w, default, lo, hi)
         if "mode" in _FAULT_KEYS[kind]:
             kw["mode"] = r.string(t, "mode", w, "fail" if kind == "solver" else "bias")
-        if any(v is None for v in kw.values()) or not ok:
+        if any(v is None for v in kw.values()):
             continue
         out.append(FaultSpec(**kw))
     return tuple(out)
