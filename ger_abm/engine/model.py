@@ -882,6 +882,10 @@ class GridModel(mesa.Model):
         rows = np.arange(self.n_agents)
         self.ports.apply_slots(k)
         self.p_b_plan = self.plans.p_b[rows, k]
+        self._check_ports()
+
+    def _check_ports(self) -> None:
+        """Every edge within its capacity, and a grid port within a fault's limit, now."""
         fleet, ports = self.fleet, self.ports
         self.invariants.edges(fleet.port_sched + fleet.port_comp, ports.cap, self.kernel.now_ms,
                               fleet.ext if ports.limited else None, ports.ext_cap)  # fmt: skip
@@ -1014,8 +1018,7 @@ class GridModel(mesa.Model):
         inv.finite("mean P_B", means["p_b"], now)
         inv.finite("mean grid-port power", means["ext"], now)
         inv.finite("mean edge power", means["edge"], now, per="edge")
-        inv.edges(fleet.port_sched + fleet.port_comp, self.ports.cap, now,
-                  fleet.ext if self.ports.limited else None, self.ports.ext_cap)
+        self._check_ports()
         inv.interval(now, self._interval_t0, fleet.e_b, fleet.ledger, fleet.bus_stored_kwh(),
                      fleet.p_bn)  # fmt: skip
         if isinstance(fleet, DeviceLevelFleet):
