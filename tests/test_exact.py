@@ -495,8 +495,8 @@ def test_reused_solvers_prove_the_same_optimum_as_fresh_ones(seed: int) -> None:
 
     cache = SolverCache()
     for prob in _same_structure_variants(seed):
-        fresh = solve_mmpc(prob, "exact")
-        reused = solve_mmpc(prob, "exact", cache=cache)
+        fresh = solve_mmpc(prob, "exact", closed_form=False)
+        reused = solve_mmpc(prob, "exact", cache=cache, closed_form=False)
         assert reused.success == fresh.success
         assert reused.extras["proven_optimal"] == fresh.extras["proven_optimal"]
         if not fresh.success:

@@ -594,12 +594,15 @@ def test_with_the_timing_model_off_a_run_equals_the_engine_before_it() -> None:
     port powers per edge (a bincount in edge order) rather than by a dense BLAS product, the
     same terms add in another order: the last bits move and the MMPC's solves carry that on
     (mp_c_kw's sum by 2.0e-13 relative, the others <= 5e-14); rtol 1e-12 covers it.  That
-    engine built every MMPC solver afresh: so does this run (``reuse_solvers = false``; the
-    reuse's own effect is bounded by ``test_reusing_solvers_moves_a_run_within_the_solver_s_accuracy``)."""
+    engine built every MMPC solver afresh and solved every problem by the QPs: so does this
+    run (``reuse_solvers = false``, ``closed_form = false``; their own effects are bounded by
+    ``test_reusing_solvers_moves_a_run_within_the_solver_s_accuracy`` and
+    ``test_closed_forms_move_a_run_within_the_solver_s_accuracy``)."""
     sc = random_scenario(21, n=6, duration_ms=2 * 3_600_000, sigma_kw=40.0)
     instant = LinkSpec(latency_ms=0, jitter="none")
     sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, link=instant) for e in sc.edges),
-                             mmpc_options={**sc.mmpc_options, "reuse_solvers": False})  # fmt: skip
+                             mmpc_options={**sc.mmpc_options, "reuse_solvers": False,
+                                           "closed_form": False})  # fmt: skip
     res = GridModel(sc).run()
     before = {"e_b_kwh": 7716.738404861655, "p_b_kw": 4300.775994473046,
               "mp_c_kw": 38.226559298075166, "edge_kw": 4454.010133385713,
@@ -614,6 +617,8 @@ def test_reusing_solvers_moves_a_run_within_the_solver_s_accuracy() -> None:
     powers and energies equal to Clarabel's accuracy in the plans (its 1e-10 gap leaves
     a plan's flat directions to ~1e-5 per unit: the ten-GER day moves by <= 8.7e-5 kW)."""
     sc = random_scenario(21, n=6, duration_ms=2 * 3_600_000, sigma_kw=40.0)
+    # every problem by the QPs (the closed forms would leave some GERs none to reuse)
+    sc = dataclasses.replace(sc, mmpc_options={**sc.mmpc_options, "closed_form": False})
     fresh_sc = dataclasses.replace(sc, mmpc_options={**sc.mmpc_options, "reuse_solvers": False})
     reused_model, fresh_model = GridModel(sc), GridModel(fresh_sc)
     reused, fresh = reused_model.run(), fresh_model.run()

@@ -61,6 +61,7 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
+from ger_abm.control.lagrange import decoupled_plan, master_plan, slave_plan
 from ger_abm.control.problem import (
     MmpcProblem,
     band_violation,
@@ -507,6 +508,7 @@ def solve_exact(
     gap_rel: float = 1e-4,
     gap_abs: float = 1e-3,
     cache: SolverCache | None = None,
+    closed_form: bool = True,
 ) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]]:
     """Solve the problem to its proven optimum (see the module's docstring).
 
@@ -523,6 +525,10 @@ def solve_exact(
             ``q`` and ``b``); None builds them afresh.  Either way the optimum is proven
             within the same gaps; the iterates, and so the last bits of a plan (or a
             choice between equally good plans), may differ.
+        closed_form: first try the plans of :mod:`ger_abm.control.lagrange` (the
+            decoupled optimum, a slave's taut string), each returned only when a
+            Lagrangian bound proves it to round-off (``extras["closed_form"]`` names it,
+            ``qp_solves`` is 0); False solves every problem by the QPs.
 
     Returns:
         (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras
@@ -531,6 +537,10 @@ def solve_exact(
     """
     if not (isinstance(max_nodes, int) and max_nodes >= 2):
         raise ConfigError([f"max_nodes = {max_nodes!r} must be an int >= 2"], "solve_exact")
+    if closed_form:
+        exact = _closed_form(problem)
+        if exact is not None:
+            return exact
     ns, t = problem.n_ports, problem.horizon
     n = ns * t
     base = _base(problem)
@@ -588,6 +598,42 @@ def solve_exact(
         n_it,
         info,
     )
+
+
+def _closed_form(
+    problem: MmpcProblem,
+) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]] | None:
+    """:func:`solve_exact`'s result from a plan of :mod:`ger_abm.control.lagrange`, proven
+    optimal without a QP, or None (the QPs solve the problem)."""
+    decoupled = decoupled_plan(problem)
+    if decoupled is not None:
+        p_r, p_b, value = decoupled
+        how = "decoupled"
+        msg = "closed form: the optimum without the energy bounds meets them, proven"
+        bound = value
+    elif problem.role == "slave":
+        taut = slave_plan(problem)
+        if taut is None:
+            return None
+        p_b, value, bound = taut
+        assert problem.p_r_given is not None
+        p_r = problem.p_r_given.copy()
+        how = "taut string"
+        msg = "closed form: the taut string through the energy bounds, proven by its dual"
+    else:
+        staged = master_plan(problem)
+        if staged is None:
+            return None
+        p_r, p_b, _ = staged
+        bound = 0.0  # every port in its band: (2) is 0, its least value
+        how = "taut string"
+        msg = ("closed form: every port in its band, (2) = 0; the tie-break by the taut "
+               "string through the energy bounds, proven by its dual")
+    info: dict[str, object] = {"lower_bound": bound, "proven_optimal": True, "qp_solves": 0,
+                               "closed_form": how}  # fmt: skip
+    if problem.role == "master":
+        info["tie_break_proven"] = True
+    return p_r, p_b, True, msg, 0, info
 
 
 def _branch_and_bound(

@@ -45,6 +45,9 @@ MMPC_OPTIONS: dict[str, dict[str, tuple[type, float] | tuple[str, ...]]] = {
         # Not the solver's: the engine's.  Each GER re-solves its own solvers with new
         # data (ger_abm.control.exact.SolverCache); false builds them for every problem.
         "reuse_solvers": (bool, 0),
+        # False: every problem by the QPs, none by the closed forms of
+        # ger_abm.control.lagrange (a reference run).
+        "closed_form": (bool, 0),
     },
     "ga": {
         "pop_size": (int, 4),

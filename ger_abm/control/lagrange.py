@@ -1,0 +1,366 @@
+"""Exact MMPC plans without a QP, each proven optimal by a Lagrangian bound.
+
+Most MMPC problems of a network run do not need an interior-point solve (measured on a
+100-GER day, ``benchmarks/bench_scale.py``: 54 % of the slaves' and 59 % of the masters'
+problems have their decoupled optimum inside the energy bounds; most other slaves' optimum
+touches E_min once or twice).  Two plans are computed here in O(T) numpy and returned only
+with a certificate; where none holds, :func:`ger_abm.control.exact.solve_exact` goes on
+with Clarabel and its branch and bound, as before.
+
+* :func:`decoupled_plan`: drop the energy bounds (8), and (2)-(10) falls apart into one
+  problem per interval.  A slave's buffer then takes its balance (4) within its rating,
+  ``P_B = clip(-(sum P_R + P_U), -P_BN, P_BN)``; a master's ports stay on their references
+  (J = 0, tie-break 0) where the buffer can take the balance within its rating.  If that
+  plan's energy (6)-(7) stays within (8), it is optimal for the problem itself, since the
+  relaxation's optimum is a lower bound.
+* :func:`slave_plan`: a slave's problem ``min sum_k (P_B(k) - tau(k))^2`` (``tau`` the
+  balance (4) of its given ports) with the energy bounds, solved as a taut string.  With
+  the drain ``g(P_B) = max(P_B, 0) / eta_dis + min(P_B, 0) eta_ch`` of (6)-(7), (8) reads
+  ``A <= S(k) = sum_{i <= k} g(P_B(i)) <= B`` with ``B = (E_init - E_min) / dt`` and
+  ``A = (E_init - E_max) / dt``.  Dualising those bounds with multipliers ``nu(k)`` leaves
+  one problem per interval, ``min_p (p - tau)^2 + lam(k) g(p)`` over ``|p| <= P_BN`` with
+  ``lam(k) = sum_{j >= k} nu(j)``, solved in closed form on each side of 0
+  (:func:`_response`).  The optimal ``lam`` is a step function: constant between the
+  intervals where S touches a bound, 0 after the last.  The forward sweep of
+  :func:`slave_plan` finds it (the taut-string algorithm of a string pulled through the
+  tube [A, B]: the longest stretch one ``lam`` can keep inside, ended where the string
+  touches the bound it must bend at).  The plan is then proven by weak duality: the dual
+  function at the sweep's multipliers is a lower bound of the true (non-convex) problem,
+  and it must meet the plan's value within :data:`_PROOF_REL`.  Where the true problem
+  has a duality gap (E_max binding, so burning energy pays: the per-interval problem is
+  non-convex for ``lam < 0``) the bound falls short and the QP route takes over.
+
+Every plan returned here is proven to within :data:`_PROOF_REL` of the optimum, far
+tighter than the QP route's ``gap_rel``: it is the optimum Clarabel would give, to the
+solver's accuracy (``tests/test_lagrange.py`` compares them on random and captured
+instances).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ger_abm.control.problem import (
+    MmpcProblem,
+    buffer_power_from_balance,
+    energy_trajectory,
+    port_band,
+    u_layer_power,
+)
+
+#: A plan counts as proven when the Lagrangian bound meets its value within this, relative
+#: to the size of the terms (the value plus the priced drain, plus 1 kW^2): round-off only.
+_PROOF_REL = 1e-10
+#: kW (of S, energy over dt): how far S may lie outside [A, B] in a plan (round-off only).
+_FEAS_REL = 1e-10
+
+
+def decoupled_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The optimum of the problem without its energy bounds (8), if it meets them.
+
+    Returns:
+        (p_r (Ns, T) kW, p_b (T,) kW, the optimal value of (2) in kW^2), or None: the
+        plan's energy leaves [E_min, E_max], or (a master) a reference lies outside its
+        rating, the buffer cannot take the balance within its rating, or there is no
+        tie-break to make the optimum unique.
+    """
+    p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    if problem.role == "slave":
+        assert problem.p_r_given is not None
+        p_r = problem.p_r_given
+        tau = buffer_power_from_balance(p_r, p_u)
+        p_b = np.clip(tau, -problem.p_bn, problem.p_bn)
+        value = float(np.sum((p_b - tau) ** 2))
+    else:
+        if problem.tie_break == 0.0:  # (2) alone: every in-band plan is optimal
+            return None
+        p_r = problem.p_ref
+        if np.any(np.abs(p_r) > problem.p_rn[:, None]):
+            return None
+        p_b = buffer_power_from_balance(p_r, p_u)
+        if np.any(np.abs(p_b) > problem.p_bn):
+            return None
+        value = 0.0  # every port on its reference: J = 0 and the tie-break term 0
+    e = energy_trajectory(p_b, problem.e_init, problem.dt_h, problem.eta_ch, problem.eta_dis)
+    if e.min() < problem.e_min or e.max() > problem.e_max:
+        return None
+    return np.array(p_r, dtype=float), p_b, value
+
+
+def _drain(p: np.ndarray, eta_ch: float, eta_dis: float) -> np.ndarray:
+    """g(P_B), kW: the energy (6)-(7) takes from the buffer per hour (as
+    :func:`ger_abm.control.problem.energy_trajectory` computes it)."""
+    return np.maximum(p, 0.0) / eta_dis + np.minimum(p, 0.0) * eta_ch
+
+
+def _response(
+    tau: np.ndarray, lam: np.ndarray, p_bn: float, eta_ch: float, eta_dis: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(p, its cost): the minimiser over ``|p| <= P_BN`` of ``(p - tau)^2 + lam g(p)``,
+    elementwise (broadcast), and the minimum.  Each side of 0 is a convex quadratic
+    minimised in closed form; the better side wins (ties to discharge: both are 0 there)."""
+    pd = np.clip(tau - lam / (2.0 * eta_dis), 0.0, p_bn)
+    pc = np.clip(tau - lam * (eta_ch / 2.0), -p_bn, 0.0)
+    qd = (pd - tau) ** 2 + lam * (pd / eta_dis)
+    qc = (pc - tau) ** 2 + lam * (pc * eta_ch)
+    take_d = qd <= qc
+    return np.where(take_d, pd, pc), np.where(take_d, qd, qc)
+
+
+def _roots_below(c: np.ndarray, grid: np.ndarray, target: float) -> np.ndarray:
+    """Per row j of ``c`` (n, G), nonincreasing along it (``c[j]`` = S_j at the sorted
+    ``grid`` of multipliers, linear between them): the least ``lam`` with
+    ``S_j(lam) <= target``; -inf if every grid value meets it, +inf if none does."""
+    above = np.count_nonzero(c > target, axis=1)  # grid points before the first at or below
+    out = np.full(c.shape[0], -np.inf)
+    out[above == c.shape[1]] = np.inf
+    mid = np.flatnonzero((above > 0) & (above < c.shape[1]))
+    if mid.size:
+        i = above[mid]
+        c0, c1 = c[mid, i - 1], c[mid, i]
+        out[mid] = grid[i - 1] + (c0 - target) / (c0 - c1) * (grid[i] - grid[i - 1])
+    return out
+
+
+def _roots_above(c: np.ndarray, grid: np.ndarray, target: float) -> np.ndarray:
+    """Per row: the largest ``lam`` with ``S_j(lam) >= target``; +inf if every grid value
+    meets it, -inf if none does (see :func:`_roots_below`)."""
+    at_least = np.count_nonzero(c >= target, axis=1)  # grid points up to the last at or above
+    out = np.full(c.shape[0], np.inf)
+    out[at_least == 0] = -np.inf
+    mid = np.flatnonzero((at_least > 0) & (at_least < c.shape[1]))
+    if mid.size:
+        i = at_least[mid] - 1
+        c0, c1 = c[mid, i], c[mid, i + 1]
+        out[mid] = grid[i] + (c0 - target) / (c0 - c1) * (grid[i + 1] - grid[i])
+    return out
+
+
+def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
+           lo_s: float) -> np.ndarray | None:  # fmt: skip
+    """The taut string: the step function ``lam`` (T,) of the bounds' multipliers.
+
+    Args:
+        grid: (G,) sorted multipliers holding every kink of every interval's response.
+        drains: (T, G) each interval's drain g(p) at each grid multiplier (linear between).
+        free: (T,) each interval's drain at ``lam = 0``.
+        hi_s, lo_s: the bounds B and A of S(k), the drain summed to interval k.
+
+    Returns:
+        ``lam``, or None where no stretch can be kept inside the bounds.
+    """
+    t = drains.shape[0]
+    lam = np.zeros(t)
+    a, s_a = 0, 0.0
+    while a < t:
+        s_free = s_a + np.cumsum(free[a:])
+        if s_free.max() <= hi_s and s_free.min() >= lo_s:
+            break  # the free end: no bound touched from here on (lam = 0)
+        c = np.cumsum(drains[a:], axis=0)
+        lower = _roots_below(c, grid, hi_s - s_a)  # lam >= lower keeps S(j) <= B
+        upper = _roots_above(c, grid, lo_s - s_a)  # lam <= upper keeps S(j) >= A
+        if np.any(lower == np.inf) or np.any(upper == -np.inf):
+            return None  # E_min (E_max) cannot be kept even charging (discharging) in full
+        run_lo, run_hi = np.maximum.accumulate(lower), np.minimum.accumulate(upper)
+        empty = np.flatnonzero(run_lo > run_hi)
+        if empty.size == 0:  # one lam keeps the rest inside: the free end's 0, if it can
+            level = min(max(0.0, float(run_lo[-1])), float(run_hi[-1]))
+            if level == 0.0:
+                break
+            end, touches_b = t - a, level == run_lo[-1]
+        else:  # the stretch ends before the first interval no one lam keeps inside
+            end = int(empty[0])
+            if end == 0:
+                return None
+            touches_b = bool(lower[end] <= run_hi[end - 1])
+            level = float(run_lo[end - 1] if touches_b else run_hi[end - 1])
+        # The string touches the bound it bends at where its multiplier is the level
+        # (the last such interval of the stretch): S = B there, or S = A.
+        if touches_b:
+            touch, s_a = int(np.flatnonzero(lower[:end] == level)[-1]), hi_s
+        else:
+            touch, s_a = int(np.flatnonzero(upper[:end] == level)[-1]), lo_s
+        lam[a : a + touch + 1] = level
+        a += touch + 1
+    return lam
+
+
+def _dual_gap_closes(
+    problem: MmpcProblem, lam: np.ndarray, p_b: np.ndarray, cost: np.ndarray, value: float
+) -> float | None:
+    """The Lagrangian lower bound at the sweep's multipliers, if the plan ``p_b`` (with
+    ``value``) meets the energy bounds and the bound meets the value (else None).
+
+    ``cost`` (T,): each interval's minimum of its own cost plus ``lam g(p)`` (over both
+    sides of 0: the true, non-convex problem's), so by weak duality the bound holds for
+    every plan of the problem."""
+    ec, ed, dt = problem.eta_ch, problem.eta_dis, problem.dt_h
+    hi_s = (problem.e_init - problem.e_min) / dt
+    lo_s = (problem.e_init - problem.e_max) / dt
+    drain = _drain(p_b, ec, ed)
+    s = np.cumsum(drain)
+    tol_s = _FEAS_REL * max(abs(hi_s), abs(lo_s), float(np.abs(s).max(initial=0.0)), 1.0)
+    if s.max() > hi_s + tol_s or s.min() < lo_s - tol_s:
+        return None
+    nu = lam - np.append(lam[1:], 0.0)  # lam(k) = sum_{j >= k} nu(j)
+    bound = float(np.sum(cost)) - float(np.sum(np.maximum(nu, 0.0)) * hi_s
+                                        + np.sum(np.minimum(nu, 0.0)) * lo_s)  # fmt: skip
+    scale = value + float(np.sum(np.abs(lam * drain))) + 1.0
+    if bound < value - _PROOF_REL * scale:
+        return None
+    return min(bound, value)
+
+
+def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
+    """A slave's optimal buffer plan with its energy bounds, proven (module docstring).
+
+    Returns:
+        (p_b (T,) kW, its value of (2) in kW^2, the Lagrangian lower bound in kW^2), or
+        None where the sweep finds no plan or the bound does not prove it (the QP route
+        then solves the problem).
+    """
+    assert problem.role == "slave" and problem.p_r_given is not None
+    bn, ec, ed, dt = problem.p_bn, problem.eta_ch, problem.eta_dis, problem.dt_h
+    tau = buffer_power_from_balance(problem.p_r_given, u_layer_power(problem.p_u_var, problem.p_ref))
+    # Where each interval's response changes piece (kinks of S(lam)): rating, 0 from each
+    # side, rating of the other side.
+    grid = np.unique(np.concatenate(
+        [2 * ed * (tau - bn), 2 * ed * tau, 2 * tau / ec, 2 * (tau + bn) / ec, [0.0]]
+    ))  # fmt: skip
+    drains = _drain(_response(tau[:, None], grid, bn, ec, ed)[0], ec, ed)  # (T, G)
+    free = _drain(np.clip(tau, -bn, bn), ec, ed)  # lam = 0: each interval's own optimum
+    lam = _sweep(grid, drains, free, (problem.e_init - problem.e_min) / dt,
+                 (problem.e_init - problem.e_max) / dt)  # fmt: skip
+    if lam is None:
+        return None
+    p_b, cost = _response(tau, lam, bn, ec, ed)
+    value = float(np.sum((p_b - tau) ** 2))
+    bound = _dual_gap_closes(problem, lam, p_b, cost, value)
+    return None if bound is None else (p_b, value, bound)
+
+
+class _Ports:
+    """A master's ports in its tie-break stage with every J = 0: port i in interval k
+    costs ``omega_i (P - P_ref)^2`` over its band within its rating, ``D = [d_lo, d_hi]``.
+
+    For a price ``mu`` of the balance (4) each port takes ``clip(P_ref + mu / (2 omega),
+    D)``, so their sum ``s(mu)`` is piecewise linear and nondecreasing in ``mu``, with kinks
+    where a port reaches an end of D (:attr:`kinks`, per interval)."""
+
+    def __init__(self, problem: MmpcProblem) -> None:
+        lo, hi = port_band(problem.p_ref, problem.alpha)
+        rn = problem.p_rn[:, None]
+        self.d_lo, self.d_hi = np.maximum(lo, -rn), np.minimum(hi, rn)  # (Ns, T)
+        self.ref = problem.p_ref
+        self.w = problem.omega[:, None]  # (Ns, 1)
+        half = 2.0 * self.w
+        kinks = np.concatenate([half * (self.d_lo - self.ref), half * (self.d_hi - self.ref)])
+        self.kinks = np.sort(kinks, axis=0).T  # (T, 2 Ns)
+        self.s_kinks = self.supply(self.kinks)  # (T, 2 Ns), nondecreasing along each row
+
+    def take(self, mu: np.ndarray) -> np.ndarray:
+        """(Ns, T, X) the ports' powers at prices ``mu`` (T, X)."""
+        return np.clip(self.ref[:, :, None] + mu[None] / (2.0 * self.w[:, :, None]),
+                       self.d_lo[:, :, None], self.d_hi[:, :, None])  # fmt: skip
+
+    def supply(self, mu: np.ndarray) -> np.ndarray:
+        """(T, X) ``s(mu)``, the ports' sum at prices ``mu`` (T, X)."""
+        return self.take(mu).sum(axis=0)
+
+    def price(self, s: np.ndarray) -> np.ndarray:
+        """(T, X) a price at which the ports sum to ``s`` (T, X), clipped into their range
+        (any price of a flat stretch: the ports' powers are the same along it)."""
+        kinks, sk = self.kinks, self.s_kinks
+        n = kinks.shape[1]
+        idx = np.count_nonzero(sk[:, None, :] < s[:, :, None], axis=2)  # (T, X)
+        i1 = np.clip(idx, 1, n - 1)
+        rows = np.arange(s.shape[0])[:, None]
+        m0, m1 = kinks[rows, i1 - 1], kinks[rows, i1]
+        s0, s1 = sk[rows, i1 - 1], sk[rows, i1]
+        den = np.where(s1 > s0, s1 - s0, 1.0)
+        mu = m0 + np.clip((s - s0) / den, 0.0, 1.0) * (m1 - m0)
+        return np.where(idx == 0, kinks[:, :1], np.where(idx == n, kinks[:, -1:], mu))
+
+    def cost(self, p_r: np.ndarray) -> np.ndarray:
+        """(T, X) the tie-break cost of port powers ``p_r`` (Ns, T, X)."""
+        return np.sum(self.w[:, :, None] * (p_r - self.ref[:, :, None]) ** 2, axis=0)
+
+
+def _master_response(
+    ports: _Ports, p_u: np.ndarray, lam: np.ndarray, problem: MmpcProblem
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(p_b, cost, p_r) at multipliers ``lam`` (T, X): each interval's minimiser of the
+    ports' tie-break cost plus ``lam g(P_B)`` under the balance (4), P_B within its rating
+    and the ports within D, solved on each side of 0 and the better side taken (the
+    non-convex problem's; ties to charge).  On a side the drain is linear (slope ``c`` =
+    ``lam / eta_dis`` or ``lam eta_ch``), so the ports take the price ``c`` and the buffer
+    the rest, clipped to the side's range (the minimiser of a convex function of P_B on an
+    interval), the ports then re-priced to the clipped balance."""
+    bn, ec, ed = problem.p_bn, problem.eta_ch, problem.eta_dis
+    s_min, s_max = ports.s_kinks[:, :1], ports.s_kinks[:, -1:]  # (T, 1)
+    p_lo = np.maximum(-bn, -p_u[:, None] - s_max)
+    p_hi = np.minimum(bn, -p_u[:, None] - s_min)
+    best = None
+    for c, lo, hi in ((lam * ec, p_lo, np.minimum(0.0, p_hi)),
+                      (lam / ed, np.maximum(0.0, p_lo), p_hi)):  # fmt: skip
+        p = np.clip(-p_u[:, None] - ports.supply(c), lo, hi)
+        p_r = ports.take(ports.price(-p_u[:, None] - p))
+        q = ports.cost(p_r) + lam * _drain(p, ec, ed)
+        q = np.where(lo <= hi, q, np.inf)  # an empty side
+        if best is None:
+            best = (p, q, p_r)
+        else:
+            take = q < best[1]
+            best = (np.where(take, p, best[0]), np.where(take, q, best[1]),
+                    np.where(take[None], p_r, best[2]))  # fmt: skip
+    assert best is not None
+    return best
+
+
+def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A master's two-stage optimum where every port can stay in its band.
+
+    Stage 1, (2): its optimum is 0 exactly when some plan keeps every port in its band
+    (within its rating) and the buffer within its bounds; the plan of stage 2 is one, so
+    it proves stage 1 (J = 0).  Stage 2, the tie-break ``sum omega (P_R - P_ref)^2`` with
+    J = 0, is the taut string of :func:`_sweep` with :func:`_master_response` as each
+    interval's response, proven by its Lagrangian bound as a slave's plan is.
+
+    Returns:
+        (p_r (Ns, T) kW, p_b (T,) kW, the tie-break's value without its weight, kW^2),
+        or None: a band lies outside its rating, no plan keeps every port in its band, or
+        the bound does not prove the plan (the QP route then solves the problem).
+    """
+    assert problem.role == "master"
+    if problem.tie_break == 0.0:
+        return None
+    ports = _Ports(problem)
+    if np.any(ports.d_lo > ports.d_hi):
+        return None
+    p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    ec, ed, dt = problem.eta_ch, problem.eta_dis, problem.dt_h
+    t = problem.horizon
+    # Kinks of each interval's response in lam: a port's kink seen through either side's
+    # slope, and where the buffer reaches 0 or an end of its range from either side.
+    s_ends = -p_u[:, None] - np.column_stack([np.zeros(t), np.full(t, problem.p_bn),
+                                              np.full(t, -problem.p_bn)])  # fmt: skip
+    mu_ends = ports.price(s_ends)
+    kinks = np.concatenate([ports.kinks * ed, ports.kinks / ec, mu_ends * ed, mu_ends / ec,
+                            np.zeros((t, 1))], axis=1)  # fmt: skip
+    kinks.sort(axis=1)
+    own = _drain(_master_response(ports, p_u, kinks, problem)[0], ec, ed)  # (T, K)
+    grid = np.unique(kinks)
+    drains = np.empty((t, grid.size))
+    for k in range(t):  # each interval's response is linear between its own kinks
+        drains[k] = np.interp(grid, kinks[k], own[k])
+    free = _drain(_master_response(ports, p_u, np.zeros((t, 1)), problem)[0][:, 0], ec, ed)
+    lam = _sweep(grid, drains, free, (problem.e_init - problem.e_min) / dt,
+                 (problem.e_init - problem.e_max) / dt)  # fmt: skip
+    if lam is None:
+        return None
+    p_b, cost, p_r = (a[..., 0] for a in _master_response(ports, p_u, lam[:, None], problem))
+    value = float(np.sum(ports.cost(p_r[:, :, None])))
+    bound = _dual_gap_closes(problem, lam, p_b, cost, value)
+    if bound is None:
+        return None
+    return p_r, p_b, value

@@ -1,0 +1,274 @@
+"""The closed-form MMPC plans of ``ger_abm.control.lagrange`` against the QP route."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ger_abm.control import MmpcProblem, solve_mmpc
+from ger_abm.control.lagrange import decoupled_plan, slave_plan
+from ger_abm.control.mmpc import energy_trajectory, objective_terms
+from tests.conftest import random_master
+from tests.test_exact import _enumerated_optimum
+
+
+def random_slave(seed: int, t: int = 24, *, drain: float = 0.0, e_init: float | None = None,
+                 p_bn: float = 80.0, etas: tuple[float, float] = (0.9, 0.9)) -> MmpcProblem:  # fmt: skip
+    """A slave with random given ports; ``drain`` kW shifts its U-layer balance (> 0: the
+    buffer must discharge on average, so E_min binds; < 0: E_max)."""
+    rng = np.random.default_rng(seed)
+    given_ = np.vstack([rng.uniform(-60, 60, t), rng.uniform(-40, 40, t)])
+    return MmpcProblem(
+        p_ref=given_,
+        alpha=[0.1, 0.1],
+        p_rn=[160.0, 160.0],
+        p_u_var=rng.normal(0.0, 30.0, t) - drain,
+        e_init=float(rng.uniform(12, 38) if e_init is None else e_init),
+        e_min=10.0,
+        e_max=40.0,
+        p_bn=p_bn,
+        eta_ch=etas[0],
+        eta_dis=etas[1],
+        role="slave",
+        p_r_given=given_,
+    )
+
+
+def _reference(prob: MmpcProblem):  # -> MmpcResult
+    return solve_mmpc(prob, "exact", closed_form=False)
+
+
+def _check_against_the_qps(prob: MmpcProblem, p_b: np.ndarray, value: float, bound: float,
+                           *, unique: bool = True) -> None:  # fmt: skip
+    """A closed-form plan: feasible, its value (2), its bound below it and below the QP
+    route's proven optimum, and not worse than that optimum; with ``unique`` (a convex
+    instance: E_min alone binds) the same plan as the QP route's."""
+    ref = _reference(prob)
+    assert ref.success and ref.extras["proven_optimal"], ref.message
+    assert np.all(np.abs(p_b) <= prob.p_bn)
+    e = energy_trajectory(p_b, prob.e_init, prob.dt_h, prob.eta_ch, prob.eta_dis)
+    tol_e = 1e-9 * prob.e_max
+    assert e.min() >= prob.e_min - tol_e and e.max() <= prob.e_max + tol_e
+    assert value == pytest.approx(objective_terms(prob, prob.p_r_given, p_b)[0], rel=1e-12, abs=1e-12)
+    scale = max(value, 1.0)
+    assert bound <= value
+    # Weak duality: the bound is below every plan's value, the QP route's optimum included;
+    # and proven to round-off, the plan no worse than that optimum.  The QP route's plans
+    # may leave the energy bounds by its feasibility tolerance (~1e-8 kWh), which can buy
+    # ~1e-7 kW^2: hence 1e-6 relative.
+    assert bound <= ref.objective + 1e-6 * scale
+    assert value <= ref.objective + 1e-6 * scale
+    assert value >= float(ref.extras["lower_bound"]) - 1e-9 * scale  # type: ignore[arg-type]
+    if unique:  # strictly convex in P_B: the plans agree to Clarabel's accuracy
+        np.testing.assert_allclose(p_b, ref.p_b, rtol=0, atol=2e-3)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_taut_string_is_the_qp_route_s_optimum_where_e_min_binds(seed: int) -> None:
+    prob = random_slave(seed, drain=25.0, e_init=float(np.random.default_rng(seed).uniform(11, 30)))
+    assert decoupled_plan(prob) is None  # E_min binds: the decoupled plan leaves the bounds
+    out = slave_plan(prob)
+    assert out is not None, "E_min alone binds: the problem is convex, the bound must prove it"
+    _check_against_the_qps(prob, *out)
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_where_e_max_binds_a_proven_plan_is_the_optimum_and_the_rest_go_to_the_qps(seed: int) -> None:
+    prob = random_slave(seed, drain=-25.0, e_init=float(np.random.default_rng(seed).uniform(25, 39)))
+    out = slave_plan(prob)
+    if out is not None:
+        _check_against_the_qps(prob, *out, unique=False)
+    res = solve_mmpc(prob, "exact")
+    ref = _reference(prob)
+    assert res.success == ref.success and res.extras["proven_optimal"]
+    assert res.objective <= ref.objective + 1e-9 * max(ref.objective, 1.0)
+
+
+def test_some_e_max_instances_are_proven_too() -> None:
+    """Where E_max binds, the per-interval problems are not convex (lam < 0 rewards burning
+    energy: discharging while the balance wants a charge, to make room) and the sweep's
+    linear pieces miss the jump between charge and discharge: a quarter of these instances
+    prove (6 of 24 when written), the rest go to the QPs."""
+    proven = sum(
+        slave_plan(random_slave(s, drain=-25.0, e_init=float(np.random.default_rng(s).uniform(25, 39))))
+        is not None
+        for s in range(24)
+    )
+    assert proven >= 5
+
+
+def test_small_horizons_match_the_enumerated_optimum() -> None:
+    """Against all 2^T charge/discharge patterns (the true, non-convex problem)."""
+    proven = 0
+    for seed in range(16):
+        rng = np.random.default_rng(50 + seed)
+        prob = random_slave(seed, t=6, drain=float(rng.choice([-40.0, 40.0])),
+                            e_init=float(rng.uniform(12, 38)))  # fmt: skip
+        out = slave_plan(prob)
+        if out is None:
+            continue
+        proven += 1
+        best = _enumerated_optimum(prob)
+        _p_b, value, bound = out
+        assert bound <= best + 1e-9 * max(best, 1.0)
+        assert abs(value - best) <= 1e-6 * max(best, 1.0)
+    assert proven >= 10  # 14 of 16 when written
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    t=st.integers(1, 30),
+    drain=st.floats(-60.0, 60.0),
+    e_init=st.floats(10.0, 40.0),
+    p_bn=st.sampled_from([0.5, 5.0, 30.0, 80.0, 400.0]),
+    etas=st.sampled_from([(0.9, 0.9), (1.0, 1.0), (0.8, 0.95), (0.5, 1.0)]),
+)
+def test_every_plan_it_returns_is_feasible_and_proven(seed, t, drain, e_init, p_bn, etas) -> None:
+    """Whatever it returns is feasible, its bound a valid one and its value no worse
+    (checked against the QP route's proven optimum); where it returns nothing the QP
+    route solves it."""
+    prob = random_slave(seed, t=t, drain=drain, e_init=e_init, p_bn=p_bn, etas=etas)
+    out = slave_plan(prob)
+    if out is not None:
+        # Where E_max binds the problem is not convex and two plans may be optimal (found:
+        # P_BN = 0.5 kW, eta_ch = 0.5, one plan charging 0.5 kW where the other idles).
+        _check_against_the_qps(prob, *out, unique=False)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_decoupled_plan_is_the_qp_route_s_optimum(seed: int) -> None:
+    prob = random_slave(seed, drain=0.0, e_init=25.0)
+    rng = np.random.default_rng(seed)
+    # tau = -(sum P_R + P_U) = -p_u_var here (P_ref = the given ports): a small balance
+    prob = dataclasses.replace(prob, p_u_var=rng.normal(0.0, 3.0, 24))
+    out = decoupled_plan(prob)
+    assert out is not None
+    p_r, p_b, value = out
+    _check_against_the_qps(prob, p_b, value, value)
+    np.testing.assert_array_equal(p_r, prob.p_r_given)
+
+
+def _quiet_master(seed: int) -> MmpcProblem:
+    """A master whose buffer can take the balance with every port at its reference."""
+    rng = np.random.default_rng(seed)
+    t = 24
+    p_ref = np.vstack([rng.uniform(-50, 50, t), rng.uniform(-50, 50, t)])
+    # P_B = -(sum P_ref + P_U) = -p_u_var (P_U = p_u_var - sum P_ref): a small balance
+    return random_master(seed, p_ref=p_ref, p_u_var=rng.normal(0, 3.0, t), e_init=25.0)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_master_s_decoupled_plan_is_the_two_stage_optimum(seed: int) -> None:
+    prob = _quiet_master(seed)
+    out = decoupled_plan(prob)
+    assert out is not None
+    p_r, p_b, value = out
+    assert value == 0.0
+    np.testing.assert_array_equal(p_r, prob.p_ref)
+    ref = _reference(prob)
+    assert ref.extras["proven_optimal"] and ref.objective <= 1e-6
+    np.testing.assert_allclose(p_r, ref.p_r, atol=2e-3)
+    np.testing.assert_allclose(p_b, ref.p_b, atol=2e-3)
+    res = solve_mmpc(prob, "exact")
+    assert res.extras["closed_form"] == "decoupled" and res.extras["qp_solves"] == 0
+    assert res.success and res.objective == 0.0 and res.objective_tie_break == 0.0
+
+
+def test_a_master_without_a_tie_break_or_with_a_reference_past_its_rating_takes_the_qps() -> None:
+    prob = _quiet_master(0)
+    assert decoupled_plan(dataclasses.replace(prob, tie_break=0.0)) is None
+    over = prob.p_ref.copy()
+    over[0, 3] = 1.5 * prob.p_rn[0]
+    assert decoupled_plan(dataclasses.replace(prob, p_ref=over)) is None
+
+
+def test_solve_exact_names_the_closed_form_and_can_be_told_not_to_use_it() -> None:
+    prob = random_slave(3, drain=25.0, e_init=15.0)
+    res = solve_mmpc(prob, "exact")
+    assert res.extras["closed_form"] == "taut string" and res.extras["qp_solves"] == 0
+    assert res.extras["proven_optimal"] and "taut string" in res.message
+    ref = solve_mmpc(prob, "exact", closed_form=False)
+    assert "closed_form" not in ref.extras and int(ref.extras["qp_solves"]) >= 1  # type: ignore[call-overload]
+
+
+def _busy_master(seed: int, drain: float = 8.0, e_init: float = 14.0) -> MmpcProblem:
+    """A master whose ports can stay in their bands but not on their references: the
+    balance at the references drains the buffer (``drain`` kW on average) into E_min."""
+    rng = np.random.default_rng(seed)
+    t = 24
+    p_ref = np.vstack([rng.uniform(-60, 60, t), rng.uniform(-60, 60, t), rng.uniform(-30, 30, t)])
+    return MmpcProblem(p_ref=p_ref, alpha=[0.2, 0.3, 0.5], p_rn=[160.0, 160.0, 200.0],
+                       p_u_var=rng.normal(0.0, 10.0, t) - drain, e_init=e_init, e_min=10.0,
+                       e_max=40.0, p_bn=80.0)  # fmt: skip
+
+
+def _check_master_against_the_qps(prob: MmpcProblem, p_r: np.ndarray, p_b: np.ndarray,
+                                  value: float) -> None:  # fmt: skip
+    """Every port in its band (so (2) = 0, its least value), the plan feasible, its
+    tie-break value that term of the plan, and no worse than the QP route's plan (within
+    the QP route's gap where it proved its tie-break)."""
+    res = dataclasses.replace(solve_mmpc(prob, "exact", closed_form=False))
+    ref_tie = res.objective_tie_break / prob.tie_break
+    from ger_abm.control.problem import band_violation, finish_plan
+
+    assert np.abs(band_violation(p_r, prob.p_ref, prob.alpha)).max() <= 1e-9
+    done = finish_plan(prob, p_r, p_b, method="exact", solver_ok=True, solver_message="",
+                       solve_time_s=0.0, n_evaluations=0)  # fmt: skip
+    assert done.success, done.message
+    assert done.objective_tie_break / prob.tie_break == pytest.approx(value, rel=1e-12)
+    assert value <= ref_tie + 1e-6 * max(ref_tie, 1.0)
+    if res.extras.get("tie_break_proven"):
+        assert value >= ref_tie - max(1e-4 * ref_tie, 1e-3)
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_a_busy_master_s_taut_string_is_no_worse_than_the_qp_route(seed: int) -> None:
+    from ger_abm.control.lagrange import master_plan
+
+    prob = _busy_master(seed)
+    assert decoupled_plan(prob) is None
+    out = master_plan(prob)
+    assert out is not None, "E_min alone binds and the bands can take it: it must prove"
+    _check_master_against_the_qps(prob, *out)
+
+
+def test_where_the_qp_route_s_tie_break_is_unproven_the_taut_string_is_better() -> None:
+    """The QP route's tie-break stage has no tree (its best rounding where its relaxation
+    burns energy): on such instances the taut string's proven plan costs less."""
+    from ger_abm.control.lagrange import master_plan
+
+    better = 0
+    for seed in range(30):
+        prob = _busy_master(seed, drain=-5.0, e_init=38.0)  # near E_max: the relaxation burns
+        out = master_plan(prob)
+        ref = solve_mmpc(prob, "exact", closed_form=False)
+        if out is None or ref.extras.get("tie_break_proven"):
+            continue
+        _check_master_against_the_qps(prob, *out)
+        better += out[2] < ref.objective_tie_break / prob.tie_break - 1e-3
+    assert better >= 6  # 12 of 30 when written
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 10_000), drain=st.floats(-60.0, 60.0), e_init=st.floats(10.0, 40.0))
+def test_every_master_plan_it_returns_is_feasible_in_band_and_no_worse(seed, drain, e_init) -> None:
+    from ger_abm.control.lagrange import master_plan
+
+    prob = _busy_master(seed, drain=drain, e_init=e_init)
+    out = master_plan(prob)
+    if out is not None:
+        _check_master_against_the_qps(prob, *out)
+
+
+def test_a_master_with_a_band_it_cannot_keep_goes_to_the_qps() -> None:
+    from ger_abm.control.lagrange import master_plan
+
+    prob = _busy_master(1, drain=30.0, e_init=16.0)  # more than the bands can take
+    assert master_plan(prob) is None
+    res = solve_mmpc(prob, "exact")
+    assert "closed_form" not in res.extras and res.objective > 0.0
