@@ -1,5 +1,10 @@
 """The exact MMPC solve: the convex QP of SPEC-NOTES, solved by Clarabel, made exact.
 
+:func:`solve_exact` first tries the closed forms of :mod:`ger_abm.control.lagrange` (most
+of a network run's problems: the optimum without the energy bounds where it meets them, or
+a taut string through them), each returned only with a Lagrangian bound that proves it;
+the QPs below solve the rest.
+
 Why Clarabel: it is an interior-point solver for convex QPs and second-order cones with a
 plain ``min 1/2 x'Px + q'x  s.t.  Ax + s = b, s in K`` interface over scipy sparse
 matrices, a wheel on PyPI with no system dependencies, and iterates to 1e-8 relative

@@ -32,7 +32,13 @@ from pymoo.algorithms.soo.nonconvex.ga import GA
 from pymoo.core.problem import Problem
 from pymoo.optimize import minimize
 
-from ger_abm.control.problem import MmpcProblem, MmpcResult, port_band, u_layer_power
+from ger_abm.control.problem import (
+    MmpcProblem,
+    MmpcResult,
+    buffer_drain,
+    port_band,
+    u_layer_power,
+)
 from ger_abm.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -168,7 +174,7 @@ def _buffer_window(
 
 
 def _step_energy(problem: MmpcProblem, e: np.ndarray, p_b: np.ndarray) -> np.ndarray:
-    drain = np.maximum(p_b, 0.0) / problem.eta_dis + np.minimum(p_b, 0.0) * problem.eta_ch
+    drain = buffer_drain(p_b, problem.eta_ch, problem.eta_dis)  # (6)-(7)
     return np.clip(e - problem.dt_h * drain, problem.e_min, problem.e_max)
 
 

@@ -42,6 +42,7 @@ import numpy as np
 
 from ger_abm.control.problem import (
     MmpcProblem,
+    buffer_drain,
     buffer_power_from_balance,
     energy_trajectory,
     port_band,
@@ -87,12 +88,6 @@ def decoupled_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float]
     return np.array(p_r, dtype=float), p_b, value
 
 
-def _drain(p: np.ndarray, eta_ch: float, eta_dis: float) -> np.ndarray:
-    """g(P_B), kW: the energy (6)-(7) takes from the buffer per hour (as
-    :func:`ger_abm.control.problem.energy_trajectory` computes it)."""
-    return np.maximum(p, 0.0) / eta_dis + np.minimum(p, 0.0) * eta_ch
-
-
 def _response(
     tau: np.ndarray, lam: np.ndarray, p_bn: float, eta_ch: float, eta_dis: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -107,33 +102,30 @@ def _response(
     return np.where(take_d, pd, pc), np.where(take_d, qd, qc)
 
 
-def _roots_below(c: np.ndarray, grid: np.ndarray, target: float) -> np.ndarray:
+def _roots(c: np.ndarray, grid: np.ndarray, below: float, above: float) -> tuple[np.ndarray, np.ndarray]:
     """Per row j of ``c`` (n, G), nonincreasing along it (``c[j]`` = S_j at the sorted
     ``grid`` of multipliers, linear between them): the least ``lam`` with
-    ``S_j(lam) <= target``; -inf if every grid value meets it, +inf if none does."""
-    above = np.count_nonzero(c > target, axis=1)  # grid points before the first at or below
-    out = np.full(c.shape[0], -np.inf)
-    out[above == c.shape[1]] = np.inf
-    mid = np.flatnonzero((above > 0) & (above < c.shape[1]))
-    if mid.size:
-        i = above[mid]
-        c0, c1 = c[mid, i - 1], c[mid, i]
-        out[mid] = grid[i - 1] + (c0 - target) / (c0 - c1) * (grid[i] - grid[i - 1])
-    return out
-
-
-def _roots_above(c: np.ndarray, grid: np.ndarray, target: float) -> np.ndarray:
-    """Per row: the largest ``lam`` with ``S_j(lam) >= target``; +inf if every grid value
-    meets it, -inf if none does (see :func:`_roots_below`)."""
-    at_least = np.count_nonzero(c >= target, axis=1)  # grid points up to the last at or above
-    out = np.full(c.shape[0], np.inf)
-    out[at_least == 0] = -np.inf
-    mid = np.flatnonzero((at_least > 0) & (at_least < c.shape[1]))
-    if mid.size:
-        i = at_least[mid] - 1
-        c0, c1 = c[mid, i], c[mid, i + 1]
-        out[mid] = grid[i] + (c0 - target) / (c0 - c1) * (grid[i + 1] - grid[i])
-    return out
+    ``S_j(lam) <= below`` (-inf if every grid value meets it, +inf if none does) and the
+    largest with ``S_j(lam) >= above`` (+inf if every grid value meets it, -inf if none)."""
+    n, g = c.shape
+    rows = np.arange(n)
+    out = []
+    for count, target, first, none in (
+        (np.count_nonzero(c > below, axis=1), below, -np.inf, np.inf),
+        (np.count_nonzero(c >= above, axis=1), above, np.inf, -np.inf),
+    ):
+        # below: the crossing lies between points count - 1 and count; above: count - 1
+        # and count as well (the last point at or above is count - 1)
+        i0 = np.clip(count - 1, 0, g - 2)
+        c0, c1 = c[rows, i0], c[rows, i0 + 1]
+        den = np.where(c0 > c1, c0 - c1, 1.0)
+        x = grid[i0] + (c0 - target) / den * (grid[i0 + 1] - grid[i0])
+        if first == -np.inf:
+            x = np.where(count == 0, first, np.where(count == g, none, x))
+        else:
+            x = np.where(count == g, first, np.where(count == 0, none, x))
+        out.append(x)
+    return out[0], out[1]
 
 
 def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
@@ -157,8 +149,8 @@ def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
         if s_free.max() <= hi_s and s_free.min() >= lo_s:
             break  # the free end: no bound touched from here on (lam = 0)
         c = np.cumsum(drains[a:], axis=0)
-        lower = _roots_below(c, grid, hi_s - s_a)  # lam >= lower keeps S(j) <= B
-        upper = _roots_above(c, grid, lo_s - s_a)  # lam <= upper keeps S(j) >= A
+        # lam >= lower keeps S(j) <= B, lam <= upper keeps S(j) >= A
+        lower, upper = _roots(c, grid, hi_s - s_a, lo_s - s_a)
         if np.any(lower == np.inf) or np.any(upper == -np.inf):
             return None  # E_min (E_max) cannot be kept even charging (discharging) in full
         run_lo, run_hi = np.maximum.accumulate(lower), np.minimum.accumulate(upper)
@@ -197,7 +189,7 @@ def _dual_gap_closes(
     ec, ed, dt = problem.eta_ch, problem.eta_dis, problem.dt_h
     hi_s = (problem.e_init - problem.e_min) / dt
     lo_s = (problem.e_init - problem.e_max) / dt
-    drain = _drain(p_b, ec, ed)
+    drain = buffer_drain(p_b, ec, ed)
     s = np.cumsum(drain)
     tol_s = _FEAS_REL * max(abs(hi_s), abs(lo_s), float(np.abs(s).max(initial=0.0)), 1.0)
     if s.max() > hi_s + tol_s or s.min() < lo_s - tol_s:
@@ -224,11 +216,11 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
     tau = buffer_power_from_balance(problem.p_r_given, u_layer_power(problem.p_u_var, problem.p_ref))
     # Where each interval's response changes piece (kinks of S(lam)): rating, 0 from each
     # side, rating of the other side.
-    grid = np.unique(np.concatenate(
+    grid = np.sort(np.concatenate(  # repeated points are harmless (the same response)
         [2 * ed * (tau - bn), 2 * ed * tau, 2 * tau / ec, 2 * (tau + bn) / ec, [0.0]]
     ))  # fmt: skip
-    drains = _drain(_response(tau[:, None], grid, bn, ec, ed)[0], ec, ed)  # (T, G)
-    free = _drain(np.clip(tau, -bn, bn), ec, ed)  # lam = 0: each interval's own optimum
+    drains = buffer_drain(_response(tau[:, None], grid, bn, ec, ed)[0], ec, ed)  # (T, G)
+    free = buffer_drain(np.clip(tau, -bn, bn), ec, ed)  # lam = 0: each interval's own optimum
     lam = _sweep(grid, drains, free, (problem.e_init - problem.e_min) / dt,
                  (problem.e_init - problem.e_max) / dt)  # fmt: skip
     if lam is None:
@@ -305,7 +297,7 @@ def _master_response(
                       (lam / ed, np.maximum(0.0, p_lo), p_hi)):  # fmt: skip
         p = np.clip(-p_u[:, None] - ports.supply(c), lo, hi)
         p_r = ports.take(ports.price(-p_u[:, None] - p))
-        q = ports.cost(p_r) + lam * _drain(p, ec, ed)
+        q = ports.cost(p_r) + lam * buffer_drain(p, ec, ed)
         q = np.where(lo <= hi, q, np.inf)  # an empty side
         if best is None:
             best = (p, q, p_r)
@@ -348,12 +340,12 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
     kinks = np.concatenate([ports.kinks * ed, ports.kinks / ec, mu_ends * ed, mu_ends / ec,
                             np.zeros((t, 1))], axis=1)  # fmt: skip
     kinks.sort(axis=1)
-    own = _drain(_master_response(ports, p_u, kinks, problem)[0], ec, ed)  # (T, K)
+    own = buffer_drain(_master_response(ports, p_u, kinks, problem)[0], ec, ed)  # (T, K)
     grid = np.unique(kinks)
     drains = np.empty((t, grid.size))
     for k in range(t):  # each interval's response is linear between its own kinks
         drains[k] = np.interp(grid, kinks[k], own[k])
-    free = _drain(_master_response(ports, p_u, np.zeros((t, 1)), problem)[0][:, 0], ec, ed)
+    free = buffer_drain(_master_response(ports, p_u, np.zeros((t, 1)), problem)[0][:, 0], ec, ed)
     lam = _sweep(grid, drains, free, (problem.e_init - problem.e_min) / dt,
                  (problem.e_init - problem.e_max) / dt)  # fmt: skip
     if lam is None:

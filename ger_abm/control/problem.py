@@ -5,7 +5,7 @@ Equation map (paper numbering; read ``shared/SPEC-NOTES.md`` first):
 * (2) objective ............ :func:`objective_terms`
 * (3) band violation J ..... :func:`band_violation` (with :func:`port_band`)
 * (4) balance, (5) P_U ..... :func:`u_layer_power`, :func:`buffer_power_from_balance`
-* (6)-(7) energy ........... :func:`energy_trajectory`
+* (6)-(7) energy ........... :func:`energy_trajectory` (with :func:`buffer_drain`)
 * (8)-(10) bounds .......... enforced by the solvers (:mod:`.exact`, :mod:`.ga`)
 * (11)-(15) shift and UC ... :mod:`.shift`, applied to either solver's plan in :func:`finish_plan`
 
@@ -342,6 +342,13 @@ def buffer_power_from_balance(p_r: ArrayLike, p_u: ArrayLike) -> FloatArray:
     return -(np.asarray(p_r, dtype=float).sum(axis=-2) + np.asarray(p_u, dtype=float))
 
 
+def buffer_drain(p_b: ArrayLike, eta_ch: float, eta_dis: float) -> FloatArray:
+    """kW: the energy per hour a buffer power takes from the store, (6)-(7):
+    ``max(P_B, 0) / eta_dis + min(P_B, 0) * eta_ch`` (> 0 discharging)."""
+    p_b = np.asarray(p_b, dtype=float)
+    return np.maximum(p_b, 0.0) / eta_dis + np.minimum(p_b, 0.0) * eta_ch
+
+
 def energy_trajectory(
     p_b: ArrayLike, e_init: float, dt_h: float, eta_ch: float, eta_dis: float
 ) -> FloatArray:
@@ -356,8 +363,7 @@ def energy_trajectory(
     Returns:
         (..., T) kWh.
     """
-    p_b = np.asarray(p_b, dtype=float)
-    drain = np.maximum(p_b, 0.0) / eta_dis + np.minimum(p_b, 0.0) * eta_ch
+    drain = buffer_drain(p_b, eta_ch, eta_dis)
     return np.asarray(e_init, dtype=float)[..., None] - dt_h * np.cumsum(drain, axis=-1)
 
 
