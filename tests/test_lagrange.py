@@ -255,11 +255,19 @@ def test_where_the_qp_route_s_tie_break_is_unproven_the_taut_string_is_better() 
 
 
 @settings(max_examples=80, deadline=None)
-@given(seed=st.integers(0, 10_000), drain=st.floats(-60.0, 60.0), e_init=st.floats(10.0, 40.0))
-def test_every_master_plan_it_returns_is_feasible_in_band_and_no_worse(seed, drain, e_init) -> None:
+@given(seed=st.integers(0, 10_000), drain=st.floats(-60.0, 60.0), e_init=st.floats(10.0, 40.0),
+       spike=st.floats(-500.0, 500.0), at=st.integers(0, 23))  # fmt: skip
+def test_every_master_plan_it_returns_is_feasible_in_band_and_no_worse(
+    seed, drain, e_init, spike, at
+) -> None:
+    """With a U-layer spike of up to 500 kW in one interval (beyond what the bands and the
+    buffer can take: then no closed form)."""
     from ger_abm.control.lagrange import master_plan
 
     prob = _busy_master(seed, drain=drain, e_init=e_init)
+    v = prob.p_u_var.copy()
+    v[at] += spike
+    prob = dataclasses.replace(prob, p_u_var=v)
     out = master_plan(prob)
     if out is not None:
         _check_master_against_the_qps(prob, *out)
@@ -272,3 +280,19 @@ def test_a_master_with_a_band_it_cannot_keep_goes_to_the_qps() -> None:
     assert master_plan(prob) is None
     res = solve_mmpc(prob, "exact")
     assert "closed_form" not in res.extras and res.objective > 0.0
+
+
+def test_a_master_interval_no_buffer_power_can_balance_goes_to_the_qps() -> None:
+    """A U-layer deficit of 400 kW in one interval: the ports in their bands and the buffer
+    at its rating cannot take it, so (2) > 0 and the closed form must not answer (it once
+    returned a plan off the balance (4) by 387 kW, its bound infinite)."""
+    from ger_abm.control.lagrange import master_plan
+
+    prob = _busy_master(2)
+    assert master_plan(prob) is not None
+    v = prob.p_u_var.copy()
+    v[5] -= 400.0
+    hard = dataclasses.replace(prob, p_u_var=v)
+    assert master_plan(hard) is None
+    res = solve_mmpc(hard, "exact")
+    assert res.success and "closed_form" not in res.extras and res.objective > 0.0

@@ -3,9 +3,10 @@
 Most MMPC problems of a network run do not need an interior-point solve (measured on a
 100-GER day, ``benchmarks/bench_scale.py``: 54 % of the slaves' and 59 % of the masters'
 problems have their decoupled optimum inside the energy bounds; most other slaves' optimum
-touches E_min once or twice).  Two plans are computed here in O(T) numpy and returned only
-with a certificate; where none holds, :func:`ger_abm.control.exact.solve_exact` goes on
-with Clarabel and its branch and bound, as before.
+touches E_min once or twice).  The plans here take a few hundred numpy operations each
+and are returned only with a certificate; where none holds,
+:func:`ger_abm.control.exact.solve_exact` goes on with Clarabel and its branch and bound,
+as before.
 
 * :func:`decoupled_plan`: drop the energy bounds (8), and (2)-(10) falls apart into one
   problem per interval.  A slave's buffer then takes its balance (4) within its rating,
@@ -22,13 +23,17 @@ with Clarabel and its branch and bound, as before.
   ``lam(k) = sum_{j >= k} nu(j)``, solved in closed form on each side of 0
   (:func:`_response`).  The optimal ``lam`` is a step function: constant between the
   intervals where S touches a bound, 0 after the last.  The forward sweep of
-  :func:`slave_plan` finds it (the taut-string algorithm of a string pulled through the
+  :func:`_sweep` finds it (the taut-string algorithm of a string pulled through the
   tube [A, B]: the longest stretch one ``lam`` can keep inside, ended where the string
   touches the bound it must bend at).  The plan is then proven by weak duality: the dual
   function at the sweep's multipliers is a lower bound of the true (non-convex) problem,
   and it must meet the plan's value within :data:`_PROOF_REL`.  Where the true problem
   has a duality gap (E_max binding, so burning energy pays: the per-interval problem is
   non-convex for ``lam < 0``) the bound falls short and the QP route takes over.
+* :func:`master_plan`: a master whose ports can all stay in their bands has (2) = 0, and
+  its tie-break stage is the same sweep, each interval's response now the ports' and the
+  buffer's best split of the balance (4) at the price ``lam`` of the drain (:class:`_Ports`,
+  :func:`_master_response`).
 
 Every plan returned here is proven to within :data:`_PROOF_REL` of the optimum, far
 tighter than the QP route's ``gap_rel``: it is the optimum Clarabel would give, to the
@@ -198,7 +203,7 @@ def _dual_gap_closes(
     bound = float(np.sum(cost)) - float(np.sum(np.maximum(nu, 0.0)) * hi_s
                                         + np.sum(np.minimum(nu, 0.0)) * lo_s)  # fmt: skip
     scale = value + float(np.sum(np.abs(lam * drain))) + 1.0
-    if bound < value - _PROOF_REL * scale:
+    if not (np.isfinite(bound) and np.isfinite(value)) or bound < value - _PROOF_REL * scale:
         return None
     return min(bound, value)
 
@@ -330,6 +335,9 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
     if np.any(ports.d_lo > ports.d_hi):
         return None
     p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    s_min, s_max = ports.s_kinks[:, 0], ports.s_kinks[:, -1]
+    if np.any(np.maximum(-problem.p_bn, -p_u - s_max) > np.minimum(problem.p_bn, -p_u - s_min)):
+        return None  # an interval whose balance no buffer power within its rating can take
     ec, ed, dt = problem.eta_ch, problem.eta_dis, problem.dt_h
     t = problem.horizon
     # Kinks of each interval's response in lam: a port's kink seen through either side's
@@ -351,6 +359,9 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
     if lam is None:
         return None
     p_b, cost, p_r = (a[..., 0] for a in _master_response(ports, p_u, lam[:, None], problem))
+    balance = p_r.sum(axis=0) + p_b + p_u  # (4): 0 up to round-off
+    if np.abs(balance).max() > _FEAS_REL * max(float(np.abs(p_u).max()), problem.p_bn, 1.0):
+        return None
     value = float(np.sum(ports.cost(p_r[:, :, None])))
     bound = _dual_gap_closes(problem, lam, p_b, cost, value)
     if bound is None:
