@@ -708,7 +708,10 @@ class GridModel(mesa.Model):
         sc = self.scenario
         slots = k + np.arange(sc.horizon)
         problem = agent.mmpc_problem(slots, e_init, given)
-        seed = int(self.mmpc_seeds[agent.index].spawn(1)[0].generate_state(1)[0])
+        # The GA's seed, a child of the GER's own stream per solve (the exact solve has no
+        # use for one: spawning costs ~20 us, 2 s of a 1,000-GER day).
+        seed = (int(self.mmpc_seeds[agent.index].spawn(1)[0].generate_state(1)[0])
+                if sc.mmpc_method == "ga" else 0)  # fmt: skip
         since = max(k - int(self._plan_tick[agent.index]), 0)
         fault = self.faults.solver_fault(agent.index) if self.faults.specs else None
         compute = sc.timing.mmpc_compute.draw(self.mmpc_compute_rngs[agent.index])
