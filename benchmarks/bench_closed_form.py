@@ -106,6 +106,8 @@ def main() -> None:
 
     worse_obj = worse_tie = 0
     diffs = []
+    success = sum(a.success != b.success for a, b in zip(results[True], results[False], strict=True))
+    infeasible = sum(a.max_violation > 1e-6 for a in results[True])
     for (_, prob), a, b in zip(problems, results[True], results[False], strict=True):
         gap = max(1e-4 * b.objective, 1e-3)
         worse_obj += a.objective > b.objective + gap
@@ -113,7 +115,9 @@ def main() -> None:
             worse_tie += a.objective_tie_break > b.objective_tie_break + gap * prob.tie_break  # type: ignore[attr-defined]
         if a.extras.get("closed_form"):
             diffs.append(float(np.abs(a.p_b - b.p_b).max()))
-    print(f"\nplans: (2) worse than the QP route's beyond its gap: {worse_obj}; a master's "
+    print(f"\nplans: success unlike the QP route's: {success}; infeasible (max_violation > "
+          f"1e-6): {infeasible}")  # fmt: skip
+    print(f"plans: (2) worse than the QP route's beyond its gap: {worse_obj}; a master's "
           f"tie-break worse: {worse_tie}; |P_B| apart on the closed-form problems: median "
           f"{statistics.median(diffs):.2g} kW, max {max(diffs):.2g} kW")  # fmt: skip
 

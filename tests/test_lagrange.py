@@ -296,3 +296,76 @@ def test_a_master_interval_no_buffer_power_can_balance_goes_to_the_qps() -> None
     assert master_plan(hard) is None
     res = solve_mmpc(hard, "exact")
     assert res.success and "closed_form" not in res.extras and res.objective > 0.0
+
+
+def test_a_master_needing_more_than_its_buffer_s_rating_at_its_references_is_not_decoupled() -> None:
+    """P_B at the references is 90 kW in one interval (P_BN 80), the energy within its
+    bounds: the decoupled plan must not answer (a review's mutant without the rating check
+    returned a plan 10 kW over it)."""
+    t = 4
+    prob = MmpcProblem(p_ref=np.array([[50.0] * t, [-20.0] * t]), alpha=[0.5, 0.5],
+                       p_rn=[160.0, 160.0], p_u_var=np.array([0.0, -90.0, 60.0, 0.0]),
+                       e_init=25.0, e_min=0.0, e_max=100.0, p_bn=80.0)  # fmt: skip
+    assert decoupled_plan(prob) is None
+    res = solve_mmpc(prob, "exact")
+    assert res.success and res.max_violation <= 1e-6
+
+
+def test_a_master_s_ports_stay_within_their_ratings_where_a_band_reaches_past_one() -> None:
+    """(1 + alpha) P_ref = 195 kW on a 160 kW port, and E_min holds the buffer below the
+    balance at the references: within its rating the port cannot rise far enough (it
+    would need 162 kW), so no plan keeps every port in its band and the closed form must
+    not answer (a review's mutant that dropped the rating from the ports' range answered,
+    the port at 161.9 kW)."""
+    from ger_abm.control.lagrange import master_plan
+
+    t = 4
+    prob = MmpcProblem(p_ref=np.array([[150.0] * t, [10.0] * t]), alpha=[0.3, 0.01],
+                       p_rn=[160.0, 160.0], p_u_var=np.full(t, -40.0), e_init=31.1,
+                       e_min=0.0, e_max=40.0, p_bn=80.0)  # fmt: skip
+    assert master_plan(prob) is None
+    res = solve_mmpc(prob, "exact")
+    assert res.success and "closed_form" not in res.extras and res.objective > 0.0
+    assert np.all(np.abs(res.p_r) <= prob.p_rn[:, None] + 1e-6)
+    # with room for the buffer (E_init 40 kWh) the port stays in band and within rating
+    roomy = dataclasses.replace(prob, e_init=40.0)
+    out = master_plan(roomy)
+    assert out is not None and np.all(np.abs(out[0]) <= prob.p_rn[:, None])
+    _check_master_against_the_qps(roomy, *out)
+    res = solve_mmpc(roomy, "exact")
+    assert res.extras["closed_form"] == "taut string"
+    assert res.extras["tie_break_proven"] and res.extras["proven_optimal"]
+
+
+def _swinging(t: int, seed: int = 0) -> tuple[MmpcProblem, MmpcProblem]:
+    """A slave and a master over ``t`` intervals whose balance swings every 2 h, touching
+    both bounds again and again (a review's instances of long horizons)."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(t)
+    given_ = np.vstack([rng.uniform(-20, 20, t), rng.uniform(-20, 20, t)])
+    slave = MmpcProblem(p_ref=given_, alpha=[0.1, 0.1], p_rn=[160.0, 160.0],
+                        p_u_var=60 * np.sin(2 * np.pi * k / 8) + rng.normal(0, 5, t) - 3,
+                        e_init=20.0, e_min=10.0, e_max=30.0, p_bn=80.0, role="slave",
+                        p_r_given=given_)  # fmt: skip
+    p_ref = np.vstack([rng.uniform(-60, 60, t), rng.uniform(-60, 60, t), rng.uniform(-30, 30, t)])
+    master = MmpcProblem(p_ref=p_ref, alpha=[0.2, 0.3, 0.5], p_rn=[160.0, 160.0, 200.0],
+                         p_u_var=25 * np.sin(2 * np.pi * k / 8) - 4, e_init=20.0, e_min=10.0,
+                         e_max=30.0, p_bn=80.0)  # fmt: skip
+    return slave, master
+
+
+def test_a_long_horizon_s_master_touching_both_bounds_again_and_again() -> None:
+    """96 intervals, a dozen stretches: the windowed sweep's plan is the QP route's."""
+    from ger_abm.control.lagrange import master_plan
+
+    _, master = _swinging(96)
+    out = master_plan(master)
+    assert out is not None
+    _check_master_against_the_qps(master, *out)
+
+
+def test_horizons_past_the_sweeps_limit_go_to_the_qps() -> None:
+    from ger_abm.control.lagrange import _SWEEP_MAX_T, master_plan
+
+    slave, master = _swinging(_SWEEP_MAX_T + 1)
+    assert slave_plan(slave) is None and master_plan(master) is None

@@ -597,7 +597,7 @@ def test_with_the_timing_model_off_a_run_equals_the_engine_before_it() -> None:
     engine built every MMPC solver afresh and solved every problem by the QPs: so does this
     run (``reuse_solvers = false``, ``closed_form = false``; their own effects are bounded by
     ``test_reusing_solvers_moves_a_run_within_the_solver_s_accuracy`` and
-    ``test_closed_forms_move_a_run_within_the_solver_s_accuracy``)."""
+    ``tests/scenarios/test_closed_form.py::test_the_ten_ger_day_with_and_without_the_closed_forms``)."""
     sc = random_scenario(21, n=6, duration_ms=2 * 3_600_000, sigma_kw=40.0)
     instant = LinkSpec(latency_ms=0, jitter="none")
     sc = dataclasses.replace(sc, edges=tuple(dataclasses.replace(e, link=instant) for e in sc.edges),

@@ -24,11 +24,12 @@ def test_unknown_and_bad_mmpc_options_are_named_together() -> None:
     assert "mmpc_options.max_iter = 1.5 must be an int in [1, 10000]" in text
 
 
-def test_reuse_solvers_must_be_a_bool() -> None:
-    sc = dataclasses.replace(random_scenario(0), mmpc_options={"reuse_solvers": 1})
-    with pytest.raises(ConfigError, match=r"mmpc_options.reuse_solvers = 1 must be true or false"):
+@pytest.mark.parametrize("option", ["reuse_solvers", "closed_form"])
+def test_engine_switches_must_be_bools(option: str) -> None:
+    sc = dataclasses.replace(random_scenario(0), mmpc_options={option: 1})
+    with pytest.raises(ConfigError, match=rf"mmpc_options.{option} = 1 must be true or false"):
         sc.validate()
-    dataclasses.replace(sc, mmpc_options={"reuse_solvers": False}).validate()
+    dataclasses.replace(sc, mmpc_options={option: False}).validate()
 
 
 def test_options_follow_the_method() -> None:

@@ -531,9 +531,10 @@ def solve_exact(
             within the same gaps; the iterates, and so the last bits of a plan (or a
             choice between equally good plans), may differ.
         closed_form: first try the plans of :mod:`ger_abm.control.lagrange` (the
-            decoupled optimum, a slave's taut string), each returned only when a
-            Lagrangian bound proves it to round-off (``extras["closed_form"]`` names it,
-            ``qp_solves`` is 0); False solves every problem by the QPs.
+            decoupled optimum; a slave's taut string; a master's, where every port can
+            stay in its band), each returned only when a Lagrangian bound proves it to
+            round-off (``extras["closed_form"]`` names it, ``qp_solves`` is 0); False
+            solves every problem by the QPs.
 
     Returns:
         (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras

@@ -59,6 +59,10 @@ from ger_abm.control.problem import (
 _PROOF_REL = 1e-10
 #: kW (of S, energy over dt): how far S may lie outside [A, B] in a plan (round-off only).
 _FEAS_REL = 1e-10
+#: The longest horizon the taut strings take: their grid of multipliers grows as T^2 (at
+#: 672 intervals, a week, a sweep took 0.22-0.29 s against the QP route's 0.15 s; at 288
+#: both about 0.06 s).  Longer horizons go to the QPs; the decoupled plan is O(T).
+_SWEEP_MAX_T = 288
 
 
 def decoupled_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -147,19 +151,28 @@ def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
         ``lam``, or None where no stretch can be kept inside the bounds.
     """
     t = drains.shape[0]
+    cum, cum_free = np.cumsum(drains, axis=0), np.cumsum(free)
     lam = np.zeros(t)
     a, s_a = 0, 0.0
     while a < t:
-        s_free = s_a + np.cumsum(free[a:])
+        s_free = s_a + (cum_free[a:] - cum_free[a - 1] if a else cum_free)
         if s_free.max() <= hi_s and s_free.min() >= lo_s:
             break  # the free end: no bound touched from here on (lam = 0)
-        c = np.cumsum(drains[a:], axis=0)
-        # lam >= lower keeps S(j) <= B, lam <= upper keeps S(j) >= A
-        lower, upper = _roots(c, grid, hi_s - s_a, lo_s - s_a)
-        if np.any(lower == np.inf) or np.any(upper == -np.inf):
-            return None  # E_min (E_max) cannot be kept even charging (discharging) in full
-        run_lo, run_hi = np.maximum.accumulate(lower), np.minimum.accumulate(upper)
-        empty = np.flatnonzero(run_lo > run_hi)
+        # The stretch from a, looked at over a window that doubles until it holds the
+        # interval no one lam keeps inside, or the horizon's end: the work of a stretch
+        # grows with its length, not the horizon's (a week's horizon: 672 intervals).
+        width = min(t - a, 32)
+        while True:
+            c = cum[a : a + width] - cum[a - 1] if a else cum[:width]
+            # lam >= lower keeps S(j) <= B, lam <= upper keeps S(j) >= A
+            lower, upper = _roots(c, grid, hi_s - s_a, lo_s - s_a)
+            if np.any(lower == np.inf) or np.any(upper == -np.inf):
+                return None  # E_min (E_max) cannot be kept even charging (discharging)
+            run_lo, run_hi = np.maximum.accumulate(lower), np.minimum.accumulate(upper)
+            empty = np.flatnonzero(run_lo > run_hi)
+            if empty.size or a + width >= t:
+                break
+            width = min(2 * width, t - a)
         if empty.size == 0:  # one lam keeps the rest inside: the free end's 0, if it can
             level = min(max(0.0, float(run_lo[-1])), float(run_hi[-1]))
             if level == 0.0:
@@ -217,6 +230,8 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
         then solves the problem).
     """
     assert problem.role == "slave" and problem.p_r_given is not None
+    if problem.horizon > _SWEEP_MAX_T:
+        return None
     bn, ec, ed, dt = problem.p_bn, problem.eta_ch, problem.eta_dis, problem.dt_h
     tau = buffer_power_from_balance(problem.p_r_given, u_layer_power(problem.p_u_var, problem.p_ref))
     # Where each interval's response changes piece (kinks of S(lam)): rating, 0 from each
@@ -329,7 +344,7 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
         the bound does not prove the plan (the QP route then solves the problem).
     """
     assert problem.role == "master"
-    if problem.tie_break == 0.0:
+    if problem.tie_break == 0.0 or problem.horizon > _SWEEP_MAX_T:
         return None
     ports = _Ports(problem)
     if np.any(ports.d_lo > ports.d_hi):
