@@ -1,8 +1,8 @@
 """Benchmark of the energy-level integrator's bound crossings (issue 12): a 3-min block of
 1-s samples for a fleet in which some buffers sit at a bound, the engine's route
 (:meth:`ger_abm.engine.fleet.Fleet._deliverable`: the crossing GERs one at a time in Python
-floats, or from ``_VECTOR_FROM`` of them on across the fleet at once) against the numpy
-scalar route it replaced (``tests/test_fleet.py``'s reference,
+floats, one sample at a time across them, or one at a time in runs of samples, by their
+cost) against the numpy scalar route it replaced (``tests/test_fleet.py``'s reference,
 ``deliverable_numpy_scalars``), in this process, medians of ``--repeat``; the two give the
 same powers bit for bit (checked here too).
 

@@ -144,31 +144,97 @@ def deliverable_numpy_scalars(f: Fleet, demand: np.ndarray, w: np.ndarray) -> np
     return p_b
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12), samples=st.integers(1, 180),
-       across=st.booleans())
+       route=st.sampled_from(["python", "across", "runs"]), near=st.booleans())
 def test_bound_crossings_equal_the_numpy_scalar_route_bit_for_bit(seed: int, n: int,
-                                                                  samples: int,
-                                                                  across: bool) -> None:  # fmt: skip
-    """Buffers near their bounds with large demands (most cross a bound within the block,
-    some more than once): both routes of the engine (one GER at a time in Python floats,
-    and ``across`` the fleet at once) give the numpy scalar route's powers exactly."""
+                                                                  samples: int, route: str,
+                                                                  near: bool) -> None:  # fmt: skip
+    """Buffers near or on their bounds (some at a bound of +-0.0 kWh) with large demands
+    (most cross a bound within the block, some more than once), or (``near``) with small
+    demands about zero that sit on a bound and leave it: every route of the engine (one GER
+    at a time in Python floats, ``across`` the fleet at once, one GER at a time in
+    ``runs`` of samples) gives the numpy scalar route's powers exactly (the bits, signed
+    zeros included)."""
     import ger_abm.engine.fleet as fleet_module
 
-    fleet_module._VECTOR_FROM, before = (1 if across else 10**9), fleet_module._VECTOR_FROM
+    fleet_module._ROUTE, before = route, fleet_module._ROUTE
     try:
-        _check_bound_crossings(seed, n, samples)
+        _check_bound_crossings(seed, n, samples, near)
     finally:
-        fleet_module._VECTOR_FROM = before
+        fleet_module._ROUTE = before
 
 
-def _check_bound_crossings(seed: int, n: int, samples: int) -> None:
+def _check_bound_crossings(seed: int, n: int, samples: int, near: bool = False) -> None:
     rng = np.random.default_rng(seed)
-    f = Fleet(e_b=rng.choice([10.0, 10.2, 25.0, 39.9, 40.0], n), e_min=np.full(n, 10.0),
-              e_max=np.full(n, 40.0), p_bn=rng.uniform(20, 200, n),
+    lo = float(rng.choice([10.0, 0.0, -0.0]))
+    f = Fleet(e_b=rng.choice([lo, lo + 0.2, 25.0, 39.9, 40.0, -0.0, 0.0], n),
+              e_min=np.full(n, lo), e_max=np.full(n, 40.0), p_bn=rng.uniform(20, 200, n),
               eta_ch=rng.uniform(0.85, 1.0, n), eta_dis=rng.uniform(0.85, 1.0, n),
               edges=np.zeros((0, 2), dtype=int), sample_ms=1_000)  # fmt: skip
     demand = rng.normal(0, 150, (samples, n)) + rng.choice([-100.0, 0.0, 100.0], n)
+    if near:
+        demand = rng.normal(0, 5, (samples, n)) + rng.choice([-10.0, 0.0, 10.0, 1e-14], n)
+        demand[rng.random(demand.shape) < 0.1] = 0.0
+        demand[rng.random(demand.shape) < 0.05] = -0.0
+        tiny = rng.random(demand.shape) < 0.1  # a drain below the bounds' resolution or not
+        demand[tiny] = rng.choice([1e-9, -1e-9, 1e-13, -1e-13], int(tiny.sum()))
     w = rng.choice([1_000.0, 250.0, 17.0], samples)
     got = f._deliverable(demand.copy(), w)
-    np.testing.assert_array_equal(got, deliverable_numpy_scalars(f, demand, w))
+    ref = deliverable_numpy_scalars(f, demand, w)
+    np.testing.assert_array_equal(got.view(np.int64), ref.view(np.int64))
+
+
+def test_the_route_of_bound_crossings_follows_the_cost() -> None:
+    """A few GERs over a few samples in Python floats, many GERs over few samples across
+    them, a few over a whole block in runs (whichever, the powers are the same)."""
+    from ger_abm.engine.fleet import _route
+
+    assert _route(1, 1) == "python"
+    assert _route(1, 40) == "across"
+    assert _route(180, 40) == "runs"
+    assert _route(180, 400) == "across"
+
+
+def test_advance_reuses_the_drain_bit_for_bit() -> None:
+    """:meth:`Fleet.advance` (the drain of :meth:`Fleet._deliver` reused, a block's rows
+    read as a view) books what the integration as it was books, to the bit, block after
+    block and in pieces, through bound crossings."""
+    for seed in range(6):
+        f, ref = _fleet(seed), _fleet(seed)
+        ref.e_b = f.e_b = np.array([10.0, 39.99, 10.01, 25.0])
+        for t in (1, 999, 1_000, 2_345, 60_000, 179_999, 180_000, 190_000):
+            f.advance(t)
+            _advance_as_before(ref, t)
+        for a, b in ((f.e_b, ref.e_b), (f.acc_p_b, ref.acc_p_b), (f.acc_dp, ref.acc_dp),
+                     *((getattr(f.ledger, k), getattr(ref.ledger, k))
+                       for k in ("u_in", "port_in", "ext_in", "losses", "curtailed"))):  # fmt: skip
+            np.testing.assert_array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def _advance_as_before(f: Fleet, t_ms: int) -> None:
+    """The reference: :meth:`Fleet.advance` before the drain was reused (its samples
+    fancy-indexed, the drain computed again from the powers)."""
+    dt = f.sample_ms
+    rel0, rel1 = f.t_last - f.block_t0, t_ms - f.block_t0
+    s0, s1 = rel0 // dt, -(-rel1 // dt)
+    starts = np.arange(s0, s1) * dt
+    w = (np.minimum(starts + dt, rel1) - np.maximum(starts, rel0)).astype(float)
+    dp = np.asarray(f.block_dp[np.minimum(np.arange(s0, s1), f.block_dp.shape[0] - 1)])
+    ports = f.port_in()
+    demand = f.buffer_demand(dp, ports)
+    p_b = deliverable_numpy_scalars(f, demand, w)
+    wcol = w[:, None]
+    drain = np.where(p_b > 0, p_b / f.eta_dis, p_b * f.eta_ch)
+    f.e_b = np.clip(f.e_b - (wcol * drain).sum(axis=0) / KWMS_PER_KWH, f.e_min, f.e_max)
+    led = f.ledger
+    led.u_in += (wcol * (f.p_u_plan + dp)).sum(axis=0) / KWMS_PER_KWH
+    span = float(w.sum())
+    led.port_in += span * ports / KWMS_PER_KWH
+    led.ext_in += span * f.ext / KWMS_PER_KWH
+    led.losses += (wcol * (drain - p_b)).sum(axis=0) / KWMS_PER_KWH
+    led.curtailed += (wcol * (p_b - demand)).sum(axis=0) / KWMS_PER_KWH
+    f.acc_p_b += (wcol * p_b).sum(axis=0)
+    f.acc_dp += (wcol * dp).sum(axis=0)
+    f.acc_ms += int(span)
+    f.t_last = t_ms

@@ -25,9 +25,25 @@ import numpy as np
 from ger_abm.control._checks import FloatArray
 
 KWMS_PER_KWH = 3_600_000.0
-#: From this many GERs crossing a bound in one block on, :meth:`Fleet._deliverable` steps
-#: them across the fleet at once (below, numpy's cost per call outweighs the loop's).
-_VECTOR_FROM = 192
+#: The route of :meth:`Fleet._deliverable`'s bound crossings: None, the cheapest by
+#: :func:`_route`'s estimate; or "python", "across" or "runs" (the tests force each).
+_ROUTE: str | None = None
+#: Runs a GER's crossings may take in :meth:`Fleet._in_runs` before the rest of its
+#: block is stepped in Python floats (a demand that flips across a bound every sample).
+_MAX_RUNS = 12
+
+
+def _route(samples: int, gers: int) -> str:
+    """The cheapest route for ``gers`` GERs crossing a bound within ``samples`` samples,
+    by estimates of their cost (us, measured on one core): Python floats ~1.5 a GER and
+    0.25 a sample of it; across the GERs ~23 a sample; in runs ~28 a GER (a few runs
+    each) whatever its samples."""
+    python = gers * (1.5 + 0.25 * samples)
+    across = 2.0 + 23.0 * samples
+    runs = 28.0 * gers
+    if python <= across and python <= runs:
+        return "python"
+    return "across" if across <= runs else "runs"
 
 
 def ar1_filter(x: FloatArray, a: FloatArray, y_prev: FloatArray) -> FloatArray:
@@ -179,15 +195,15 @@ class Fleet:
             return
         _, _, w, dp = self._pieces(t_ms)
         ports = self.port_in()
-        demand = self.buffer_demand(dp, ports)  # (S, n)
-        p_b = self._deliverable(demand, w)
+        u = self.p_u_plan + dp  # (S, n) the U-layer's power
+        demand = -(u + ports + self.ext)  # as buffer_demand(dp, ports)
+        p_b, drain, drain_w = self._deliver(demand, w)
         wcol = w[:, None]
-        drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch)
         self.e_b = np.clip(
-            self.e_b - (wcol * drain).sum(axis=0) / KWMS_PER_KWH, self.e_min, self.e_max
+            self.e_b - drain_w.sum(axis=0) / KWMS_PER_KWH, self.e_min, self.e_max
         )
         led = self.ledger
-        led.u_in += (wcol * (self.p_u_plan + dp)).sum(axis=0) / KWMS_PER_KWH
+        led.u_in += (wcol * u).sum(axis=0) / KWMS_PER_KWH
         span = float(w.sum())
         led.port_in += span * ports / KWMS_PER_KWH
         led.ext_in += span * self.ext / KWMS_PER_KWH
@@ -213,8 +229,12 @@ class Fleet:
         starts = np.arange(s0, s1) * dt
         ends = np.minimum(starts + dt, rel1)
         w = (ends - np.maximum(starts, rel0)).astype(float)
-        idx = np.minimum(np.arange(s0, s1), self.block_dp.shape[0] - 1)
-        return starts, ends, w, np.asarray(self.block_dp[idx])
+        rows = self.block_dp.shape[0]
+        if s1 <= rows and self.block_dp.flags.c_contiguous:  # its rows, a view (no copy)
+            dp = self.block_dp[s0:s1]
+        else:  # past its last sample, which holds
+            dp = self.block_dp[np.minimum(np.arange(s0, s1), rows - 1)]
+        return starts, ends, w, np.asarray(dp)
 
     def _deliverable(self, demand: FloatArray, w: FloatArray) -> FloatArray:
         """The buffer power each sample can really deliver: rating, then energy bounds.
@@ -223,20 +243,47 @@ class Fleet:
         sample's power is reduced so that the energy lands on the bound (the same energy,
         and so the same losses, as full power until the bound and zero after).
         """
+        return self._deliver(demand, w)[0]
+
+    def _deliver(self, demand: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                                   FloatArray]:  # fmt: skip
+        """:meth:`_deliverable`'s powers (S, n) kW, and with them their drain on the
+        buffers (S, n) kW and the drain times each sample's span ``w`` (S, n) kW ms, as
+        :meth:`advance` reads them."""
         p_b = np.clip(demand, -self.p_bn, self.p_bn)
-        drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch) * w[:, None]
-        path = self.e_b - np.cumsum(drain, axis=0) / KWMS_PER_KWH
-        bad = np.any((path < self.e_min - 1e-12) | (path > self.e_max + 1e-12), axis=0)
-        if not np.any(bad):
-            return p_b
-        # The GERs whose path leaves the bounds, sample by sample: a few one at a time in
-        # Python floats, many across all of them at once.  Both do the same operations in
-        # the same order per GER (IEEE doubles either way): the powers are bit for bit
-        # those of the sequential route (a differential test holds it).
+        drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch)
+        drain_w = drain * w[:, None]
+        path = self.e_b - np.cumsum(drain_w, axis=0) / KWMS_PER_KWH
+        # Whether any sample leaves the bounds, per GER: the lowest and highest of its path
+        # (fmin / fmax pass over NaN as the comparisons do).
+        bad = (np.fmin.reduce(path, axis=0) < self.e_min - 1e-12) | (
+            np.fmax.reduce(path, axis=0) > self.e_max + 1e-12
+        )
+        if not bad.any():
+            return p_b, drain, drain_w
+        # The GERs whose path leaves the bounds, sample by sample.  Three routes, chosen by
+        # their cost: one GER at a time in Python floats; one sample at a time across all
+        # of them; or one GER at a time in runs of samples (a run where its energy stays
+        # within its bounds, or stays on a bound).  All do the same operations in the same
+        # order per GER (IEEE doubles either way): the powers are bit for bit those of the
+        # sequential route (a differential test holds it).
         cols = np.flatnonzero(bad)
-        if cols.size < _VECTOR_FROM:
+        route = _ROUTE or _route(w.size, cols.size)
+        if route == "across":
+            self._across(p_b, cols, w)
+        elif route == "runs":
+            self._in_runs(p_b, cols, w, drain_w[:, cols] / KWMS_PER_KWH)
+        else:
             self._one_at_a_time(p_b, cols, w)
-            return p_b
+        sub = p_b[:, cols]
+        d = np.where(sub > 0, sub / self.eta_dis[cols], sub * self.eta_ch[cols])
+        drain[:, cols] = d
+        drain_w[:, cols] = d * w[:, None]
+        return p_b, drain, drain_w
+
+    def _across(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray) -> None:
+        """:meth:`_deliverable`'s bound crossings of GERs ``cols``, in place, one sample at
+        a time across all of them."""
         e = self.e_b[cols].copy()
         lo, hi = self.e_min[cols], self.e_max[cols]
         e_dis, e_ch = self.eta_dis[cols], self.eta_ch[cols]
@@ -250,7 +297,6 @@ class Fleet:
             d = np.where(low, e - lo, np.where(high, e - hi, d))
             p_b[s, cols] = p
             e = e - d
-        return p_b
 
     def set_p_bn(self, p_bn: FloatArray) -> None:
         """The buffers' ratings now, kW (a B-layer converter fault lowers one)."""
@@ -274,6 +320,78 @@ class Fleet:
                     d = e - hi
                 e -= d
             p_b[:, i] = col
+
+    def _in_runs(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray,
+                 d_all: FloatArray) -> None:  # fmt: skip
+        """:meth:`_deliverable`'s bound crossings of GERs ``cols``, in place, one GER at a
+        time in runs of samples; ``d_all`` (S, len(cols)) is each sample's drain at its
+        power as it stands, kWh (the sequential route's ``d`` where nothing crosses).
+
+        A run either keeps the energy within the bounds (its path is the running
+        difference ``e - d_0 - d_1 - ...``, which ``np.subtract.accumulate`` forms in the
+        sequential order), or starts on a bound and stays on it (each sample that would
+        cross it delivers ``(e - bound) ...`` = 0, the others leave the energy where it
+        is); the sample that ends a run is stepped as the sequential route steps it."""
+        ws = w.tolist()
+        n_s = w.size
+        for j, i in enumerate(cols.tolist()):
+            e, lo, hi = float(self.e_b[i]), float(self.e_min[i]), float(self.e_max[i])
+            e_dis, e_ch = float(self.eta_dis[i]), float(self.eta_ch[i])
+            col = p_b[:, i].copy()
+            d = d_all[:, j]
+            s = runs = 0
+            while s < n_s:
+                if runs == _MAX_RUNS:  # many short runs: the rest one sample at a time
+                    break
+                runs += 1
+                # On a bound (a zero energy only as +0.0 on a +0.0 bound, where the steps
+                # keep its sign): the samples that leave it there.
+                bound = lo if e == lo else hi if e == hi else None
+                if bound is not None and (e != 0.0 or (math.copysign(1.0, e) > 0
+                                                       and math.copysign(1.0, bound) > 0)):  # fmt: skip
+                    x = e - d[s:]
+                    if bound == lo:  # the sequential route's first test, x < lo
+                        cut = x < lo
+                        stay = cut | ((x == lo) & ~(x > hi))
+                    else:
+                        cut = ~(x < lo) & (x > hi)
+                        stay = cut | ((x == hi) & ~(x < lo))
+                    run = n_s - s if stay.all() else int(np.argmin(stay))
+                    at = s + np.flatnonzero(cut[:run])
+                    if at.size:  # what the sequential route delivers there (0 here)
+                        if bound == lo:
+                            col[at] = (e - lo) * KWMS_PER_KWH / w[at] * e_dis
+                        else:
+                            col[at] = (e - hi) * KWMS_PER_KWH / w[at] / e_ch
+                    s += run
+                else:
+                    path = np.subtract.accumulate(np.concatenate(([e], d[s:])))[1:]
+                    out = (path < lo) | (path > hi)
+                    run = int(np.argmax(out)) if out.any() else n_s - s
+                    if run:
+                        e = float(path[run - 1])
+                    s += run
+                if s < n_s:  # the sample that ends the run
+                    e = self._step(col, s, e, lo, hi, e_dis, e_ch, ws[s])
+                    s += 1
+            while s < n_s:
+                e = self._step(col, s, e, lo, hi, e_dis, e_ch, ws[s])
+                s += 1
+            p_b[:, i] = col
+
+    @staticmethod
+    def _step(col: FloatArray, s: int, e: float, lo: float, hi: float, e_dis: float,
+              e_ch: float, w: float) -> float:  # fmt: skip
+        """Sample ``s`` of one GER as :meth:`_one_at_a_time` steps it; its energy after."""
+        p = float(col[s])
+        d = (p / e_dis if p > 0 else p * e_ch) * w / KWMS_PER_KWH
+        if e - d < lo:
+            col[s] = (e - lo) * KWMS_PER_KWH / w * e_dis
+            d = e - lo
+        elif e - d > hi:
+            col[s] = (e - hi) * KWMS_PER_KWH / w / e_ch
+            d = e - hi
+        return e - d
 
     def bus_stored_kwh(self) -> FloatArray:
         """(n,) kWh stored in the DC links since the start (none at the energy level)."""
