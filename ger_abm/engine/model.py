@@ -78,7 +78,7 @@ from ger_abm.engine.protocol import (
 )
 from ger_abm.engine.recorder import COLUMNS, Column, MessageLog, Recorder, message_report
 from ger_abm.engine.spec import MIN_RATING, GerSpec, NetworkScenario
-from ger_abm.engine.timing import Clock, Ticker
+from ger_abm.engine.timing import Clock, Delay, Ticker
 
 log = logging.getLogger("ger_abm")
 
@@ -217,6 +217,50 @@ class GerAgent(FixedAgent):
         assert self.plan is not None
         t = self.plan.p_r.shape[1]
         return np.asarray(self.plan.p_r[:, np.minimum(slot + np.arange(t), t - 1)])
+
+
+class _VariationDraws:
+    """The variation's normal draws, each GER's from its own generator in its own order:
+    its ``n_s`` samples of each 3-min block, and after its first block's samples one draw
+    for the AR(1) state's start.  One generator call per GER draws several blocks ahead
+    (as many as :data:`_DRAWS_AHEAD` values across the fleet hold, at most to the
+    scenario's end): a generator's draws in one call are the values of those calls one
+    after the other, so every block holds the values of one call per GER and block."""
+
+    def __init__(self, rngs: list[np.random.Generator], n_s: int, blocks: int) -> None:
+        self.rngs, self.n_s = rngs, n_s
+        self.left = max(int(blocks), 1)  # blocks before the scenario's end
+        self.ahead = max(_DRAWS_AHEAD // max(n_s * len(rngs), 1), 1)
+        self.buf = np.empty((len(rngs), 0))  # (n, blocks drawn x n_s), GER by GER
+        self.at = 0  # the next block's first column in buf
+
+    def block(self, first: bool) -> tuple[FloatArray, FloatArray]:
+        """The next block's draws (n_s, n) and, with ``first``, each GER's draw after
+        them (n,) (else an empty array)."""
+        n, n_s = len(self.rngs), self.n_s
+        if first or self.ahead == 1:  # one block: straight into the block's columns
+            noise = np.empty((n_s, n))
+            start = np.empty(n if first else 0)
+            for i, rng in enumerate(self.rngs):
+                noise[:, i] = rng.standard_normal(n_s)
+                if first:
+                    start[i] = rng.standard_normal()
+            self.left -= 1
+            return noise, start
+        if self.at >= self.buf.shape[1]:
+            k = min(self.ahead, max(self.left, 1))
+            self.buf = np.empty((n, k * n_s))
+            for i, rng in enumerate(self.rngs):
+                rng.standard_normal(out=self.buf[i])
+            self.at = 0
+            self.left -= k
+        noise = np.ascontiguousarray(self.buf[:, self.at : self.at + n_s].T)
+        self.at += n_s
+        return noise, np.empty(0)
+
+
+#: Draws of the variation held ahead across the fleet (8 bytes each: 16 MB).
+_DRAWS_AHEAD = 2_000_000
 
 
 class AgentHost:
@@ -583,6 +627,8 @@ class GridModel(mesa.Model):
         tau = np.array([g.tau_s for g in sc.gers]) * 1000.0
         a = np.where(tau > 0, np.exp(-sc.sample_ms / np.maximum(tau, 1e-300)), 0.0)
         gain = sig * np.sqrt(1.0 - a**2)
+        sources = [(i, g.dp_source) for i, g in enumerate(sc.gers) if g.dp_source is not None]
+        draws = _VariationDraws(self.var_rngs, n_s, sc.duration_ms // TRACKING_PERIOD_MS)
         first = True
         while True:
             t0 = time.perf_counter()
@@ -590,17 +636,14 @@ class GridModel(mesa.Model):
             self.advance_to_now()
             if not first:
                 self._close_period()
-            noise = np.empty((n_s, self.n_agents))
-            for i, rng in enumerate(self.var_rngs):  # each agent's own stream, in its order
-                noise[:, i] = rng.standard_normal(n_s)
-                if first:  # start in the stationary distribution
-                    self.var_state[i] = sig[i] * rng.standard_normal()
+            noise, start = draws.block(first)
+            if first:  # start in the stationary distribution
+                self.var_state = sig * start
             block = ar1_filter(noise * gain, a, self.var_state)
             self.var_state = block[-1].copy()
-            for i, g in enumerate(sc.gers):  # profiles from files (io.profiles): their dP
-                if g.dp_source is not None:
-                    seq: Any = self.var_rngs[i].bit_generator.seed_seq
-                    block[:, i] += g.dp_source(seq, now // sc.sample_ms, n_s)
+            for i, source in sources:  # profiles from files (io.profiles): their dP
+                seq: Any = self.var_rngs[i].bit_generator.seed_seq
+                block[:, i] += source(seq, now // sc.sample_ms, n_s)
             first = False
             self.invariants.finite("dP (the real-time variation)", block, now)
             self.fleet.new_block(now, block)
@@ -911,11 +954,7 @@ class GridModel(mesa.Model):
         de = delta_e_ref(me_ref, e_read)  # (16)
         m_a = self.plans.m_a(now, rows=agents)  # (17)
         np_c, p_c = np.empty(agents.size), np.empty(agents.size)
-        groups: dict[int, list[int]] = {}  # positions in `agents`, per policy
-        for pos, i in enumerate(agents):
-            groups.setdefault(id(self.ger_agents[i].tracking), []).append(pos)
-        for members in groups.values():
-            at = np.array(members)
+        for at in self._policy_groups(agents):
             idx = agents[at]
             pol = self.ger_agents[int(idx[0])].tracking
             out_np, out_p = pol(TrackingInputs(idx, de[at], m_a[at], self.p_b_plan[idx],
@@ -932,15 +971,34 @@ class GridModel(mesa.Model):
         self._tracking_ticks.append((agents, ks, {"delta_e_ref": de, "m_a": m_a, "np_c": np_c,
                                                   "p_c": p_c, "me_ref": me_ref}))  # fmt: skip
         compute = self.scenario.timing.flc_compute
-        for pos, (i, k) in enumerate(zip(agents, ks, strict=True)):
-            if off[pos]:
+        # A compute time without jitter draws nothing: the same for every agent.
+        fixed = type(compute) is Delay and (compute.jitter == "none" or compute.jitter_ms == 0)
+        c_all = compute.draw(self.flc_compute_rngs[0]) if fixed and agents.size else None
+        start, rngs = self._start_exchange, self.flc_compute_rngs
+        for i, k, p, o in zip(agents.tolist(), ks.tolist(), p_c.tolist(), off.tolist(),
+                              strict=True):  # fmt: skip
+            if o:
                 continue
-            c = compute.draw(self.flc_compute_rngs[i])
+            c = compute.draw(rngs[i]) if c_all is None else c_all
             if c == 0:
-                self._start_exchange(int(i), int(k), float(p_c[pos]))
+                start(int(i), int(k), p)
             else:  # the exchange starts once the FLC's result is there
-                self.kernel.call_at(now + c, Priority.TRACKING, functools.partial(
-                    self._start_exchange, int(i), int(k), float(p_c[pos])))  # fmt: skip
+                self.kernel.call_at(now + c, Priority.TRACKING,
+                                    functools.partial(start, int(i), int(k), p))  # fmt: skip
+
+    def _policy_groups(self, agents: np.ndarray) -> list[np.ndarray]:
+        """The positions in ``agents`` of each tracking policy's agents, the policies in
+        the order of their first agent (one group when all share one policy)."""
+        pols = [self.ger_agents[i].tracking for i in agents.tolist()]
+        if not pols:
+            return []
+        first = pols[0]
+        if all(p is first for p in pols):
+            return [np.arange(len(pols))]
+        groups: dict[int, list[int]] = {}
+        for pos, pol in enumerate(pols):
+            groups.setdefault(id(pol), []).append(pos)
+        return [np.array(members) for members in groups.values()]
 
     def _keep_compensation(self, agents: np.ndarray, ks: np.ndarray) -> None:
         """Before the ports that ``agents`` control end their period (tick ``ks``): the
