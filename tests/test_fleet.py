@@ -238,3 +238,45 @@ def _advance_as_before(f: Fleet, t_ms: int) -> None:
     f.acc_dp += (wcol * dp).sum(axis=0)
     f.acc_ms += int(span)
     f.t_last = t_ms
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), samples=st.integers(1, 40), n=st.integers(1, 8))
+def test_the_crossing_test_is_the_paths_elementwise(seed: int, samples: int, n: int) -> None:
+    """:meth:`Fleet._deliver` tests a GER's lowest and highest energy through its largest
+    and smallest cumulative drain: the GERs it finds are those whose path, sample by
+    sample, leaves the bounds (with zeros, NaN and infinities in the drains)."""
+    rng = np.random.default_rng(seed)
+    f = Fleet(e_b=rng.choice([10.0, 10.0 + 1e-12, 0.0, -0.0, 40.0, 25.0], n),
+              e_min=np.full(n, float(rng.choice([10.0, 0.0]))), e_max=np.full(n, 40.0),
+              p_bn=np.full(n, np.inf), eta_ch=np.ones(n), eta_dis=np.ones(n),
+              edges=np.zeros((0, 2), dtype=int), sample_ms=1_000)  # fmt: skip
+    demand = rng.normal(0, 1e-6, (samples, n)) * rng.choice([1.0, 1e3, 1e9], (samples, n))
+    special = rng.random(demand.shape)
+    demand[special < 0.05] = np.nan
+    demand[(special >= 0.05) & (special < 0.08)] = np.inf
+    demand[(special >= 0.08) & (special < 0.11)] = -np.inf
+    demand[(special >= 0.11) & (special < 0.2)] = -0.0
+    w = rng.choice([1_000.0, 1.0], samples)
+    with np.errstate(invalid="ignore"):
+        p_b = np.clip(demand, -f.p_bn, f.p_bn)
+        drain = np.where(p_b > 0, p_b / f.eta_dis, p_b * f.eta_ch) * w[:, None]
+        path = f.e_b - np.cumsum(drain, axis=0) / KWMS_PER_KWH
+        want = np.any((path < f.e_min - 1e-12) | (path > f.e_max + 1e-12), axis=0)
+    seen: list[np.ndarray] = []
+    import ger_abm.engine.fleet as fleet_module
+
+    def spy(self: Fleet, p: np.ndarray, cols: np.ndarray, ww: np.ndarray) -> None:
+        seen.append(cols.copy())
+
+    before = fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE
+    fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE = spy, "python"  # type: ignore[method-assign]
+    try:
+        with np.errstate(invalid="ignore"):
+            f._deliver(demand, w)
+    finally:
+        fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE = before  # type: ignore[method-assign]
+    got = np.zeros(n, bool)
+    for cols in seen:
+        got[cols] = True
+    np.testing.assert_array_equal(got, want)

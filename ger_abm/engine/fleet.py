@@ -253,12 +253,14 @@ class Fleet:
         p_b = np.clip(demand, -self.p_bn, self.p_bn)
         drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch)
         drain_w = drain * w[:, None]
-        path = self.e_b - np.cumsum(drain_w, axis=0) / KWMS_PER_KWH
-        # Whether any sample leaves the bounds, per GER: the lowest and highest of its path
-        # (fmin / fmax pass over NaN as the comparisons do).
-        bad = (np.fmin.reduce(path, axis=0) < self.e_min - 1e-12) | (
-            np.fmax.reduce(path, axis=0) > self.e_max + 1e-12
-        )
+        # Whether any sample's energy ``e_b - cumsum / K`` leaves the bounds, per GER: that
+        # of its lowest and highest.  The energy is monotone in the cumulative drain (each
+        # operation rounds monotonically), so the lowest is the one of the largest drain,
+        # to the bit; fmin / fmax pass over NaN as the comparisons do.
+        drained = np.cumsum(drain_w, axis=0)
+        low = self.e_b - np.fmax.reduce(drained, axis=0) / KWMS_PER_KWH
+        high = self.e_b - np.fmin.reduce(drained, axis=0) / KWMS_PER_KWH
+        bad = (low < self.e_min - 1e-12) | (high > self.e_max + 1e-12)
         if not bad.any():
             return p_b, drain, drain_w
         # The GERs whose path leaves the bounds, sample by sample.  Three routes, chosen by
