@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -203,6 +204,12 @@ def test_advance_reuses_the_drain_bit_for_bit() -> None:
     for seed in range(6):
         f, ref = _fleet(seed), _fleet(seed)
         ref.e_b = f.e_b = np.array([10.0, 39.99, 10.01, 25.0])
+        if seed % 2:  # signed zeros: no variation on two GERs, no plan on one
+            for g in (f, ref):
+                g.block_dp[:, 1] = -0.0
+                g.block_dp[::3, 2] = 0.0
+                g.p_u_plan[3] = -0.0
+                g.port_sched[:] = 0.0
         for t in (1, 999, 1_000, 2_345, 60_000, 179_999, 180_000, 190_000):
             f.advance(t)
             _advance_as_before(ref, t)
@@ -280,3 +287,26 @@ def test_the_crossing_test_is_the_paths_elementwise(seed: int, samples: int, n: 
     for cols in seen:
         got[cols] = True
     np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("samples", [1, 2, 7])
+def test_column_sums_are_numpys_to_the_bit(samples: int) -> None:
+    """:func:`_colsum` and :func:`_wsum` (one sample: the row plus 0.0, no reduction) give
+    numpy's ``sum(axis=0)`` bits, signed zeros, NaN and infinities included (should numpy
+    ever start a sum from its first row instead of 0.0, this fails)."""
+    from ger_abm.engine.fleet import _colsum, _wsum
+
+    rng = np.random.default_rng(samples)
+    x = rng.normal(0, 10, (samples, 400))
+    x[:, ::5] = -0.0
+    x[:, 1::7] = 0.0
+    x[:, 2::11] = np.nan
+    x[:, 3::13] = np.inf
+    x[:, 4::17] = -np.inf
+    w = rng.choice([1_000.0, 3.0, 0.5], samples)
+    with np.errstate(invalid="ignore"):
+        want_col = x.sum(axis=0)
+        want_w = (w[:, None] * x).sum(axis=0)
+        got_col, got_w = _colsum(x), _wsum(w, x)
+    assert got_col.tobytes() == want_col.tobytes()
+    assert got_w.tobytes() == want_w.tobytes()

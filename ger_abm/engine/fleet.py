@@ -46,6 +46,18 @@ def _route(samples: int, gers: int) -> str:
     return "across" if across <= runs else "runs"
 
 
+def _colsum(x: FloatArray) -> FloatArray:
+    """``x.sum(axis=0)`` of (S, n), to the bit: numpy adds the rows to a start of 0.0, so
+    one row's sum is the row plus 0.0 (a -0.0 becomes 0.0), without the reduction's cost."""
+    return x[0] + 0.0 if x.shape[0] == 1 else np.asarray(x.sum(axis=0))
+
+
+def _wsum(w: FloatArray, x: FloatArray) -> FloatArray:
+    """``(w[:, None] * x).sum(axis=0)``: each GER's samples weighted by their spans, summed
+    (:func:`_colsum`)."""
+    return w[0] * x[0] + 0.0 if w.size == 1 else np.asarray((w[:, None] * x).sum(axis=0))
+
+
 def ar1_filter(x: FloatArray, a: FloatArray, y_prev: FloatArray) -> FloatArray:
     """The variation's AR(1) filter ``y(t) = a y(t - 1) + x(t)`` down a block's rows.
 
@@ -198,19 +210,18 @@ class Fleet:
         u = self.p_u_plan + dp  # (S, n) the U-layer's power
         demand = -(u + ports + self.ext)  # as buffer_demand(dp, ports)
         p_b, drain, drain_w = self._deliver(demand, w)
-        wcol = w[:, None]
         self.e_b = np.clip(
-            self.e_b - drain_w.sum(axis=0) / KWMS_PER_KWH, self.e_min, self.e_max
+            self.e_b - _colsum(drain_w) / KWMS_PER_KWH, self.e_min, self.e_max
         )
         led = self.ledger
-        led.u_in += (wcol * u).sum(axis=0) / KWMS_PER_KWH
-        span = float(w.sum())
+        led.u_in += _wsum(w, u) / KWMS_PER_KWH
+        span = float(w[0]) if w.size == 1 else float(w.sum())
         led.port_in += span * ports / KWMS_PER_KWH
         led.ext_in += span * self.ext / KWMS_PER_KWH
-        led.losses += (wcol * (drain - p_b)).sum(axis=0) / KWMS_PER_KWH
-        led.curtailed += (wcol * (p_b - demand)).sum(axis=0) / KWMS_PER_KWH
-        self.acc_p_b += (wcol * p_b).sum(axis=0)
-        self.acc_dp += (wcol * dp).sum(axis=0)
+        led.losses += _wsum(w, drain - p_b) / KWMS_PER_KWH
+        led.curtailed += _wsum(w, p_b - demand) / KWMS_PER_KWH
+        self.acc_p_b += _wsum(w, p_b)
+        self.acc_dp += _wsum(w, dp)
         self.acc_ms += int(span)
         self.t_last = t_ms
 
@@ -251,17 +262,22 @@ class Fleet:
         buffers (S, n) kW and the drain times each sample's span ``w`` (S, n) kW ms, as
         :meth:`advance` reads them."""
         p_b = np.clip(demand, -self.p_bn, self.p_bn)
-        drain = np.where(p_b > 0, p_b / self.eta_dis, p_b * self.eta_ch)
+        # np.where(p_b > 0, p_b / eta_dis, p_b * eta_ch), the division only where it is kept
+        drain = p_b * self.eta_ch
+        np.divide(p_b, self.eta_dis, out=drain, where=p_b > 0)
         drain_w = drain * w[:, None]
         # Whether any sample's energy ``e_b - cumsum / K`` leaves the bounds, per GER: that
         # of its lowest and highest.  The energy is monotone in the cumulative drain (each
         # operation rounds monotonically), so the lowest is the one of the largest drain,
         # to the bit; fmin / fmax pass over NaN as the comparisons do.
-        drained = np.cumsum(drain_w, axis=0)
-        low = self.e_b - np.fmax.reduce(drained, axis=0) / KWMS_PER_KWH
-        high = self.e_b - np.fmin.reduce(drained, axis=0) / KWMS_PER_KWH
-        bad = (low < self.e_min - 1e-12) | (high > self.e_max + 1e-12)
-        if not bad.any():
+        if w.size == 1:
+            low = high = self.e_b - drain_w[0] / KWMS_PER_KWH
+        else:
+            drained = np.cumsum(drain_w, axis=0)
+            low = self.e_b - np.fmax.reduce(drained, axis=0) / KWMS_PER_KWH
+            high = self.e_b - np.fmin.reduce(drained, axis=0) / KWMS_PER_KWH
+        cols = np.flatnonzero((low < self.e_min - 1e-12) | (high > self.e_max + 1e-12))
+        if not cols.size:
             return p_b, drain, drain_w
         # The GERs whose path leaves the bounds, sample by sample.  Three routes, chosen by
         # their cost: one GER at a time in Python floats; one sample at a time across all
@@ -269,7 +285,6 @@ class Fleet:
         # within its bounds, or stays on a bound).  All do the same operations in the same
         # order per GER (IEEE doubles either way): the powers are bit for bit those of the
         # sequential route (a differential test holds it).
-        cols = np.flatnonzero(bad)
         route = _ROUTE or _route(w.size, cols.size)
         if route == "across":
             self._across(p_b, cols, w)
