@@ -219,50 +219,6 @@ class GerAgent(FixedAgent):
         return np.asarray(self.plan.p_r[:, np.minimum(slot + np.arange(t), t - 1)])
 
 
-class _VariationDraws:
-    """The variation's normal draws, each GER's from its own generator in its own order:
-    its ``n_s`` samples of each 3-min block, and after its first block's samples one draw
-    for the AR(1) state's start.  One generator call per GER draws several blocks ahead
-    (as many as :data:`_DRAWS_AHEAD` values across the fleet hold, at most to the
-    scenario's end): a generator's draws in one call are the values of those calls one
-    after the other, so every block holds the values of one call per GER and block."""
-
-    def __init__(self, rngs: list[np.random.Generator], n_s: int, blocks: int) -> None:
-        self.rngs, self.n_s = rngs, n_s
-        self.left = max(int(blocks), 1)  # blocks before the scenario's end
-        self.ahead = max(_DRAWS_AHEAD // max(n_s * len(rngs), 1), 1)
-        self.buf = np.empty((len(rngs), 0))  # (n, blocks drawn x n_s), GER by GER
-        self.at = 0  # the next block's first column in buf
-
-    def block(self, first: bool) -> tuple[FloatArray, FloatArray]:
-        """The next block's draws (n_s, n) and, with ``first``, each GER's draw after
-        them (n,) (else an empty array)."""
-        n, n_s = len(self.rngs), self.n_s
-        if first or self.ahead == 1:  # one block: straight into the block's columns
-            noise = np.empty((n_s, n))
-            start = np.empty(n if first else 0)
-            for i, rng in enumerate(self.rngs):
-                noise[:, i] = rng.standard_normal(n_s)
-                if first:
-                    start[i] = rng.standard_normal()
-            self.left -= 1
-            return noise, start
-        if self.at >= self.buf.shape[1]:
-            k = min(self.ahead, max(self.left, 1))
-            self.buf = np.empty((n, k * n_s))
-            for i, rng in enumerate(self.rngs):
-                rng.standard_normal(out=self.buf[i])
-            self.at = 0
-            self.left -= k
-        noise = np.ascontiguousarray(self.buf[:, self.at : self.at + n_s].T)
-        self.at += n_s
-        return noise, np.empty(0)
-
-
-#: Draws of the variation held ahead across the fleet (8 bytes each: 16 MB).
-_DRAWS_AHEAD = 2_000_000
-
-
 class AgentHost:
     """One agent's view of the model, all a :class:`SharingProtocol` sees (its ``Host``)."""
 
@@ -1330,6 +1286,50 @@ class GridModel(mesa.Model):
             faults=tuple(fault_report),
             invariants=invariants,
         )
+
+
+class _VariationDraws:
+    """The variation's normal draws, each GER's from its own generator in its own order:
+    its ``n_s`` samples of each 3-min block, and after its first block's samples one draw
+    for the AR(1) state's start.  One generator call per GER draws several blocks ahead
+    (as many as :data:`_DRAWS_AHEAD` values across the fleet hold, at most to the
+    scenario's end): a generator's draws in one call are the values of those calls one
+    after the other, so every block holds the values of one call per GER and block."""
+
+    def __init__(self, rngs: list[np.random.Generator], n_s: int, blocks: int) -> None:
+        self.rngs, self.n_s = rngs, n_s
+        self.left = max(int(blocks), 1)  # blocks before the scenario's end
+        self.ahead = max(_DRAWS_AHEAD // max(n_s * len(rngs), 1), 1)
+        self.buf = np.empty((len(rngs), 0))  # (n, blocks drawn x n_s), GER by GER
+        self.at = 0  # the next block's first column in buf
+
+    def block(self, first: bool) -> tuple[FloatArray, FloatArray]:
+        """The next block's draws (n_s, n) and, with ``first``, each GER's draw after
+        them (n,) (else an empty array)."""
+        n, n_s = len(self.rngs), self.n_s
+        if first or self.ahead == 1:  # one block: straight into the block's columns
+            noise = np.empty((n_s, n))
+            start = np.empty(n if first else 0)
+            for i, rng in enumerate(self.rngs):
+                noise[:, i] = rng.standard_normal(n_s)
+                if first:
+                    start[i] = rng.standard_normal()
+            self.left -= 1
+            return noise, start
+        if self.at >= self.buf.shape[1]:
+            k = min(self.ahead, max(self.left, 1))
+            self.buf = np.empty((n, k * n_s))
+            for i, rng in enumerate(self.rngs):
+                rng.standard_normal(out=self.buf[i])
+            self.at = 0
+            self.left -= k
+        noise = np.ascontiguousarray(self.buf[:, self.at : self.at + n_s].T)
+        self.at += n_s
+        return noise, np.empty(0)
+
+
+#: Draws of the variation held ahead across the fleet (8 bytes each: 16 MB).
+_DRAWS_AHEAD = 2_000_000
 
 
 def simulate(scenario: NetworkScenario, seed: int | None = None, **kwargs: Any) -> SimulationResult:
