@@ -12,6 +12,8 @@ from ger_abm.engine.network import (
     LinkSpec,
     Message,
     MessageNetwork,
+    draw_jitter,
+    jitter_draw,
 )
 from ger_abm.errors import Problems
 
@@ -134,3 +136,54 @@ def test_link_spec_validation() -> None:
     LinkSpec(burst=BurstSpec(1.5, 0.0, 0.2), bandwidth_kbps=0.0).validate(p, "link")
     text = "; ".join(q.line() for q in p.items)
     assert "link.burst.p_enter = 1.5" in text and "link.bandwidth_kbps = 0.0" in text
+
+
+@pytest.mark.parametrize("jitter", ["none", "exponential", "uniform", "normal", "other"])
+@pytest.mark.parametrize("scale", [0, 0.0, 5.0, 7, 1e-300, 180_000.0, 3.3])
+def test_the_jitter_draw_is_draw_jitter_bit_for_bit(jitter: str, scale: float) -> None:
+    """The per-link draw of the send path (``jitter_draw``) gives draw_jitter's values
+    from the same stream, each followed by a loss draw as the link makes them."""
+    a, b = np.random.default_rng(11), np.random.default_rng(11)
+    draw = jitter_draw(b, jitter, scale)
+    assert (draw is None) == (jitter == "none" or scale == 0)
+    for _ in range(5_000):
+        want = draw_jitter(a, jitter, scale)
+        got = 0.0 if draw is None else draw()
+        assert type(got) is float and got == want and np.signbit(got) == np.signbit(want)
+        assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("scale", [-1.0, float("nan"), float("inf"), np.float32(2.5)])
+def test_an_odd_jitter_scale_draws_as_draw_jitter_does(scale: float) -> None:
+    for jitter in ("exponential", "uniform", "normal"):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        draw = jitter_draw(b, jitter, scale)
+        assert draw is not None
+        for _ in range(20):
+            try:
+                want: float | str = draw_jitter(a, jitter, scale)
+            except (ValueError, OverflowError) as e:
+                want = type(e).__name__
+            try:
+                got: float | str = draw()
+            except (ValueError, OverflowError) as e:
+                got = type(e).__name__
+            assert got == want or (got != got and want != want)
+
+
+def test_a_replaced_spec_draws_with_its_own_jitter() -> None:
+    """A fault replaces a link's spec: its next delays are the new spec's, as draw_delay_ms
+    gives them."""
+    import dataclasses
+
+    k = Kernel()
+    net = MessageNetwork(k, [(0, 1)], [LinkSpec(latency_ms=3, jitter="none")],
+                         [np.random.default_rng(5)])  # fmt: skip
+    net.handlers[1] = lambda m: None
+    assert net.send(Message("pc", 0, 1, 0, 0, 0.0)) == 3
+    link = net.link(0, 1)
+    link.spec = dataclasses.replace(link.spec, jitter="exponential", jitter_ms=1_000.0)
+    ref = np.random.default_rng(5)
+    ref.random()
+    want = 3 + round(float(ref.exponential(1_000.0)))
+    assert net.send(Message("pc", 0, 1, 0, 0, 0.0)) == want and want > 3

@@ -64,13 +64,15 @@ class _At(Event):
 
 
 class _Due(Event):
-    """The event of the callbacks due at one (time, priority), pushed by the kernel."""
+    """The event of the callbacks due at one (time, priority), pushed by the kernel;
+    ``run(event)`` its one callback (``Event.__init__`` written out: an environment and a
+    list of callbacks)."""
 
-    def __init__(self, env: simpy.Environment, run: Callable[[], None]):
-        super().__init__(env)
+    def __init__(self, env: simpy.Environment, run: Callable[[Event], None]):
+        self.env = env
+        self.callbacks = [run]
         self._ok = True
         self._value = None
-        self.callbacks.append(lambda _ev: run())
 
 
 class Kernel:
@@ -103,23 +105,26 @@ class Kernel:
     def call_at(self, time_ms: int, priority: Priority, callback: Callable[[], None]) -> None:
         """Call ``callback()`` at ``time_ms`` (an int >= now) with ``priority``; no process.
         After the callbacks scheduled before it at that (time, priority), in one event."""
-        delay = time_ms - self.env.now
+        env = self.env
+        delay = time_ms - env._now  # env.now without the property
         if not isinstance(delay, int) or delay < 0:
-            raise ValueError(f"time_ms = {time_ms!r} must be an int >= now = {self.env.now} ms")
+            raise ValueError(f"time_ms = {time_ms!r} must be an int >= now = {env.now} ms")
         self._scheduled += 1
-        key = (time_ms, int(priority))
+        key = (time_ms, priority if type(priority) is int else int(priority))
         due = self._due.get(key)
         if due is not None:
             due.append(callback)
             return
         due = self._due[key] = [callback]
-        eid = next(self.env._eid)
-        self._push(key, eid, lambda: self._run_due(key, due, eid, 0))
+        eid = next(env._eid)
+        run_due = self._run_due
+        queue: list[tuple[int, int, int, Event]] = env._queue  # type: ignore[assignment]
+        heappush(queue, (key[0], key[1], eid, _Due(env, lambda _ev: run_due(key, due, eid, 0))))
 
     def _push(self, key: tuple[int, int], eid: int, run: Callable[[], None]) -> None:
         """An event at ``key`` under sequence number ``eid`` (``Environment.schedule``'s entry)."""
         queue: list[tuple[int, int, int, Event]] = self.env._queue  # type: ignore[assignment]
-        heappush(queue, (key[0], key[1], eid, _Due(self.env, run)))
+        heappush(queue, (key[0], key[1], eid, _Due(self.env, lambda _ev: run())))
 
     def _run_due(self, key: tuple[int, int], due: list[Callable[[], None]], eid: int,
                  start: int) -> None:  # fmt: skip

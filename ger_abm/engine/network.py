@@ -175,10 +175,22 @@ class Link:
     #: Loss bursts (faults): ``(from_ms, to_ms or None, loss)``, the loss in force then.
     loss_windows: list[tuple[int, int | None, float]] = field(default_factory=list)
     _merged: tuple[Any, list[int], list[int]] | None = field(default=None, repr=False)
+    # The spec the jitter draw below was made for (a fault may replace the spec) and the
+    # draw itself, ``() -> float``, or None without jitter.
+    _jitter_of: LinkSpec | None = field(default=None, repr=False, compare=False)
+    _jitter: Callable[[], float] | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.spec.burst is not None:  # start in the chain's stationary distribution
             self.bad = bool(self.rng.random() < self.spec.burst.share_bad)
+
+    def _jitter_draw(self) -> Callable[[], float] | None:
+        """The jitter draw of the current spec (:func:`jitter_draw`), made once per spec."""
+        spec = self.spec
+        if self._jitter_of is not spec:
+            self._jitter = jitter_draw(self.rng, spec.jitter, spec.jitter_ms)
+            self._jitter_of = spec
+        return self._jitter
 
     def _outages(self) -> tuple[list[int], list[int]]:
         """The outages merged and sorted, as (starts, ends), built once per ``spec.down``
@@ -215,8 +227,8 @@ class Link:
 
     def draw_delay_ms(self) -> int:
         """One delay, whole ms."""
-        s = self.spec
-        return s.latency_ms + round(draw_jitter(self.rng, s.jitter, s.jitter_ms))
+        draw = self._jitter_draw()
+        return self.spec.latency_ms + (0 if draw is None else round(draw()))
 
     def draw_lost(self, t_ms: int | None = None) -> bool:
         """Whether the next message, sent at ``t_ms``, is lost (one draw per message, even
@@ -256,6 +268,31 @@ def draw_jitter(rng: np.random.Generator, jitter: str, scale_ms: float) -> float
     if jitter == "uniform":
         return float(rng.uniform(0.0, scale_ms))
     return float(abs(rng.normal(0.0, scale_ms)))
+
+
+def jitter_draw(rng: np.random.Generator, jitter: str, scale_ms: float) -> Callable[[], float] | None:
+    """:func:`draw_jitter` of one distribution as a function of no argument, or None for
+    no jitter (no draw): the same draws from the same stream, bit for bit, with less work
+    per message.  NumPy's ``exponential(s)`` is ``s * standard_exponential()``,
+    ``uniform(0, s)`` is ``0 + (s - 0) * random()`` and ``normal(0, s)`` is
+    ``0 + s * standard_normal()`` (``numpy/random/src/distributions``), each one draw of
+    the same generator; ``tests/test_network.py`` holds them to :func:`draw_jitter`.  A
+    scale that is not a finite number >= 0 (a spec not validated) draws as
+    :func:`draw_jitter` does, errors included."""
+    if jitter == "none" or scale_ms == 0:
+        return None
+    ok = isinstance(scale_ms, int | float) and math.isfinite(scale_ms) and scale_ms >= 0
+    if not ok:
+        return lambda: draw_jitter(rng, jitter, scale_ms)
+    s = float(scale_ms)
+    if jitter == "exponential":
+        std_exp = rng.standard_exponential
+        return lambda: std_exp() * s
+    if jitter == "uniform":
+        rnd, width = rng.random, s - 0.0
+        return lambda: 0.0 + width * rnd()
+    std_norm = rng.standard_normal
+    return lambda: abs(0.0 + s * std_norm())
 
 
 Handler = Callable[[Message], None]
@@ -306,50 +343,63 @@ class MessageNetwork:
 
     def send(self, msg: Message) -> int | None:
         """Send ``msg``; returns the delay it will arrive after (ms), or None if lost."""
-        link = self.link(msg.src, msg.dst)
-        link.stats.sent += 1
-        delay = link.draw_delay_ms()
-        lost = link.draw_lost(msg.sent_ms)
+        src, dst, sent = msg.src, msg.dst, msg.sent_ms
+        link = self.links.get((src, dst))
+        if link is None:
+            self.link(src, dst)  # raises
+        assert link is not None
+        stats = link.stats
+        stats.sent += 1
+        spec = link.spec
+        # The delay, then the loss (Link.draw_delay_ms, Link.draw_lost, written out).
+        jitter = link._jitter if link._jitter_of is spec else link._jitter_draw()
+        delay = spec.latency_ms + (0 if jitter is None else round(jitter()))
+        if spec.burst is None and not link.loss_windows:
+            lost = link.rng.random() < spec.loss
+        else:
+            lost = link.draw_lost(sent)
         status = "in_flight"
-        on_link_ms = float(msg.sent_ms)  # its time on the link starts
         prio = self.priorities.get(msg.kind, Priority.MESSAGE)
-        fifo = link.spec.bandwidth_kbps is not None  # a FIFO queue per direction
-        if fifo and link.is_up(msg.sent_ms):
-            # queued and serialised, even if lost or dropped on the way
-            size = HEADER_BYTES + 8 * (1 + (0 if msg.data is None else int(np.size(msg.data))))
-            on_link_ms, done = link.serialise(msg.src, msg.sent_ms, size)
-            delay += round(done - msg.sent_ms)
-        if fifo and msg.src in link.last_arrival:
-            # Not before the last message delivered in this direction (nor in its
-            # millisecond ahead of it, as a kind of an earlier priority would be).
-            t_last, p_last = link.last_arrival[msg.src]
-            delay = max(delay, t_last + int(prio < p_last) - msg.sent_ms)
-        if link.down_during(on_link_ms, msg.sent_ms + delay):
-            link.stats.dropped_down += 1
+        on_link_ms = float(sent)  # its time on the link starts
+        if spec.bandwidth_kbps is not None:  # a FIFO queue per direction
+            if link.is_up(sent):
+                # queued and serialised, even if lost or dropped on the way
+                size = HEADER_BYTES + 8 * (1 + (0 if msg.data is None else int(np.size(msg.data))))
+                on_link_ms, done = link.serialise(src, sent, size)
+                delay += round(done - sent)
+            last = link.last_arrival.get(src)
+            if last is not None:
+                # Not before the last message delivered in this direction (nor in its
+                # millisecond ahead of it, as a kind of an earlier priority would be).
+                t_last, p_last = last
+                delay = max(delay, t_last + int(prio < p_last) - sent)
+        if spec.down and link.down_during(on_link_ms, sent + delay):
+            stats.dropped_down += 1
             delay_or_none: int | None = None
             status = "down"
         elif lost:
-            link.stats.lost += 1
+            stats.lost += 1
             delay_or_none = None
             status = "lost"
         else:
-            handler = self.handlers[msg.dst]
+            handler = self.handlers[dst]
 
-            def deliver(link: Link = link, msg: Message = msg, delay: int = delay) -> None:
-                if self.offline is not None and self.offline[msg.dst]:
-                    link.stats.dropped_offline += 1
+            def deliver() -> None:
+                offline = self.offline
+                if offline is not None and offline[dst]:
+                    stats.dropped_offline += 1
                     for obs in self.observers:
                         obs(msg, delay, "offline")
                     return
-                link.stats.delivered += 1
-                link.stats.delay_ms_total += delay
+                stats.delivered += 1
+                stats.delay_ms_total += delay
                 for obs in self.observers:
                     obs(msg, delay, "delivered")
                 handler(msg)
 
-            if fifo:
-                link.last_arrival[msg.src] = (msg.sent_ms + delay, prio)
-            self.kernel.call_at(msg.sent_ms + delay, prio, deliver)
+            if spec.bandwidth_kbps is not None:
+                link.last_arrival[src] = (sent + delay, prio)
+            self.kernel.call_at(sent + delay, prio, deliver)
             delay_or_none = delay
         for obs in self.observers:
             obs(msg, delay_or_none, status)

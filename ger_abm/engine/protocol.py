@@ -174,6 +174,7 @@ class SharingProtocol:
         #: acceptance arriving after its exchange's end).
         self.exchanges = {"taking_part": 0, "complete": 0}
         self._complete_offers: set[tuple[int, int]] = set()  # complete, with offers out
+        self._nb_set: frozenset[int] | None = None  # the neighbours, once bound
 
     # -- wiring
     def bind(self, host: Host) -> None:
@@ -181,6 +182,7 @@ class SharingProtocol:
         self._host = host
         self.index = host.index
         self._nb: Sequence[int] = tuple(host.neighbours())  # the graph does not change
+        self._nb_set = frozenset(self._nb)
 
     @property
     def host(self) -> Host:
@@ -196,14 +198,26 @@ class SharingProtocol:
         return self._nb
 
     def send(self, kind: str, dst: int, value: float) -> None:
-        assert self.state is not None
-        now = self.host.now_ms()
-        self.host.send(
-            Message(kind, self.index, dst, now, self.state.period, float(value), self.exchange)
-        )
+        st = self.state
+        assert st is not None
+        host = self._host
+        if host is None:
+            host = self.host  # raises
+        host.send(Message(kind, self.index, dst, host.now_ms(), st.period, float(value),
+                          self.exchange))  # fmt: skip
 
     def at(self, delay_ms: int, callback: Callable[[], None]) -> None:
-        self.host.call_at(self.host.now_ms() + delay_ms, callback)
+        host = self._host
+        if host is None:
+            host = self.host  # raises
+        host.call_at(host.now_ms() + delay_ms, callback)
+
+    def _has_every_pc(self, st: PeriodState) -> bool:
+        """Whether ``st`` has the ``P_c`` of every neighbour."""
+        nb = self._nb_set
+        if nb is None:
+            nb = frozenset(self.neighbours)  # (raises: not bound)
+        return st.pc_of.keys() >= nb
 
     # -- the exchange
     def start(self, period: int, p_c_kw: float, exchange: int = 0) -> None:
@@ -276,7 +290,7 @@ class SharingProtocol:
         assert st is not None
         if st.offers_sent or st.p_c <= 0:
             return
-        if all(j in st.pc_of for j in self.neighbours):
+        if self._has_every_pc(st):
             self._send_offers()
 
     def _deadline_offers(self, tag: tuple[int, int]) -> None:
@@ -307,10 +321,13 @@ class SharingProtocol:
         assert st is not None
         if st.accepted or st.p_c >= 0:
             return
-        if not all(j in st.pc_of for j in self.neighbours):
+        if not self._has_every_pc(st):
             return
-        if all(j in st.offers_in for j in self._expected_givers()):
-            self._accept()
+        pc_of, offers_in = st.pc_of, st.offers_in
+        for j in self._nb:  # every expected giver's offer is in (_expected_givers)
+            if pc_of[j] > 0 and j not in offers_in:
+                return
+        self._accept()
 
     def _deadline_accept(self, tag: tuple[int, int]) -> None:
         if self._current(tag) and self.state is not None and not self.state.accepted:

@@ -157,26 +157,40 @@ class MessageLog:
         return code
 
     def observe(self, msg: Message, delay: int | None, status: str = "delivered") -> None:
-        if status in ("delivered", "offline"):  # an in-flight message arrives
-            rows = self._in_flight.get((id(msg), delay))
+        if status == "in_flight":
+            key = (id(msg), delay)
+            rows = self._in_flight.get(key)
+            if rows is None:
+                self._in_flight[key] = [len(self._src)]
+            else:
+                rows.append(len(self._src))
+            delay = None
+        elif status == "delivered" or status == "offline":  # an in-flight message arrives
+            key = (id(msg), delay)
+            rows = self._in_flight.get(key)
             if rows:
                 row = rows.pop(0)
                 if not rows:
-                    del self._in_flight[(id(msg), delay)]
+                    del self._in_flight[key]
                 assert delay is not None
                 if status == "delivered":
                     self._delay[row] = delay
                 self._status[row] = self._code("status", status)
                 return
-        elif status == "in_flight":
-            self._in_flight.setdefault((id(msg), delay), []).append(len(self._src))
-            delay = None
-        self._kind.append(self._code("kind", msg.kind))
+        kinds = self._codes["kind"]
+        kind = kinds.get(msg.kind)
+        if kind is None:
+            kind = kinds[msg.kind] = len(kinds)
+        self._kind.append(kind)
         self._src.append(msg.src)
         self._dst.append(msg.dst)
         self._sent.append(msg.sent_ms)
         self._delay.append(-1 if delay is None else delay)
-        self._status.append(self._code("status", status))
+        statuses = self._codes["status"]
+        code = statuses.get(status)
+        if code is None:
+            code = statuses[status] = len(statuses)
+        self._status.append(code)
 
     def __len__(self) -> int:
         return len(self._src)
