@@ -236,3 +236,24 @@ def test_the_typed_message_log_equals_the_list_one(ops: list) -> None:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
         assert a[k].dtype == b[k].dtype, k
     assert typed.nbytes() == 36 * len(typed)
+
+
+def test_one_message_in_flight_thrice_fills_its_rows_in_order() -> None:
+    """The same message object in flight three times with the same delay (and once with
+    another): its arrivals complete its rows oldest first, as the list-based log does."""
+    from ger_abm.engine.network import Message
+
+    typed, ref = MessageLog(), _ListLog()
+    msg, other = Message("pc", 0, 1, 5, 0, 0.0), Message("offer", 1, 0, 6, 0, 0.0)
+    steps = [(msg, 20, "in_flight"), (other, 3, "in_flight"), (msg, 20, "in_flight"),
+             (msg, 7, "in_flight"), (msg, 20, "in_flight"), (msg, 20, "delivered"),
+             (other, 3, "delivered"), (msg, 20, "delivered"), (msg, 7, "delivered"),
+             (msg, 20, "delivered"), (msg, 20, "delivered")]  # fmt: skip
+    for m, d, status in steps:
+        for log in (typed, ref):
+            log.observe(m, d, status)
+        a, b = typed.arrays(), ref.arrays()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert list(typed.arrays()["status"]) == ["delivered"] * 5 + ["delivered"]
+    assert not typed._in_flight

@@ -18,7 +18,6 @@ kernel with one event per callback.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Generator
 from enum import IntEnum
 from heapq import heappush
@@ -63,16 +62,29 @@ class _At(Event):
         env.schedule(self, priority, delay_ms)  # type: ignore[arg-type]  # our named ints
 
 
-class _Due(Event):
-    """The event of the callbacks due at one (time, priority), pushed by the kernel;
-    ``run(event)`` its one callback (``Event.__init__`` written out: an environment and a
-    list of callbacks)."""
+def _fire(ev: _Due) -> None:
+    """The one callback of a :class:`_Due`: run its list from its start."""
+    ev.kernel._run_due(ev.key, ev.due, ev.eid, ev.start)
 
-    def __init__(self, env: simpy.Environment, run: Callable[[Event], None]):
-        self.env = env
-        self.callbacks = [run]
+
+class _Due(Event):
+    """The event of the callbacks ``due`` at one (time, priority) ``key``, from index
+    ``start`` on, pushed by the kernel under sequence number ``eid``.
+
+    ``Event.__init__`` written out (an environment and the callbacks: one function for all,
+    which SimPy only iterates), and no closure: few objects per message for the cyclic
+    garbage collector to count and scan."""
+
+    def __init__(self, kernel: Kernel, key: tuple[int, int], due: list[Callable[[], None]],
+                 eid: int, start: int) -> None:  # fmt: skip
+        self.env = kernel.env
+        self.callbacks = _FIRE  # type: ignore[assignment]
         self._ok = True
         self._value = None
+        self.kernel, self.key, self.due, self.eid, self.start = kernel, key, due, eid, start
+
+
+_FIRE = (_fire,)
 
 
 class Kernel:
@@ -116,15 +128,14 @@ class Kernel:
             due.append(callback)
             return
         due = self._due[key] = [callback]
-        eid = next(env._eid)
-        run_due = self._run_due
-        queue: list[tuple[int, int, int, Event]] = env._queue  # type: ignore[assignment]
-        heappush(queue, (key[0], key[1], eid, _Due(env, lambda _ev: run_due(key, due, eid, 0))))
+        self._push(key, due, next(env._eid), 0)
 
-    def _push(self, key: tuple[int, int], eid: int, run: Callable[[], None]) -> None:
-        """An event at ``key`` under sequence number ``eid`` (``Environment.schedule``'s entry)."""
+    def _push(self, key: tuple[int, int], due: list[Callable[[], None]], eid: int,
+              start: int) -> None:  # fmt: skip
+        """An event at ``key`` under sequence number ``eid`` (``Environment.schedule``'s entry)
+        that runs ``due`` from ``start`` on."""
         queue: list[tuple[int, int, int, Event]] = self.env._queue  # type: ignore[assignment]
-        heappush(queue, (key[0], key[1], eid, _Due(self.env, lambda _ev: run())))
+        heappush(queue, (key[0], key[1], eid, _Due(self, key, due, eid, start)))
 
     def _run_due(self, key: tuple[int, int], due: list[Callable[[], None]], eid: int,
                  start: int) -> None:  # fmt: skip
@@ -137,7 +148,7 @@ class Kernel:
             due[i]()
             if i < last and queue and queue[0][0] == t and queue[0][1] < prio:
                 # A callback scheduled something now at an earlier priority: it runs first.
-                self._push(key, eid, functools.partial(self._run_due, key, due, eid, i + 1))
+                self._push(key, due, eid, i + 1)
                 return
 
     def process(self, generator: Generator[Event, Any, Any]) -> simpy.Process:

@@ -304,6 +304,31 @@ Handler = Callable[[Message], None]
 Observer = Callable[[Message, int | None, str], None]
 
 
+class _Delivery:
+    """A message's arrival, called by the kernel: one object (no closure and its cells)."""
+
+    __slots__ = ("delay", "handler", "msg", "net", "stats")
+
+    def __init__(self, net: MessageNetwork, stats: LinkStats, msg: Message, delay: int,
+                 handler: Handler) -> None:  # fmt: skip
+        self.net, self.stats, self.msg, self.delay, self.handler = net, stats, msg, delay, handler
+
+    def __call__(self) -> None:
+        net, msg, delay = self.net, self.msg, self.delay
+        offline = net.offline
+        if offline is not None and offline[msg.dst]:
+            self.stats.dropped_offline += 1
+            for obs in net.observers:
+                obs(msg, delay, "offline")
+            return
+        stats = self.stats
+        stats.delivered += 1
+        stats.delay_ms_total += delay
+        for obs in net.observers:
+            obs(msg, delay, "delivered")
+        self.handler(msg)
+
+
 class MessageNetwork:
     """All links of the graph; delivers messages through the kernel.
 
@@ -382,24 +407,10 @@ class MessageNetwork:
             delay_or_none = None
             status = "lost"
         else:
-            handler = self.handlers[dst]
-
-            def deliver() -> None:
-                offline = self.offline
-                if offline is not None and offline[dst]:
-                    stats.dropped_offline += 1
-                    for obs in self.observers:
-                        obs(msg, delay, "offline")
-                    return
-                stats.delivered += 1
-                stats.delay_ms_total += delay
-                for obs in self.observers:
-                    obs(msg, delay, "delivered")
-                handler(msg)
-
             if spec.bandwidth_kbps is not None:
                 link.last_arrival[src] = (sent + delay, prio)
-            self.kernel.call_at(sent + delay, prio, deliver)
+            self.kernel.call_at(sent + delay, prio,
+                                _Delivery(self, stats, msg, delay, self.handlers[dst]))  # fmt: skip
             delay_or_none = delay
         for obs in self.observers:
             obs(msg, delay_or_none, status)

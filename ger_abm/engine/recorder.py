@@ -145,9 +145,10 @@ class MessageLog:
         self._delay = array("q")
         self._status = array("h")
         self._codes: dict[str, dict[str, int]] = {"kind": {}, "status": {}}
-        # (id of the message, its delay) -> its rows while in flight; rows of one key are
-        # the same message sent twice with the same delay, alike in every field.
-        self._in_flight: dict[tuple[int, int | None], list[int]] = {}
+        # (id of the message, its delay) -> its row while in flight (a list of rows, oldest
+        # first, when it is in flight more than once: the same message sent twice with the
+        # same delay, the rows alike in every field).
+        self._in_flight: dict[tuple[int, int | None], int | list[int]] = {}
 
     def _code(self, field: str, text: str) -> int:
         codes = self._codes[field]
@@ -161,17 +162,23 @@ class MessageLog:
             key = (id(msg), delay)
             rows = self._in_flight.get(key)
             if rows is None:
-                self._in_flight[key] = [len(self._src)]
+                self._in_flight[key] = len(self._src)
+            elif isinstance(rows, int):
+                self._in_flight[key] = [rows, len(self._src)]
             else:
                 rows.append(len(self._src))
             delay = None
         elif status == "delivered" or status == "offline":  # an in-flight message arrives
             key = (id(msg), delay)
             rows = self._in_flight.get(key)
-            if rows:
-                row = rows.pop(0)
-                if not rows:
+            if rows is not None:
+                if isinstance(rows, int):
+                    row = rows
                     del self._in_flight[key]
+                else:
+                    row = rows.pop(0)
+                    if len(rows) == 1:
+                        self._in_flight[key] = rows[0]
                 assert delay is not None
                 if status == "delivered":
                     self._delay[row] = delay
