@@ -75,12 +75,13 @@ class _Due(Event):
     which SimPy only iterates), and no closure: few objects per message for the cyclic
     garbage collector to count and scan."""
 
+    _ok = True  # (class attributes: fewer to set per event)
+    _value = None
+
     def __init__(self, kernel: Kernel, key: tuple[int, int], due: list[Callable[[], None]],
                  eid: int, start: int) -> None:  # fmt: skip
         self.env = kernel.env
         self.callbacks = _FIRE  # type: ignore[assignment]
-        self._ok = True
-        self._value = None
         self.kernel, self.key, self.due, self.eid, self.start = kernel, key, due, eid, start
 
 
@@ -114,15 +115,16 @@ class Kernel:
         self._due.pop((int(self.env.now) + delay_ms, int(priority)), None)
         return _At(self.env, delay_ms, int(priority))
 
-    def call_at(self, time_ms: int, priority: Priority, callback: Callable[[], None]) -> None:
+    def call_at(self, time_ms: int, priority: int, callback: Callable[[], None]) -> None:
         """Call ``callback()`` at ``time_ms`` (an int >= now) with ``priority``; no process.
-        After the callbacks scheduled before it at that (time, priority), in one event."""
+        After the callbacks scheduled before it at that (time, priority), in one event
+        (``priority``: a :class:`Priority`, or its int)."""
         env = self.env
         delay = time_ms - env._now  # env.now without the property
         if not isinstance(delay, int) or delay < 0:
             raise ValueError(f"time_ms = {time_ms!r} must be an int >= now = {env.now} ms")
         self._scheduled += 1
-        key = (time_ms, priority if type(priority) is int else int(priority))
+        key = (time_ms, priority if type(priority) is int else int(priority))  # a plain int
         due = self._due.get(key)
         if due is not None:
             due.append(callback)
@@ -141,9 +143,12 @@ class Kernel:
                  start: int) -> None:  # fmt: skip
         if start == 0 and self._due.get(key) is due:  # (a timeout there may have closed it)
             del self._due[key]  # callbacks scheduled here from now on: a new event, after these
+        last = len(due) - 1
+        if last == start:  # (the list cannot grow once it runs: it left _due)
+            due[last]()
+            return
         queue = self.env._queue
         t, prio = key
-        last = len(due) - 1
         for i in range(start, last + 1):
             due[i]()
             if i < last and queue and queue[0][0] == t and queue[0][1] < prio:

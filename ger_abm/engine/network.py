@@ -304,6 +304,9 @@ Handler = Callable[[Message], None]
 Observer = Callable[[Message, int | None, str], None]
 
 
+_MESSAGE = int(Priority.MESSAGE)  # the default delivery priority, as a plain int
+
+
 class _Delivery:
     """A message's arrival, called by the kernel: one object (no closure and its cells)."""
 
@@ -384,7 +387,7 @@ class MessageNetwork:
         else:
             lost = link.draw_lost(sent)
         status = "in_flight"
-        prio = self.priorities.get(msg.kind, Priority.MESSAGE)
+        prio = self.priorities.get(msg.kind, _MESSAGE)
         on_link_ms = float(sent)  # its time on the link starts
         if spec.bandwidth_kbps is not None:  # a FIFO queue per direction
             if link.is_up(sent):

@@ -148,6 +148,27 @@ class FcsTimings:
     exchange_ms: int = 6_000
 
 
+class _Deadline:
+    """One of an exchange's deadlines, called by the host: ``_deadline_offers(tag)``
+    (``which`` 0), ``_deadline_accept(tag)`` (1) or ``_done(tag)`` (2) of ``proto``.  One
+    object, not a closure with its cells and their tuple: an exchange's deadlines live for
+    seconds of simulated time, through many collections of the cyclic garbage collector."""
+
+    __slots__ = ("proto", "tag", "which")
+
+    def __init__(self, proto: SharingProtocol, tag: tuple[int, int], which: int) -> None:
+        self.proto, self.tag, self.which = proto, tag, which
+
+    def __call__(self) -> None:
+        which = self.which
+        if which == 0:
+            self.proto._deadline_offers(self.tag)
+        elif which == 1:
+            self.proto._deadline_accept(self.tag)
+        else:
+            self.proto._done(self.tag)
+
+
 class SharingProtocol:
     """The paper's single-round FCS over messages, for one agent.
 
@@ -228,9 +249,9 @@ class SharingProtocol:
         for j in self.neighbours:
             self.send("pc", j, p_c_kw)
         tag = (period, exchange)
-        self.at(self.timings.offer_deadline_ms, lambda: self._deadline_offers(tag))
-        self.at(self.timings.accept_deadline_ms, lambda: self._deadline_accept(tag))
-        self.at(self.timings.exchange_ms, lambda: self._done(tag))
+        self.at(self.timings.offer_deadline_ms, _Deadline(self, tag, 0))
+        self.at(self.timings.accept_deadline_ms, _Deadline(self, tag, 1))
+        self.at(self.timings.exchange_ms, _Deadline(self, tag, 2))
         if self._early:  # a neighbour whose clock runs ahead may have begun this exchange
             early = [m for m in self._early if (m.period, m.exchange) == tag]
             for m in self._early:

@@ -182,7 +182,11 @@ class MessageLog:
                 assert delay is not None
                 if status == "delivered":
                     self._delay[row] = delay
-                self._status[row] = self._code("status", status)
+                statuses = self._codes["status"]
+                code = statuses.get(status)
+                if code is None:
+                    code = statuses[status] = len(statuses)
+                self._status[row] = code
                 return
         kinds = self._codes["kind"]
         kind = kinds.get(msg.kind)
