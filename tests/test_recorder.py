@@ -257,3 +257,31 @@ def test_one_message_in_flight_thrice_fills_its_rows_in_order() -> None:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     assert list(typed.arrays()["status"]) == ["delivered"] * 5 + ["delivered"]
     assert not typed._in_flight
+
+
+def test_per_kind_counts_are_the_naive_ones() -> None:
+    """message_report's per-kind counts (kinds gathered a chunk at a time, each status's
+    mask once) are the counts of a loop over the rows, kinds in sorted order."""
+    from ger_abm.engine.recorder import _CHUNK, message_report
+
+    rng = np.random.default_rng(4)
+    k = 2 * _CHUNK + 17
+    kinds = np.array(["pc", "offer", "accept", "plan", "zz"])[rng.integers(0, 5, k)]
+    kinds[-1] = "late_kind"  # only in the last chunk
+    statuses = np.array(["delivered", "lost", "down", "offline", "in_flight"])
+    status = statuses[rng.integers(0, 5, k)]
+    log = {"kind": kinds, "src": rng.integers(0, 3, k), "dst": rng.integers(0, 3, k),
+           "sent_ms": np.arange(k), "delay_ms": np.where(status == "delivered", 5, -1),
+           "status": status}  # fmt: skip
+    got = message_report(log, ("A", "B", "C"), late={"pc": 3})["per_kind"]
+    names = {"delivered": "delivered", "lost": "lost", "down": "dropped_down",
+             "offline": "dropped_offline", "in_flight": "in_flight"}  # fmt: skip
+    want: dict[str, dict[str, int]] = {}
+    for kind, s in zip(kinds.tolist(), status.tolist(), strict=True):
+        row = want.setdefault(kind, {"sent": 0, **dict.fromkeys(names.values(), 0), "late": 0})
+        row["sent"] += 1
+        row[names[s]] += 1
+    want["pc"]["late"] = 3
+    assert list(got) == sorted(want) and got == want
+    empty = {c: np.array([], dtype=str if c in ("kind", "status") else np.int64) for c in log}
+    assert message_report(empty, ("A",))["per_kind"] == {}

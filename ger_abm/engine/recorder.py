@@ -225,6 +225,7 @@ class MessageLog:
 
 
 QUANTILES = (0.5, 0.95, 0.99)
+_CHUNK = 1 << 16
 
 
 def message_report(
@@ -240,19 +241,25 @@ def message_report(
     (``"<a>-<b>"`` by GER names, as the edge ``(a, b)`` of ``edges`` names them, in their
     order, as ``edge_kw`` and the timeseries do; without ``edges``, the lower index
     first)."""
-    kinds = sorted(set(log["kind"].tolist()))
+    kind_of = log["kind"]
+    kinds_seen: set[str] = set()
+    for k in range(0, kind_of.size, _CHUNK):  # (a chunk at a time: few str objects at once)
+        kinds_seen.update(kind_of[k:k + _CHUNK].tolist())
+    kinds = sorted(kinds_seen)
     status = log["status"]
+    # Each status's mask once, not once per kind.
+    masks = {s: status == s for s in ("delivered", "lost", "down", "offline", "in_flight")}
     per_kind: dict[str, dict[str, int]] = {}
     for kind in kinds:
-        mine = log["kind"] == kind
+        mine = kind_of == kind
         per_kind[kind] = {"sent": int(mine.sum()),
-                          "delivered": int((mine & (status == "delivered")).sum()),
-                          "lost": int((mine & (status == "lost")).sum()),
-                          "dropped_down": int((mine & (status == "down")).sum()),
-                          "dropped_offline": int((mine & (status == "offline")).sum()),
-                          "in_flight": int((mine & (status == "in_flight")).sum()),
+                          "delivered": int((mine & masks["delivered"]).sum()),
+                          "lost": int((mine & masks["lost"]).sum()),
+                          "dropped_down": int((mine & masks["down"]).sum()),
+                          "dropped_offline": int((mine & masks["offline"]).sum()),
+                          "in_flight": int((mine & masks["in_flight"]).sum()),
                           "late": int((late or {}).get(kind, 0))}  # fmt: skip
-    ok = status == "delivered"
+    ok = masks["delivered"]
     delays = log["delay_ms"][ok]
     lo = np.minimum(log["src"], log["dst"])[ok]
     hi = np.maximum(log["src"], log["dst"])[ok]
