@@ -116,3 +116,60 @@ def test_per_edge_balance_equals_the_matrix_one(seed: int) -> None:
     assert got.shape == (n,)
     np.testing.assert_allclose(got, compensation_balance(mat), rtol=0, atol=1e-12)
     assert abs(got.sum()) < 1e-9
+
+
+_SPECIAL = [0.0, -0.0, 1e-310, -1e-310, 5e-324, 1e300, -1e300, float("inf"), -float("inf"),
+            float("nan"), 1.0, -1.0, 0.1, 1 / 3]  # fmt: skip
+
+
+def _vectors(seed: int, count: int) -> list[list[float]]:
+    """Random vectors of 1..10 entries: wide magnitudes, signs, and special values."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        d = int(rng.integers(1, 11))
+        v = rng.standard_normal(d) * 10.0 ** rng.integers(-12, 12, d)
+        pick = rng.random(d) < 0.1
+        v[pick] = rng.choice(np.array(_SPECIAL), int(pick.sum()))
+        out.append([float(x) for x in v])
+    return out
+
+
+def _same(a: float, b: float) -> bool:
+    return (a != a and b != b) or (a == b and np.signbit(a) == np.signbit(b))
+
+
+def test_the_offers_list_form_is_the_array_one_bit_for_bit() -> None:
+    """fcs_offers_list (the protocol's giver, on Python floats) gives fcs_offers_column's
+    values over all-ones rows, every entry, sign of zero and NaN included."""
+    from ger_abm.control.compensation import fcs_offers_column, fcs_offers_list
+
+    rng = np.random.default_rng(1)
+    for v in _vectors(2, 20_000):
+        need = [max(-x, 0.0) for x in v]  # as the protocol forms them
+        surplus = float(rng.choice([rng.random() * 100, 0.0, 1e-300, 1e300, 7.0]))
+        with np.errstate(all="ignore"):  # (inf - inf and the like: NaN, as in the lists)
+            want = fcs_offers_column(np.ones(len(need)), np.array(need), surplus).tolist()
+            got = fcs_offers_list(need, surplus)
+        assert len(got) == len(want) and all(map(_same, got, want)), (need, surplus)
+
+
+def test_the_accept_list_form_is_the_array_one_bit_for_bit_where_it_counts() -> None:
+    """fcs_accept_list (the protocol's receiver) gives fcs_accept_row's values wherever
+    they are > 0 (what is agreed and sent), and is not > 0 wherever they are not."""
+    from ger_abm.control.compensation import fcs_accept_list, fcs_accept_row
+
+    rng = np.random.default_rng(3)
+    heads = _vectors(4, 20_000)
+    for v, h in zip(_vectors(5, 20_000), heads, strict=True):
+        h = (h * len(v))[: len(v)]
+        offers = [abs(x) if rng.random() < 0.9 else x for x in v]
+        need = float(rng.choice([rng.random() * 100, 0.0, 1e-300, 1e300, 30.0, float("nan")]))
+        with np.errstate(all="ignore"):
+            want = fcs_accept_row(np.array(offers), need, np.array(h)).tolist()
+            got = fcs_accept_list(offers, need, h)
+        assert len(got) == len(want)
+        for g, w in zip(got, want, strict=True):
+            assert (g > 0) == (w > 0), (offers, need, h)
+            if w > 0:
+                assert g == w, (offers, need, h)

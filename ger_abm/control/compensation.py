@@ -9,6 +9,7 @@ neighbours (its buffer discharges more), negative when it receives.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,6 +135,60 @@ def fcs_accept_row(
     if headroom_row is not None:
         accepted = np.minimum(accepted, np.maximum(headroom_row, 0.0))
     return accepted
+
+
+#: Vectors shorter than this NumPy sums left to right from 0 (the base case of its pairwise
+#: summation), as a Python loop does: below it the list forms (:func:`fcs_offers_list`,
+#: :func:`fcs_accept_list`) are bit for bit the array ones (``tests/test_compensation.py``).
+SEQUENTIAL_SUM = 8
+
+
+def fcs_offers_list(need: list[float], surplus: float) -> list[float]:
+    """:func:`fcs_offers_column` of a giver over all its neighbours (``a_row`` all ones),
+    on Python floats: ``fcs_offers_column(np.ones(d), np.array(need), surplus).tolist()``
+    bit for bit, without NumPy's per-call cost for a degree-sized vector (for
+    ``d >= SEQUENTIAL_SUM`` it calls it)."""
+    if len(need) >= SEQUENTIAL_SUM:
+        out: list[float] = fcs_offers_column(np.ones(len(need)), np.array(need, dtype=float),
+                                             surplus).tolist()  # fmt: skip
+        return out
+    w = [1.0 * float(x) for x in need]  # a[j, i] need_i, a = 1
+    denom = 0.0
+    for x in w:
+        denom += x
+    if denom > 0:
+        return [x / denom * surplus for x in w]
+    return [0.0] * len(w)
+
+
+def fcs_accept_list(offers: list[float], need: float, headroom: list[float]) -> list[float]:
+    """:func:`fcs_accept_row` on Python floats, with a headroom per offer:
+    ``fcs_accept_row(np.array(offers), need, np.array(headroom)).tolist()`` bit for bit
+    wherever that is > 0 (an entry that is not > 0, whose sign of zero NumPy's SIMD
+    minimum may set otherwise, is 0.0 or NaN here); for ``d >= SEQUENTIAL_SUM`` it calls
+    it."""
+    if len(offers) >= SEQUENTIAL_SUM:
+        out: list[float] = fcs_accept_row(np.array(offers, dtype=float), need,
+                                          np.array(headroom, dtype=float)).tolist()  # fmt: skip
+        return out
+    row = [float(x) for x in offers]
+    total = 0.0
+    for x in row:
+        total += x
+    if total > need and total > 0:
+        f = need / total
+        acc = [x * f for x in row]
+    else:
+        acc = [x * 1.0 for x in row]
+    res = []
+    for a, h in zip(acc, headroom, strict=True):
+        h = float(h)
+        if a != a or h != h:  # np.minimum and np.maximum propagate NaN
+            res.append(math.nan)
+        else:
+            lim = h if h > 0.0 else 0.0
+            res.append(a if a <= lim else lim)
+    return res
 
 
 def fcs_offers(adjacency: FloatArray, p_c: FloatArray) -> FloatArray:

@@ -15,10 +15,12 @@ from its start; an acceptance after that is late and not carried out).  A
 missing message counts as zero; a lost or late acceptance leaves the other side's buffer to
 absorb the difference through the physical port (energy is conserved, tracking suffers).
 
-Every computation calls the same helpers as :func:`ger_abm.control.fast_compensation`, on
+Every computation is that of the helpers of :func:`ger_abm.control.fast_compensation`, on
 the same vectors over the agent's neighbours (degree-sized: a giver's over its neighbours, a
 receiver's over the givers whose offers it has, in ascending order), so that without loss
-and within the deadlines the outcome equals the centralised one bit for bit.
+and within the deadlines the outcome equals the centralised one bit for bit: their list
+forms on Python floats (``fcs_offers_list``, ``fcs_accept_list``), which the tests hold to
+the array ones bit for bit.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 
 from ger_abm.control import FuzzyTracker, clip_compensation
 from ger_abm.control._checks import FloatArray
-from ger_abm.control.compensation import fcs_accept_row, fcs_offers_column
+from ger_abm.control.compensation import fcs_accept_list, fcs_offers_list
 from ger_abm.engine.network import Message
 
 
@@ -325,8 +327,9 @@ class SharingProtocol:
         assert st is not None
         st.offers_sent = True
         nb = self.neighbours
-        need = np.array([max(-st.pc_of.get(j, 0.0), 0.0) for j in nb])  # 0 where unknown
-        offers = fcs_offers_column(np.ones(len(nb)), need, max(st.p_c, 0.0))
+        need = [max(-st.pc_of.get(j, 0.0), 0.0) for j in nb]  # 0 where unknown
+        # fcs_offers_column(np.ones(d), need, surplus) on Python floats, bit for bit
+        offers = fcs_offers_list(need, max(st.p_c, 0.0))
         for i, offer in zip(nb, offers, strict=True):
             if offer > 0:
                 self.send("offer", i, offer)
@@ -361,13 +364,14 @@ class SharingProtocol:
         assert st is not None
         st.accepted = True
         givers = sorted(st.offers_in)
-        row = np.array([st.offers_in[j] for j in givers], dtype=float)
+        row = [st.offers_in[j] for j in givers]
         # Trimmed to each port's headroom (both ends know the port's schedule), so that the
         # end controlling the port can carry out what was agreed within its rating P_RN.
-        head = np.array([self.host.headroom_kw(giver=j, receiver=self.index) for j in givers],
-                        dtype=float)  # fmt: skip
-        accepted = fcs_accept_row(row, max(-st.p_c, 0.0), head)
-        for j, kw in zip(givers, accepted.tolist(), strict=True):
+        host = self.host
+        head = [host.headroom_kw(giver=j, receiver=self.index) for j in givers]
+        # fcs_accept_row on Python floats, bit for bit where > 0 (what is carried out)
+        accepted = fcs_accept_list(row, max(-st.p_c, 0.0), head)
+        for j, kw in zip(givers, accepted, strict=True):
             if kw > 0:
                 st.accepted_out[j] = kw
                 self.send("accept", j, kw)
