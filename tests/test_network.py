@@ -187,3 +187,25 @@ def test_a_replaced_spec_draws_with_its_own_jitter() -> None:
     ref.random()
     want = 3 + round(float(ref.exponential(1_000.0)))
     assert net.send(Message("pc", 0, 1, 0, 0, 0.0)) == want and want > 3
+
+
+def test_a_message_is_still_a_frozen_dataclass() -> None:
+    """Message's own __init__ (faster than the generated one) takes the fields in their
+    order with their defaults, and the instance stays frozen, comparable, hashable,
+    replaceable and picklable."""
+    import dataclasses
+    import inspect
+    import pickle
+
+    fields = dataclasses.fields(Message)
+    params = list(inspect.signature(Message.__init__).parameters.values())[1:]
+    assert [p.name for p in params] == [f.name for f in fields]
+    assert [p.default for p in params] == [
+        inspect.Parameter.empty if f.default is dataclasses.MISSING else f.default for f in fields]
+    m = Message("pc", 1, 2, 3, 4, 5.0)
+    assert m == Message("pc", 1, 2, 3, 4, 5.0, 0, None) and hash(m) == hash(Message("pc", 1, 2, 3, 4, 5.0))
+    assert dataclasses.astuple(m) == ("pc", 1, 2, 3, 4, 5.0, 0, None)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.value = 1.0  # type: ignore[misc]
+    assert dataclasses.replace(m, kind="offer").kind == "offer" and pickle.loads(pickle.dumps(m)) == m
+    assert Message(kind="plan", src=0, dst=1, sent_ms=0, period=0, value=1.0, exchange=2).exchange == 2

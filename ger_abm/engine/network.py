@@ -145,6 +145,14 @@ class Message:
     exchange: int = 0
     data: np.ndarray | None = None
 
+    def __init__(self, kind: str, src: int, dst: int, sent_ms: int, period: int, value: float,
+                 exchange: int = 0, data: np.ndarray | None = None) -> None:  # fmt: skip
+        # The generated __init__ of a frozen dataclass sets each field through
+        # object.__setattr__; the instance's dict directly is a third of the time a message.
+        d = self.__dict__
+        d["kind"], d["src"], d["dst"], d["sent_ms"] = kind, src, dst, sent_ms
+        d["period"], d["value"], d["exchange"], d["data"] = period, value, exchange, data
+
 
 @dataclass
 class LinkStats:
