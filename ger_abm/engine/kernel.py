@@ -104,7 +104,8 @@ class Kernel:
     @property
     def now_ms(self) -> int:
         """The current time, ms."""
-        return int(self.env.now)
+        now = self.env._now
+        return now if type(now) is int else int(now)
 
     def timeout(self, delay_ms: int, priority: Priority = Priority.INTEGRATION) -> Event:
         """An event ``delay_ms`` (an int >= 0) from now, ordered by ``priority`` at its instant."""
