@@ -11,6 +11,11 @@ Two loops, each timed in CPU time (``time.process_time``), best of ``--repeat``:
   a ``P_c`` alternating in sign along the ring, ``--exchanges`` exchanges, over the network
   and the log, with a host that applies nothing (no ports, no physics): us per message.
 
+With ``--log-memory M``, instead: a message log of ``M`` messages (as a day of 1,000 GERs
+records some 1.6 million: kinds and statuses in the FCS's proportions, 20 GERs' links),
+then what a run's end does with it (``MessageLog.arrays()`` and ``message_report``): the
+peak RSS it adds (``ru_maxrss`` after, less before) and its CPU time.
+
 Run it under each revision's ``PYTHONPATH`` (fresh processes, alternately) to compare::
 
     PYTHONPATH=/path/to/rev python benchmarks/bench_messages.py
@@ -109,6 +114,40 @@ def fcs_loop(n: int, exchanges: int) -> tuple[float, int]:
     return time.process_time() - c0, len(log)
 
 
+def log_memory(m: int) -> dict[str, float]:
+    """Peak RSS (MB) and CPU (s) of a run's end with a log of ``m`` messages."""
+    import resource
+
+    from ger_abm.engine.recorder import message_report
+
+    log = MessageLog()
+    rng = np.random.default_rng(0)
+    kinds = ("pc", "pc", "pc", "offer", "accept", "plan")
+    kind = rng.integers(0, len(kinds), m)
+    src = rng.integers(0, 20, m)
+    lost = rng.random(m) < 0.01
+    delay = rng.integers(15, 60, m)
+    for i in range(m):
+        msg = Message(kinds[kind[i]], int(src[i]), int(src[i] + 1) % 20, i, 0, 0.0)
+        if lost[i]:
+            log.observe(msg, None, "lost")
+        else:
+            d = int(delay[i])
+            log.observe(msg, d, "in_flight")
+            if i % 1000:  # a few left in flight
+                log.observe(msg, d, "delivered")
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    c0 = time.process_time()
+    arrays = log.arrays()
+    rep = message_report(arrays, tuple(f"G{i}" for i in range(20)),
+                         edges=[(i, (i + 1) % 20) for i in range(20)])  # fmt: skip
+    cpu = time.process_time() - c0
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    assert sum(v["sent"] for v in rep["per_kind"].values()) == m
+    return {"messages": m, "rss_before_mb": before, "peak_added_mb": after - before,
+            "end_cpu_s": cpu}  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--gers", type=int, default=100)
@@ -116,7 +155,12 @@ def main() -> None:
     ap.add_argument("--exchanges", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--json", action="store_true", help="print one JSON line")
+    ap.add_argument("--log-memory", type=int, default=0, metavar="M",
+                    help="measure a run's end with a log of M messages instead")  # fmt: skip
     args = ap.parse_args()
+    if args.log_memory:
+        print(json.dumps(log_memory(args.log_memory)))
+        return
     net_s = min(network_loop(args.gers, args.messages) for _ in range(args.repeat))
     fcs = [fcs_loop(args.gers, args.exchanges) for _ in range(args.repeat)]
     fcs_s, fcs_msgs = min(f[0] for f in fcs), fcs[0][1]
