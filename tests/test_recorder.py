@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -285,3 +286,33 @@ def test_per_kind_counts_are_the_naive_ones() -> None:
     assert list(got) == sorted(want) and got == want
     empty = {c: np.array([], dtype=str if c in ("kind", "status") else np.int64) for c in log}
     assert message_report(empty, ("A",))["per_kind"] == {}
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 500])
+def test_links_grouped_as_np_unique_groups_them(k: int) -> None:
+    """message_report's grouping of a sorted key (first of each run of equal keys) is
+    np.unique's with return_index, and the per-link report that of the naive one."""
+    from ger_abm.engine.recorder import message_report
+
+    rng = np.random.default_rng(k)
+    n = 6
+    edges = [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 0), (0, 3)]
+    pick = rng.integers(0, len(edges), k)
+    flip = rng.random(k) < 0.5
+    src = np.array([edges[i][1] if f else edges[i][0] for i, f in zip(pick, flip, strict=True)],
+                   dtype=np.int64)  # fmt: skip
+    dst = np.array([edges[i][0] if f else edges[i][1] for i, f in zip(pick, flip, strict=True)],
+                   dtype=np.int64)  # fmt: skip
+    status = np.array(["delivered", "lost"])[(rng.random(k) < 0.2).astype(int)]
+    log = {"kind": np.full(k, "pc"), "src": src, "dst": dst, "sent_ms": np.arange(k),
+           "delay_ms": np.where(status == "delivered", rng.integers(1, 500, k), -1),
+           "status": status}  # fmt: skip
+    names = tuple(f"G{i}" for i in range(n))
+    got = message_report(log, names, edges=edges)["delay_ms_per_link"]
+    want = _naive_per_link(log, names, edges)
+    assert list(got) == list(want) and got == want
+    # without edges: the links by their key, as np.unique orders them
+    ok = status == "delivered"
+    key = np.minimum(src, dst)[ok] * n + np.maximum(src, dst)[ok]
+    assert list(message_report(log, names)["delay_ms_per_link"]) == [
+        f"G{int(u) // n}-G{int(u) % n}" for u in np.unique(key)]

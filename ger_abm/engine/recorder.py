@@ -259,16 +259,27 @@ def message_report(
                           "dropped_offline": int((mine & masks["offline"]).sum()),
                           "in_flight": int((mine & masks["in_flight"]).sum()),
                           "late": int((late or {}).get(kind, 0))}  # fmt: skip
-    ok = masks["delivered"]
-    delays = log["delay_ms"][ok]
-    lo = np.minimum(log["src"], log["dst"])[ok]
-    hi = np.maximum(log["src"], log["dst"])[ok]
+    ok = masks.pop("delivered")
+    del masks
+    delays = np.asarray(log["delay_ms"])[ok]
+    src, dst = np.asarray(log["src"])[ok], np.asarray(log["dst"])[ok]  # (the delivered only)
+    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+    del src, dst
     # Group the delays by link once (a stable sort on the link's key): work ~ messages,
     # not links x messages.
     n = len(names)
     key = lo.astype(np.int64) * n + hi
+    del lo, hi
     order = np.argsort(key, kind="stable")
-    keys, starts = np.unique(key[order], return_index=True)
+    sorted_key = key[order]
+    del key
+    # np.unique(sorted_key, return_index=True) of a sorted key, without its second sort:
+    # the distinct keys and where each begins.
+    first = np.ones(sorted_key.size, dtype=bool)
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    keys = sorted_key[starts]
+    del first, sorted_key
     bounds = np.append(starts, order.size)
     group = {int(k): order[bounds[i]:bounds[i + 1]] for i, k in enumerate(keys)}
     named = [(int(k) // n, int(k) % n) for k in keys] if edges is None else [
