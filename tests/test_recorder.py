@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -236,3 +237,82 @@ def test_the_typed_message_log_equals_the_list_one(ops: list) -> None:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
         assert a[k].dtype == b[k].dtype, k
     assert typed.nbytes() == 36 * len(typed)
+
+
+def test_one_message_in_flight_thrice_fills_its_rows_in_order() -> None:
+    """The same message object in flight three times with the same delay (and once with
+    another): its arrivals complete its rows oldest first, as the list-based log does."""
+    from ger_abm.engine.network import Message
+
+    typed, ref = MessageLog(), _ListLog()
+    msg, other = Message("pc", 0, 1, 5, 0, 0.0), Message("offer", 1, 0, 6, 0, 0.0)
+    steps = [(msg, 20, "in_flight"), (other, 3, "in_flight"), (msg, 20, "in_flight"),
+             (msg, 7, "in_flight"), (msg, 20, "in_flight"), (msg, 20, "delivered"),
+             (other, 3, "delivered"), (msg, 20, "delivered"), (msg, 7, "delivered"),
+             (msg, 20, "delivered"), (msg, 20, "delivered")]  # fmt: skip
+    for m, d, status in steps:
+        for log in (typed, ref):
+            log.observe(m, d, status)
+        a, b = typed.arrays(), ref.arrays()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert list(typed.arrays()["status"]) == ["delivered"] * 5 + ["delivered"]
+    assert not typed._in_flight
+
+
+def test_per_kind_counts_are_the_naive_ones() -> None:
+    """message_report's per-kind counts (kinds gathered a chunk at a time, each status's
+    mask once) are the counts of a loop over the rows, kinds in sorted order."""
+    from ger_abm.engine.recorder import _CHUNK, message_report
+
+    rng = np.random.default_rng(4)
+    k = 2 * _CHUNK + 17
+    kinds = np.array(["pc", "offer", "accept", "plan", "zz"])[rng.integers(0, 5, k)]
+    kinds[-1] = "late_kind"  # only in the last chunk
+    statuses = np.array(["delivered", "lost", "down", "offline", "in_flight"])
+    status = statuses[rng.integers(0, 5, k)]
+    log = {"kind": kinds, "src": rng.integers(0, 3, k), "dst": rng.integers(0, 3, k),
+           "sent_ms": np.arange(k), "delay_ms": np.where(status == "delivered", 5, -1),
+           "status": status}  # fmt: skip
+    got = message_report(log, ("A", "B", "C"), late={"pc": 3})["per_kind"]
+    names = {"delivered": "delivered", "lost": "lost", "down": "dropped_down",
+             "offline": "dropped_offline", "in_flight": "in_flight"}  # fmt: skip
+    want: dict[str, dict[str, int]] = {}
+    for kind, s in zip(kinds.tolist(), status.tolist(), strict=True):
+        row = want.setdefault(kind, {"sent": 0, **dict.fromkeys(names.values(), 0), "late": 0})
+        row["sent"] += 1
+        row[names[s]] += 1
+    want["pc"]["late"] = 3
+    assert list(got) == sorted(want) and got == want
+    empty = {c: np.array([], dtype=str if c in ("kind", "status") else np.int64) for c in log}
+    assert message_report(empty, ("A",))["per_kind"] == {}
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 500])
+def test_links_grouped_as_np_unique_groups_them(k: int) -> None:
+    """message_report's grouping of a sorted key (first of each run of equal keys) is
+    np.unique's with return_index, and the per-link report that of the naive one."""
+    from ger_abm.engine.recorder import message_report
+
+    rng = np.random.default_rng(k)
+    n = 6
+    edges = [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 0), (0, 3)]
+    pick = rng.integers(0, len(edges), k)
+    flip = rng.random(k) < 0.5
+    src = np.array([edges[i][1] if f else edges[i][0] for i, f in zip(pick, flip, strict=True)],
+                   dtype=np.int64)  # fmt: skip
+    dst = np.array([edges[i][0] if f else edges[i][1] for i, f in zip(pick, flip, strict=True)],
+                   dtype=np.int64)  # fmt: skip
+    status = np.array(["delivered", "lost"])[(rng.random(k) < 0.2).astype(int)]
+    log = {"kind": np.full(k, "pc"), "src": src, "dst": dst, "sent_ms": np.arange(k),
+           "delay_ms": np.where(status == "delivered", rng.integers(1, 500, k), -1),
+           "status": status}  # fmt: skip
+    names = tuple(f"G{i}" for i in range(n))
+    got = message_report(log, names, edges=edges)["delay_ms_per_link"]
+    want = _naive_per_link(log, names, edges)
+    assert list(got) == list(want) and got == want
+    # without edges: the links by their key, as np.unique orders them
+    ok = status == "delivered"
+    key = np.minimum(src, dst)[ok] * n + np.maximum(src, dst)[ok]
+    assert list(message_report(log, names)["delay_ms_per_link"]) == [
+        f"G{int(u) // n}-G{int(u) % n}" for u in np.unique(key)]

@@ -18,7 +18,6 @@ kernel with one event per callback.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Generator
 from enum import IntEnum
 from heapq import heappush
@@ -63,14 +62,30 @@ class _At(Event):
         env.schedule(self, priority, delay_ms)  # type: ignore[arg-type]  # our named ints
 
 
-class _Due(Event):
-    """The event of the callbacks due at one (time, priority), pushed by the kernel."""
+def _fire(ev: _Due) -> None:
+    """The one callback of a :class:`_Due`: run its list from its start."""
+    ev.kernel._run_due(ev.key, ev.due, ev.eid, ev.start)
 
-    def __init__(self, env: simpy.Environment, run: Callable[[], None]):
-        super().__init__(env)
-        self._ok = True
-        self._value = None
-        self.callbacks.append(lambda _ev: run())
+
+class _Due(Event):
+    """The event of the callbacks ``due`` at one (time, priority) ``key``, from index
+    ``start`` on, pushed by the kernel under sequence number ``eid``.
+
+    ``Event.__init__`` written out (an environment and the callbacks: one function for all,
+    which SimPy only iterates), and no closure: few objects per message for the cyclic
+    garbage collector to count and scan."""
+
+    _ok = True  # (class attributes: fewer to set per event)
+    _value = None
+
+    def __init__(self, kernel: Kernel, key: tuple[int, int], due: list[Callable[[], None]],
+                 eid: int, start: int) -> None:  # fmt: skip
+        self.env = kernel.env
+        self.callbacks = _FIRE  # type: ignore[assignment]
+        self.kernel, self.key, self.due, self.eid, self.start = kernel, key, due, eid, start
+
+
+_FIRE = (_fire,)
 
 
 class Kernel:
@@ -89,7 +104,8 @@ class Kernel:
     @property
     def now_ms(self) -> int:
         """The current time, ms."""
-        return int(self.env.now)
+        now = self.env._now
+        return now if type(now) is int else int(now)
 
     def timeout(self, delay_ms: int, priority: Priority = Priority.INTEGRATION) -> Event:
         """An event ``delay_ms`` (an int >= 0) from now, ordered by ``priority`` at its instant."""
@@ -100,39 +116,45 @@ class Kernel:
         self._due.pop((int(self.env.now) + delay_ms, int(priority)), None)
         return _At(self.env, delay_ms, int(priority))
 
-    def call_at(self, time_ms: int, priority: Priority, callback: Callable[[], None]) -> None:
+    def call_at(self, time_ms: int, priority: int, callback: Callable[[], None]) -> None:
         """Call ``callback()`` at ``time_ms`` (an int >= now) with ``priority``; no process.
-        After the callbacks scheduled before it at that (time, priority), in one event."""
-        delay = time_ms - self.env.now
+        After the callbacks scheduled before it at that (time, priority), in one event
+        (``priority``: a :class:`Priority`, or its int)."""
+        env = self.env
+        delay = time_ms - env._now  # env.now without the property
         if not isinstance(delay, int) or delay < 0:
-            raise ValueError(f"time_ms = {time_ms!r} must be an int >= now = {self.env.now} ms")
+            raise ValueError(f"time_ms = {time_ms!r} must be an int >= now = {env.now} ms")
         self._scheduled += 1
-        key = (time_ms, int(priority))
+        key = (time_ms, priority if type(priority) is int else int(priority))  # a plain int
         due = self._due.get(key)
         if due is not None:
             due.append(callback)
             return
         due = self._due[key] = [callback]
-        eid = next(self.env._eid)
-        self._push(key, eid, lambda: self._run_due(key, due, eid, 0))
+        self._push(key, due, next(env._eid), 0)
 
-    def _push(self, key: tuple[int, int], eid: int, run: Callable[[], None]) -> None:
-        """An event at ``key`` under sequence number ``eid`` (``Environment.schedule``'s entry)."""
+    def _push(self, key: tuple[int, int], due: list[Callable[[], None]], eid: int,
+              start: int) -> None:  # fmt: skip
+        """An event at ``key`` under sequence number ``eid`` (``Environment.schedule``'s entry)
+        that runs ``due`` from ``start`` on."""
         queue: list[tuple[int, int, int, Event]] = self.env._queue  # type: ignore[assignment]
-        heappush(queue, (key[0], key[1], eid, _Due(self.env, run)))
+        heappush(queue, (key[0], key[1], eid, _Due(self, key, due, eid, start)))
 
     def _run_due(self, key: tuple[int, int], due: list[Callable[[], None]], eid: int,
                  start: int) -> None:  # fmt: skip
         if start == 0 and self._due.get(key) is due:  # (a timeout there may have closed it)
             del self._due[key]  # callbacks scheduled here from now on: a new event, after these
+        last = len(due) - 1
+        if last == start:  # (the list cannot grow once it runs: it left _due)
+            due[last]()
+            return
         queue = self.env._queue
         t, prio = key
-        last = len(due) - 1
         for i in range(start, last + 1):
             due[i]()
             if i < last and queue and queue[0][0] == t and queue[0][1] < prio:
                 # A callback scheduled something now at an earlier priority: it runs first.
-                self._push(key, eid, functools.partial(self._run_due, key, due, eid, i + 1))
+                self._push(key, due, eid, i + 1)
                 return
 
     def process(self, generator: Generator[Event, Any, Any]) -> simpy.Process:

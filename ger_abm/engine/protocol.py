@@ -15,10 +15,12 @@ from its start; an acceptance after that is late and not carried out).  A
 missing message counts as zero; a lost or late acceptance leaves the other side's buffer to
 absorb the difference through the physical port (energy is conserved, tracking suffers).
 
-Every computation calls the same helpers as :func:`ger_abm.control.fast_compensation`, on
+Every computation is that of the helpers of :func:`ger_abm.control.fast_compensation`, on
 the same vectors over the agent's neighbours (degree-sized: a giver's over its neighbours, a
 receiver's over the givers whose offers it has, in ascending order), so that without loss
-and within the deadlines the outcome equals the centralised one bit for bit.
+and within the deadlines the outcome equals the centralised one bit for bit: their list
+forms on Python floats (``fcs_offers_list``, ``fcs_accept_list``), which the tests hold to
+the array ones bit for bit.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 
 from ger_abm.control import FuzzyTracker, clip_compensation
 from ger_abm.control._checks import FloatArray
-from ger_abm.control.compensation import fcs_accept_row, fcs_offers_column
+from ger_abm.control.compensation import fcs_accept_list, fcs_offers_list
 from ger_abm.engine.network import Message
 
 
@@ -148,6 +150,27 @@ class FcsTimings:
     exchange_ms: int = 6_000
 
 
+class _Deadline:
+    """One of an exchange's deadlines, called by the host: ``_deadline_offers(tag)``
+    (``which`` 0), ``_deadline_accept(tag)`` (1) or ``_done(tag)`` (2) of ``proto``.  One
+    object, not a closure with its cells and their tuple: an exchange's deadlines live for
+    seconds of simulated time, through many collections of the cyclic garbage collector."""
+
+    __slots__ = ("proto", "tag", "which")
+
+    def __init__(self, proto: SharingProtocol, tag: tuple[int, int], which: int) -> None:
+        self.proto, self.tag, self.which = proto, tag, which
+
+    def __call__(self) -> None:
+        which = self.which
+        if which == 0:
+            self.proto._deadline_offers(self.tag)
+        elif which == 1:
+            self.proto._deadline_accept(self.tag)
+        else:
+            self.proto._done(self.tag)
+
+
 class SharingProtocol:
     """The paper's single-round FCS over messages, for one agent.
 
@@ -174,6 +197,7 @@ class SharingProtocol:
         #: acceptance arriving after its exchange's end).
         self.exchanges = {"taking_part": 0, "complete": 0}
         self._complete_offers: set[tuple[int, int]] = set()  # complete, with offers out
+        self._nb_set: frozenset[int] | None = None  # the neighbours, once bound
 
     # -- wiring
     def bind(self, host: Host) -> None:
@@ -181,6 +205,7 @@ class SharingProtocol:
         self._host = host
         self.index = host.index
         self._nb: Sequence[int] = tuple(host.neighbours())  # the graph does not change
+        self._nb_set = frozenset(self._nb)
 
     @property
     def host(self) -> Host:
@@ -196,14 +221,26 @@ class SharingProtocol:
         return self._nb
 
     def send(self, kind: str, dst: int, value: float) -> None:
-        assert self.state is not None
-        now = self.host.now_ms()
-        self.host.send(
-            Message(kind, self.index, dst, now, self.state.period, float(value), self.exchange)
-        )
+        st = self.state
+        assert st is not None
+        host = self._host
+        if host is None:
+            host = self.host  # raises
+        host.send(Message(kind, self.index, dst, host.now_ms(), st.period, float(value),
+                          self.exchange))  # fmt: skip
 
     def at(self, delay_ms: int, callback: Callable[[], None]) -> None:
-        self.host.call_at(self.host.now_ms() + delay_ms, callback)
+        host = self._host
+        if host is None:
+            host = self.host  # raises
+        host.call_at(host.now_ms() + delay_ms, callback)
+
+    def _has_every_pc(self, st: PeriodState) -> bool:
+        """Whether ``st`` has the ``P_c`` of every neighbour."""
+        nb = self._nb_set
+        if nb is None:
+            nb = frozenset(self.neighbours)  # (raises: not bound)
+        return st.pc_of.keys() >= nb
 
     # -- the exchange
     def start(self, period: int, p_c_kw: float, exchange: int = 0) -> None:
@@ -214,9 +251,9 @@ class SharingProtocol:
         for j in self.neighbours:
             self.send("pc", j, p_c_kw)
         tag = (period, exchange)
-        self.at(self.timings.offer_deadline_ms, lambda: self._deadline_offers(tag))
-        self.at(self.timings.accept_deadline_ms, lambda: self._deadline_accept(tag))
-        self.at(self.timings.exchange_ms, lambda: self._done(tag))
+        self.at(self.timings.offer_deadline_ms, _Deadline(self, tag, 0))
+        self.at(self.timings.accept_deadline_ms, _Deadline(self, tag, 1))
+        self.at(self.timings.exchange_ms, _Deadline(self, tag, 2))
         if self._early:  # a neighbour whose clock runs ahead may have begun this exchange
             early = [m for m in self._early if (m.period, m.exchange) == tag]
             for m in self._early:
@@ -276,7 +313,7 @@ class SharingProtocol:
         assert st is not None
         if st.offers_sent or st.p_c <= 0:
             return
-        if all(j in st.pc_of for j in self.neighbours):
+        if self._has_every_pc(st):
             self._send_offers()
 
     def _deadline_offers(self, tag: tuple[int, int]) -> None:
@@ -290,8 +327,9 @@ class SharingProtocol:
         assert st is not None
         st.offers_sent = True
         nb = self.neighbours
-        need = np.array([max(-st.pc_of.get(j, 0.0), 0.0) for j in nb])  # 0 where unknown
-        offers = fcs_offers_column(np.ones(len(nb)), need, max(st.p_c, 0.0))
+        need = [max(-st.pc_of.get(j, 0.0), 0.0) for j in nb]  # 0 where unknown
+        # fcs_offers_column(np.ones(d), need, surplus) on Python floats, bit for bit
+        offers = fcs_offers_list(need, max(st.p_c, 0.0))
         for i, offer in zip(nb, offers, strict=True):
             if offer > 0:
                 self.send("offer", i, offer)
@@ -307,10 +345,13 @@ class SharingProtocol:
         assert st is not None
         if st.accepted or st.p_c >= 0:
             return
-        if not all(j in st.pc_of for j in self.neighbours):
+        if not self._has_every_pc(st):
             return
-        if all(j in st.offers_in for j in self._expected_givers()):
-            self._accept()
+        pc_of, offers_in = st.pc_of, st.offers_in
+        for j in self._nb:  # every expected giver's offer is in (_expected_givers)
+            if pc_of[j] > 0 and j not in offers_in:
+                return
+        self._accept()
 
     def _deadline_accept(self, tag: tuple[int, int]) -> None:
         if self._current(tag) and self.state is not None and not self.state.accepted:
@@ -323,13 +364,14 @@ class SharingProtocol:
         assert st is not None
         st.accepted = True
         givers = sorted(st.offers_in)
-        row = np.array([st.offers_in[j] for j in givers], dtype=float)
+        row = [st.offers_in[j] for j in givers]
         # Trimmed to each port's headroom (both ends know the port's schedule), so that the
         # end controlling the port can carry out what was agreed within its rating P_RN.
-        head = np.array([self.host.headroom_kw(giver=j, receiver=self.index) for j in givers],
-                        dtype=float)  # fmt: skip
-        accepted = fcs_accept_row(row, max(-st.p_c, 0.0), head)
-        for j, kw in zip(givers, accepted.tolist(), strict=True):
+        host = self.host
+        head = [host.headroom_kw(giver=j, receiver=self.index) for j in givers]
+        # fcs_accept_row on Python floats, bit for bit where > 0 (what is carried out)
+        accepted = fcs_accept_list(row, max(-st.p_c, 0.0), head)
+        for j, kw in zip(givers, accepted, strict=True):
             if kw > 0:
                 st.accepted_out[j] = kw
                 self.send("accept", j, kw)

@@ -145,9 +145,10 @@ class MessageLog:
         self._delay = array("q")
         self._status = array("h")
         self._codes: dict[str, dict[str, int]] = {"kind": {}, "status": {}}
-        # (id of the message, its delay) -> its rows while in flight; rows of one key are
-        # the same message sent twice with the same delay, alike in every field.
-        self._in_flight: dict[tuple[int, int | None], list[int]] = {}
+        # (id of the message, its delay) -> its row while in flight (a list of rows, oldest
+        # first, when it is in flight more than once: the same message sent twice with the
+        # same delay, the rows alike in every field).
+        self._in_flight: dict[tuple[int, int | None], int | list[int]] = {}
 
     def _code(self, field: str, text: str) -> int:
         codes = self._codes[field]
@@ -157,26 +158,50 @@ class MessageLog:
         return code
 
     def observe(self, msg: Message, delay: int | None, status: str = "delivered") -> None:
-        if status in ("delivered", "offline"):  # an in-flight message arrives
-            rows = self._in_flight.get((id(msg), delay))
-            if rows:
-                row = rows.pop(0)
-                if not rows:
-                    del self._in_flight[(id(msg), delay)]
+        if status == "in_flight":
+            key = (id(msg), delay)
+            rows = self._in_flight.get(key)
+            if rows is None:
+                self._in_flight[key] = len(self._src)
+            elif isinstance(rows, int):
+                self._in_flight[key] = [rows, len(self._src)]
+            else:
+                rows.append(len(self._src))
+            delay = None
+        elif status == "delivered" or status == "offline":  # an in-flight message arrives
+            key = (id(msg), delay)
+            rows = self._in_flight.get(key)
+            if rows is not None:
+                if isinstance(rows, int):
+                    row = rows
+                    del self._in_flight[key]
+                else:
+                    row = rows.pop(0)
+                    if len(rows) == 1:
+                        self._in_flight[key] = rows[0]
                 assert delay is not None
                 if status == "delivered":
                     self._delay[row] = delay
-                self._status[row] = self._code("status", status)
+                statuses = self._codes["status"]
+                code = statuses.get(status)
+                if code is None:
+                    code = statuses[status] = len(statuses)
+                self._status[row] = code
                 return
-        elif status == "in_flight":
-            self._in_flight.setdefault((id(msg), delay), []).append(len(self._src))
-            delay = None
-        self._kind.append(self._code("kind", msg.kind))
+        kinds = self._codes["kind"]
+        kind = kinds.get(msg.kind)
+        if kind is None:
+            kind = kinds[msg.kind] = len(kinds)
+        self._kind.append(kind)
         self._src.append(msg.src)
         self._dst.append(msg.dst)
         self._sent.append(msg.sent_ms)
         self._delay.append(-1 if delay is None else delay)
-        self._status.append(self._code("status", status))
+        statuses = self._codes["status"]
+        code = statuses.get(status)
+        if code is None:
+            code = statuses[status] = len(statuses)
+        self._status.append(code)
 
     def __len__(self) -> int:
         return len(self._src)
@@ -200,6 +225,7 @@ class MessageLog:
 
 
 QUANTILES = (0.5, 0.95, 0.99)
+_CHUNK = 1 << 16
 
 
 def message_report(
@@ -215,28 +241,45 @@ def message_report(
     (``"<a>-<b>"`` by GER names, as the edge ``(a, b)`` of ``edges`` names them, in their
     order, as ``edge_kw`` and the timeseries do; without ``edges``, the lower index
     first)."""
-    kinds = sorted(set(log["kind"].tolist()))
+    kind_of = log["kind"]
+    kinds_seen: set[str] = set()
+    for k in range(0, kind_of.size, _CHUNK):  # (a chunk at a time: few str objects at once)
+        kinds_seen.update(kind_of[k:k + _CHUNK].tolist())
+    kinds = sorted(kinds_seen)
     status = log["status"]
+    # Each status's mask once, not once per kind.
+    masks = {s: status == s for s in ("delivered", "lost", "down", "offline", "in_flight")}
     per_kind: dict[str, dict[str, int]] = {}
     for kind in kinds:
-        mine = log["kind"] == kind
+        mine = kind_of == kind
         per_kind[kind] = {"sent": int(mine.sum()),
-                          "delivered": int((mine & (status == "delivered")).sum()),
-                          "lost": int((mine & (status == "lost")).sum()),
-                          "dropped_down": int((mine & (status == "down")).sum()),
-                          "dropped_offline": int((mine & (status == "offline")).sum()),
-                          "in_flight": int((mine & (status == "in_flight")).sum()),
+                          "delivered": int((mine & masks["delivered"]).sum()),
+                          "lost": int((mine & masks["lost"]).sum()),
+                          "dropped_down": int((mine & masks["down"]).sum()),
+                          "dropped_offline": int((mine & masks["offline"]).sum()),
+                          "in_flight": int((mine & masks["in_flight"]).sum()),
                           "late": int((late or {}).get(kind, 0))}  # fmt: skip
-    ok = status == "delivered"
-    delays = log["delay_ms"][ok]
-    lo = np.minimum(log["src"], log["dst"])[ok]
-    hi = np.maximum(log["src"], log["dst"])[ok]
+    ok = masks.pop("delivered")
+    del masks
+    delays = np.asarray(log["delay_ms"])[ok]
+    src, dst = np.asarray(log["src"])[ok], np.asarray(log["dst"])[ok]  # (the delivered only)
+    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+    del src, dst
     # Group the delays by link once (a stable sort on the link's key): work ~ messages,
     # not links x messages.
     n = len(names)
     key = lo.astype(np.int64) * n + hi
+    del lo, hi
     order = np.argsort(key, kind="stable")
-    keys, starts = np.unique(key[order], return_index=True)
+    sorted_key = key[order]
+    del key
+    # np.unique(sorted_key, return_index=True) of a sorted key, without its second sort:
+    # the distinct keys and where each begins.
+    first = np.ones(sorted_key.size, dtype=bool)
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    keys = sorted_key[starts]
+    del first, sorted_key
     bounds = np.append(starts, order.size)
     group = {int(k): order[bounds[i]:bounds[i + 1]] for i, k in enumerate(keys)}
     named = [(int(k) // n, int(k) % n) for k in keys] if edges is None else [
