@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import logging
 import math
 import time
@@ -1146,11 +1147,19 @@ class GridModel(mesa.Model):
 
             self.kernel.process(tick())
         end = 0
-        while end < until:  # in 3-min steps, so that a stop lands on an interval's end
-            end = min(end + TRACKING_PERIOD_MS, until)
-            self.kernel.run(end)
-            if should_stop is not None and end < until and should_stop():
-                break
+        # The model built (agents, specs, solvers, arrays: long-lived) is moved out of the
+        # cyclic GC's sight for the run, so that its collections scan only what the run
+        # makes (1,000 GERs x 1 h: full collections 1.39 -> 0.30 s).
+        gc.collect()
+        gc.freeze()
+        try:
+            while end < until:  # in 3-min steps, so that a stop lands on an interval's end
+                end = min(end + TRACKING_PERIOD_MS, until)
+                self.kernel.run(end)
+                if should_stop is not None and end < until and should_stop():
+                    break
+        finally:
+            gc.unfreeze()
         # Close the last interval at exactly `end` (the kernel stops before its events).
         self._advance_to(end)
         self._close_period()
