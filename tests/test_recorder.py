@@ -154,7 +154,6 @@ def _naive_per_link(log: dict[str, np.ndarray], names: tuple[str, ...],
 def test_per_link_delays_grouped_once_equal_the_masked_reference() -> None:
     """Delays grouped by a sort (work ~ messages) against a mask per link (~ links x
     messages): the same quantiles, the same links, in the edges' order."""
-    from ger_abm.engine.recorder import message_report
 
     rng = np.random.default_rng(3)
     n, m, k = 40, 70, 5000
@@ -162,13 +161,30 @@ def test_per_link_delays_grouped_once_equal_the_masked_reference() -> None:
                                                strict=True) if a != b]  # fmt: skip
     pick = rng.integers(0, len(edges), k)
     flip = rng.random(k) < 0.5
-    src = np.array([edges[i][1] if f else edges[i][0] for i, f in zip(pick, flip, strict=True)])
-    dst = np.array([edges[i][0] if f else edges[i][1] for i, f in zip(pick, flip, strict=True)])
     status = rng.choice(np.array(["delivered", "lost", "down"]), k, p=[0.8, 0.15, 0.05])
-    log = {"kind": np.full(k, "pc"), "src": src, "dst": dst, "sent_ms": np.arange(k),
-           "delay_ms": np.where(status == "delivered", rng.integers(1, 500, k), -1),
-           "status": status}  # fmt: skip
+    log = _log_on(edges, pick, flip, status, rng)
     names = tuple(f"G{i}" for i in range(n))
+    _per_link_as_naive(log, names, edges)
+
+
+def _log_on(edges: list[tuple[int, int]], pick: np.ndarray, flip: np.ndarray,
+            status: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:  # fmt: skip
+    """A log of ``pc`` messages on ``edges[pick]`` (``flip``: from the edge's second end),
+    with ``status``, delivered ones after 1-499 ms."""
+    k = pick.size
+    src = np.array([edges[i][1] if f else edges[i][0] for i, f in zip(pick, flip, strict=True)],
+                   dtype=np.int64)  # fmt: skip
+    dst = np.array([edges[i][0] if f else edges[i][1] for i, f in zip(pick, flip, strict=True)],
+                   dtype=np.int64)  # fmt: skip
+    return {"kind": np.full(k, "pc"), "src": src, "dst": dst, "sent_ms": np.arange(k),
+            "delay_ms": np.where(status == "delivered", rng.integers(1, 500, k), -1),
+            "status": status}  # fmt: skip
+
+
+def _per_link_as_naive(log: dict[str, np.ndarray], names: tuple[str, ...],
+                       edges: list[tuple[int, int]]) -> None:  # fmt: skip
+    from ger_abm.engine.recorder import message_report
+
     got = message_report(log, names, edges=edges)["delay_ms_per_link"]
     want = _naive_per_link(log, names, edges)
     assert list(got) == list(want) and got == want
@@ -299,18 +315,11 @@ def test_links_grouped_as_np_unique_groups_them(k: int) -> None:
     edges = [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 0), (0, 3)]
     pick = rng.integers(0, len(edges), k)
     flip = rng.random(k) < 0.5
-    src = np.array([edges[i][1] if f else edges[i][0] for i, f in zip(pick, flip, strict=True)],
-                   dtype=np.int64)  # fmt: skip
-    dst = np.array([edges[i][0] if f else edges[i][1] for i, f in zip(pick, flip, strict=True)],
-                   dtype=np.int64)  # fmt: skip
     status = np.array(["delivered", "lost"])[(rng.random(k) < 0.2).astype(int)]
-    log = {"kind": np.full(k, "pc"), "src": src, "dst": dst, "sent_ms": np.arange(k),
-           "delay_ms": np.where(status == "delivered", rng.integers(1, 500, k), -1),
-           "status": status}  # fmt: skip
+    log = _log_on(edges, pick, flip, status, rng)
+    src, dst = log["src"], log["dst"]
     names = tuple(f"G{i}" for i in range(n))
-    got = message_report(log, names, edges=edges)["delay_ms_per_link"]
-    want = _naive_per_link(log, names, edges)
-    assert list(got) == list(want) and got == want
+    _per_link_as_naive(log, names, edges)
     # without edges: the links by their key, as np.unique orders them
     ok = status == "delivered"
     key = np.minimum(src, dst)[ok] * n + np.maximum(src, dst)[ok]

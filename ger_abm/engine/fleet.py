@@ -187,7 +187,11 @@ class Fleet:
         """P_B the bus asks of the buffer for U-layer variation(s) ``dp`` (..., n), kW
         (``port_in``: :meth:`port_in`, if the caller has it already)."""
         ports = self.port_in() if port_in is None else port_in
-        return -(self.p_u_plan + dp + ports + self.ext)
+        return self._demand(self.p_u_plan + dp, ports)
+
+    def _demand(self, u: FloatArray, ports: FloatArray) -> FloatArray:
+        """:meth:`buffer_demand` from the U-layer's power ``u`` = ``p_u_plan + dp``."""
+        return -(u + ports + self.ext)
 
     def new_block(self, t0_ms: int, dp: FloatArray) -> None:
         """Start a block of variation samples at ``t0_ms`` (the fleet must be advanced to it)."""
@@ -208,7 +212,7 @@ class Fleet:
         _, _, w, dp = self._pieces(t_ms)
         ports = self.port_in()
         u = self.p_u_plan + dp  # (S, n) the U-layer's power
-        demand = -(u + ports + self.ext)  # as buffer_demand(dp, ports)
+        demand = self._demand(u, ports)
         p_b, drain, drain_w = self._deliver(demand, w)
         self.e_b = np.clip(
             self.e_b - _colsum(drain_w) / KWMS_PER_KWH, self.e_min, self.e_max
@@ -399,7 +403,10 @@ class Fleet:
     @staticmethod
     def _step(col: FloatArray, s: int, e: float, lo: float, hi: float, e_dis: float,
               e_ch: float, w: float) -> float:  # fmt: skip
-        """Sample ``s`` of one GER as :meth:`_one_at_a_time` steps it; its energy after."""
+        """Sample ``s`` of one GER as :meth:`_one_at_a_time` steps it; its energy after.
+        (That loop keeps its body written out: a call per sample made that route 0.25 ->
+        0.32 ms for 3 GERs crossing in a block of 180 samples, and :func:`_route`'s costs
+        are measured on it.)"""
         p = float(col[s])
         d = (p / e_dis if p > 0 else p * e_ch) * w / KWMS_PER_KWH
         if e - d < lo:

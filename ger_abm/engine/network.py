@@ -387,13 +387,8 @@ class MessageNetwork:
         stats = link.stats
         stats.sent += 1
         spec = link.spec
-        # The delay, then the loss (Link.draw_delay_ms, Link.draw_lost, written out).
-        jitter = link._jitter if link._jitter_of is spec else link._jitter_draw()
-        delay = spec.latency_ms + (0 if jitter is None else round(jitter()))
-        if spec.burst is None and not link.loss_windows:
-            lost = link.rng.random() < spec.loss
-        else:
-            lost = link.draw_lost(sent)
+        delay = link.draw_delay_ms()  # the delay, then the loss: the stream's order
+        lost = link.draw_lost(sent)
         status = "in_flight"
         prio = self.priorities.get(msg.kind, _MESSAGE)
         on_link_ms = float(sent)  # its time on the link starts

@@ -335,11 +335,6 @@ class SharingProtocol:
                 self.send("offer", i, offer)
 
     # round (c)
-    def _expected_givers(self) -> list[int]:
-        st = self.state
-        assert st is not None
-        return [j for j in self.neighbours if st.pc_of.get(j, 0.0) > 0]
-
     def _maybe_accept(self) -> None:
         st = self.state
         assert st is not None
@@ -348,7 +343,7 @@ class SharingProtocol:
         if not self._has_every_pc(st):
             return
         pc_of, offers_in = st.pc_of, st.offers_in
-        for j in self._nb:  # every expected giver's offer is in (_expected_givers)
+        for j in self._nb:  # every giver's offer is in (a neighbour with P_c > 0)
             if pc_of[j] > 0 and j not in offers_in:
                 return
         self._accept()

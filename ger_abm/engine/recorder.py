@@ -182,26 +182,14 @@ class MessageLog:
                 assert delay is not None
                 if status == "delivered":
                     self._delay[row] = delay
-                statuses = self._codes["status"]
-                code = statuses.get(status)
-                if code is None:
-                    code = statuses[status] = len(statuses)
-                self._status[row] = code
+                self._status[row] = self._code("status", status)
                 return
-        kinds = self._codes["kind"]
-        kind = kinds.get(msg.kind)
-        if kind is None:
-            kind = kinds[msg.kind] = len(kinds)
-        self._kind.append(kind)
+        self._kind.append(self._code("kind", msg.kind))
         self._src.append(msg.src)
         self._dst.append(msg.dst)
         self._sent.append(msg.sent_ms)
         self._delay.append(-1 if delay is None else delay)
-        statuses = self._codes["status"]
-        code = statuses.get(status)
-        if code is None:
-            code = statuses[status] = len(statuses)
-        self._status.append(code)
+        self._status.append(self._code("status", status))
 
     def __len__(self) -> int:
         return len(self._src)
