@@ -161,7 +161,7 @@ class GerAgent(FixedAgent):
         if stacked is not None:
             refs = stacked[:, slots % stacked.shape[1]]
         else:
-            refs = np.array([p[slots % p.size] for p in profiles])
+            refs = np.array([_cyc(p, slots) for p in profiles])
         if self.port_limits:  # its converters' faults
             rns = rns.copy()
             for row, (_kind, k, _sign) in enumerate(self.ports):
