@@ -119,14 +119,19 @@ def test_small_horizons_match_the_enumerated_optimum() -> None:
     assert proven >= 10  # 14 of 16 when written
 
 
+#: The ratings and efficiencies the hypothesis tests draw from (lossless, lopsided, tiny).
+_P_BN = st.sampled_from([0.5, 5.0, 30.0, 80.0, 400.0])
+_ETAS = st.sampled_from([(0.9, 0.9), (1.0, 1.0), (0.8, 0.95), (0.5, 1.0)])
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     t=st.integers(1, 30),
     drain=st.floats(-60.0, 60.0),
     e_init=st.floats(10.0, 40.0),
-    p_bn=st.sampled_from([0.5, 5.0, 30.0, 80.0, 400.0]),
-    etas=st.sampled_from([(0.9, 0.9), (1.0, 1.0), (0.8, 0.95), (0.5, 1.0)]),
+    p_bn=_P_BN,
+    etas=_ETAS,
 )
 def test_every_plan_it_returns_is_feasible_and_proven(seed, t, drain, e_init, p_bn, etas) -> None:
     """Whatever it returns is feasible, its bound a valid one and its value no worse
@@ -369,3 +374,179 @@ def test_horizons_past_the_sweeps_limit_go_to_the_qps() -> None:
 
     slave, master = _swinging(_SWEEP_MAX_T + 1)
     assert slave_plan(slave) is None and master_plan(master) is None
+
+
+# --- the branch and bound with taut strings (E_max binding, a duality gap) ---------------
+
+
+def _e_max_slave(seed: int, t: int = 24, **kw) -> MmpcProblem:  # type: ignore[no-untyped-def]
+    """A slave whose balance charges it (25 kW on average) from near E_max."""
+    return random_slave(seed, t=t, drain=-25.0,
+                        e_init=float(np.random.default_rng(seed).uniform(25, 39)), **kw)  # fmt: skip
+
+
+def _gap(value: float) -> float:
+    """kW^2: the QP route's and the branch and bound's default gaps at a value."""
+    return max(1e-4 * abs(value), 1e-3)
+
+
+def test_the_jump_price_is_where_both_sides_cost_the_same() -> None:
+    """Below it discharging is better, above it charging; both cost the same at it, the
+    ratings clipping a side or not; none where the balance wants a discharge or the buffer
+    is lossless."""
+    from ger_abm.control.lagrange import _jump_price, _response
+
+    tau = np.array([-1.0, -30.0, -300.0, -2000.0, 0.0, 5.0])
+    for bn, ec, ed in ((80.0, 0.9, 0.9), (5.0, 0.8, 0.95), (400.0, 0.5, 1.0), (0.5, 0.9, 0.9)):
+        lam = _jump_price(tau, bn, ec, ed)
+        assert np.all(np.isnan(lam[4:])) and np.all(lam[:4] < 0)
+
+        def on(side: int, at: np.ndarray, bn=bn, ec=ec, ed=ed) -> np.ndarray:  # type: ignore[no-untyped-def]
+            return _response(tau[:4], at, bn, ec, ed, np.full(4, side))[1]
+
+        scale = np.maximum(tau[:4] ** 2, 1.0)
+        np.testing.assert_allclose(on(1, lam[:4]) / scale, on(0, lam[:4]) / scale, rtol=0, atol=1e-9)
+        step = 1e-6 * np.abs(lam[:4]) + 1e-9
+        assert np.all(on(1, lam[:4] - step) <= on(0, lam[:4] - step))
+        assert np.all(on(0, lam[:4] + step) <= on(1, lam[:4] + step))
+    assert np.all(np.isnan(_jump_price(tau, 80.0, 1.0, 1.0)))
+
+
+def test_the_root_s_bound_is_the_hull_relaxation_s() -> None:
+    """The root's relaxation (each interval's cost at its convex envelope in the drain)
+    is the QP route's hull relaxation: their bounds agree (to the hull's throughput term,
+    at most 2.5e-4 kW^2, and Clarabel's accuracy), and so do their plans' net powers."""
+    from ger_abm.control.exact import _MU_SLACK_KW2, _base, _hull_model, _Qp
+    from ger_abm.control.lagrange import _SlaveTree
+
+    checked = mixed = 0
+    for seed in range(24):
+        prob = _e_max_slave(seed)
+        if slave_plan(prob) is not None:
+            continue
+        tree = _SlaveTree(prob)
+        found = tree.node(np.full(prob.horizon, -1))
+        assert found is not None
+        hull = _hull_model(prob)
+        qp = _Qp(hull, 200)
+        x, _, _, _ = qp.solve(hull.b)
+        hull_value = float(hull.q @ x) / hull.scale * _base(prob) ** 2
+        assert found[0] == pytest.approx(hull_value, rel=1e-6, abs=2 * _MU_SLACK_KW2 + 1e-6)
+        # and its plan, the sides mixed where it sits inside a jump's window (2e-4 kW apart
+        # at most when written)
+        net = (x[hull.d] - x[hull.c]) * _base(prob)
+        np.testing.assert_allclose(found[2], net, rtol=0, atol=1e-3)
+        checked += 1
+        mixed += bool(found[1].any())  # the relaxation mixes an interval's sides
+    # (the others: slave_plan's grid holds no jump, and its sweep interpolated across one)
+    assert checked >= 10 and mixed >= 5
+
+
+def test_the_branch_and_bound_proves_what_the_taut_string_cannot() -> None:
+    """Every E_max instance whose taut string is unproven: the tree's plan is feasible,
+    its value no worse than the QP route's proven optimum (within the gap both prove to)
+    and its bound below both; solve_exact takes it, with no QP."""
+    from ger_abm.control.lagrange import slave_branch_and_bound
+
+    hard = 0
+    for seed in range(24):
+        prob = _e_max_slave(seed)
+        if slave_plan(prob) is not None:
+            continue
+        hard += 1
+        out = slave_branch_and_bound(prob, 1e-4, 1e-3)
+        assert out is not None
+        p_b, value, bound, sweeps = out
+        assert 1 <= sweeps <= 100 and bound <= value <= bound + _gap(value)
+        ref = _reference(prob)
+        assert ref.success and ref.extras["proven_optimal"]
+        e = energy_trajectory(p_b, prob.e_init, prob.dt_h, prob.eta_ch, prob.eta_dis)
+        assert e.min() >= prob.e_min - 1e-9 and e.max() <= prob.e_max + 1e-9
+        assert np.all(np.abs(p_b) <= prob.p_bn)
+        assert value == pytest.approx(objective_terms(prob, prob.p_r_given, p_b)[0], rel=1e-12)
+        assert value <= ref.objective + _gap(ref.objective)
+        assert value >= float(ref.extras["lower_bound"]) - 1e-6  # type: ignore[arg-type]
+        assert bound <= ref.objective + 1e-6 * max(ref.objective, 1.0)
+        res = solve_mmpc(prob, "exact")
+        assert res.extras["closed_form"] == "branch and bound" and res.extras["qp_solves"] == 0
+        assert res.success and res.extras["proven_optimal"] and res.extras["sweeps"] == sweeps
+        np.testing.assert_array_equal(res.p_b, p_b)
+    assert hard >= 10
+
+
+def test_the_branch_and_bound_matches_the_enumerated_optimum() -> None:
+    """Against all 2^T charge/discharge patterns of small E_max instances."""
+    from ger_abm.control.lagrange import slave_branch_and_bound
+
+    hard = 0
+    for seed in range(40):
+        prob = _e_max_slave(seed, t=7)
+        if slave_plan(prob) is not None:
+            continue
+        hard += 1
+        best = _enumerated_optimum(prob)
+        out = slave_branch_and_bound(prob, 1e-4, 1e-3)
+        assert out is not None
+        _p_b, value, bound, _ = out
+        assert bound <= best + 1e-7 * max(best, 1.0)
+        assert best - 1e-6 * max(best, 1.0) <= value <= best + _gap(best)
+    assert hard >= 5
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    t=st.integers(1, 30),
+    drain=st.floats(-80.0, 0.0),
+    e_init=st.floats(20.0, 40.0),
+    p_bn=_P_BN,
+    etas=_ETAS,
+)
+def test_whatever_the_branch_and_bound_returns_is_feasible_and_within_the_gap(
+    seed, t, drain, e_init, p_bn, etas
+) -> None:  # fmt: skip
+    """Random instances charged towards E_max (and some towards E_min): a plan it returns
+    is feasible, and within the gap of the QP route's proven optimum; none where the QP
+    route finds the problem infeasible."""
+    from ger_abm.control.lagrange import slave_branch_and_bound
+
+    prob = random_slave(seed, t=t, drain=drain, e_init=e_init, p_bn=p_bn, etas=etas)
+    out = slave_branch_and_bound(prob, 1e-4, 1e-3)
+    ref = _reference(prob)
+    if out is None:
+        return
+    p_b, value, bound, _ = out
+    assert bound <= value <= bound + _gap(value)
+    e = energy_trajectory(p_b, prob.e_init, prob.dt_h, prob.eta_ch, prob.eta_dis)
+    tol_e = 1e-9 * prob.e_max
+    assert e.min() >= prob.e_min - tol_e and e.max() <= prob.e_max + tol_e
+    assert np.all(np.abs(p_b) <= prob.p_bn)
+    assert ref.success, ref.message  # it found a plan: the problem has one
+    if ref.extras["proven_optimal"]:
+        assert value <= ref.objective + _gap(ref.objective) + 1e-6 * max(ref.objective, 1.0)
+        assert bound <= ref.objective + 1e-6 * max(ref.objective, 1.0)
+
+
+def test_where_a_sweep_finds_no_multipliers_the_qps_solve_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every node holds plans (P_B = 0 is on both sides), so a sweep that finds none is
+    round-off or a fault: the problem goes to the QP route, no node is closed for it."""
+    import ger_abm.control.lagrange as lg
+
+    prob = next(p for p in (_e_max_slave(s) for s in range(24)) if slave_plan(p) is None)
+    assert lg.slave_branch_and_bound(prob, 1e-4, 1e-3) is not None
+    monkeypatch.setattr(lg, "_sweep", lambda *a, **k: None)
+    assert lg.slave_branch_and_bound(prob, 1e-4, 1e-3) is None
+    res = solve_mmpc(prob, "exact")
+    assert "closed_form" not in res.extras and res.success and res.extras["proven_optimal"]
+
+
+def test_a_plan_that_leaves_the_bounds_is_no_incumbent(monkeypatch: pytest.MonkeyPatch) -> None:
+    import ger_abm.control.lagrange as lg
+
+    prob = next(p for p in (_e_max_slave(s) for s in range(24)) if slave_plan(p) is None)
+    tree = lg._SlaveTree(prob)
+    side = (tree.tau >= 0).astype(int)
+    assert tree.plan(side) is not None
+    # multipliers of 0: every interval takes its own balance, which charges past E_max
+    monkeypatch.setattr(lg, "_sweep", lambda grid, drains, *a: np.zeros(drains.shape[0]))
+    assert tree.plan(side) is None

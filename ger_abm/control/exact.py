@@ -66,7 +66,12 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from ger_abm.control.lagrange import decoupled_plan, master_plan, slave_plan
+from ger_abm.control.lagrange import (
+    decoupled_plan,
+    master_plan,
+    slave_branch_and_bound,
+    slave_plan,
+)
 from ger_abm.control.problem import (
     MmpcProblem,
     band_violation,
@@ -533,8 +538,11 @@ def solve_exact(
         closed_form: first try the plans of :mod:`ger_abm.control.lagrange` (the
             decoupled optimum; a slave's taut string; a master's, where every port can
             stay in its band), each returned only when a Lagrangian bound proves it to
-            round-off (``extras["closed_form"]`` names it, ``qp_solves`` is 0); False
-            solves every problem by the QPs.
+            round-off, and a slave's branch and bound with taut strings for its QPs,
+            proven within ``gap_rel`` / ``gap_abs`` (at most
+            :data:`ger_abm.control.lagrange._BB_MAX_SWEEPS` of them, whatever
+            ``max_nodes``); ``extras["closed_form"]`` names the route, ``qp_solves`` is
+            0.  False solves every problem by the QPs.
 
     Returns:
         (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras
@@ -544,7 +552,7 @@ def solve_exact(
     if not (isinstance(max_nodes, int) and max_nodes >= 2):
         raise ConfigError([f"max_nodes = {max_nodes!r} must be an int >= 2"], "solve_exact")
     if closed_form:
-        exact = _closed_form(problem)
+        exact = _closed_form(problem, gap_rel, gap_abs)
         if exact is not None:
             return exact
     ns, t = problem.n_ports, problem.horizon
@@ -607,25 +615,34 @@ def solve_exact(
 
 
 def _closed_form(
-    problem: MmpcProblem,
+    problem: MmpcProblem, gap_rel: float, gap_abs: float
 ) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]] | None:
     """:func:`solve_exact`'s result from a plan of :mod:`ger_abm.control.lagrange`, proven
-    optimal without a QP, or None (the QPs solve the problem)."""
+    optimal without a QP, or None (the QPs solve the problem).  A slave's branch and bound
+    proves its plan within the gaps ``gap_rel`` / ``gap_abs``, as the QP route's does."""
     decoupled = decoupled_plan(problem)
+    sweeps = 0
     if decoupled is not None:
         p_r, p_b, value = decoupled
         how = "decoupled"
         msg = "closed form: the optimum without the energy bounds meets them, proven"
         bound = value
     elif problem.role == "slave":
-        taut = slave_plan(problem)
-        if taut is None:
-            return None
-        p_b, value, bound = taut
         assert problem.p_r_given is not None
         p_r = problem.p_r_given.copy()
-        how = "taut string"
-        msg = "closed form: the taut string through the energy bounds, proven by its dual"
+        taut = slave_plan(problem)
+        if taut is not None:
+            p_b, value, bound = taut
+            how = "taut string"
+            msg = "closed form: the taut string through the energy bounds, proven by its dual"
+        else:
+            tree = slave_branch_and_bound(problem, gap_rel, gap_abs)
+            if tree is None:
+                return None
+            p_b, value, bound, sweeps = tree
+            how = "branch and bound"
+            msg = (f"closed form: branch and bound on directions, {sweeps} taut strings, "
+                   f"optimal within {gap_rel:g} rel / {gap_abs:g} abs")  # fmt: skip
     else:
         staged = master_plan(problem)
         if staged is None:
@@ -637,6 +654,8 @@ def _closed_form(
                "string through the energy bounds, proven by its dual")
     info: dict[str, object] = {"lower_bound": bound, "proven_optimal": True, "qp_solves": 0,
                                "closed_form": how}  # fmt: skip
+    if sweeps:
+        info["sweeps"] = sweeps
     if problem.role == "master":
         info["tie_break_proven"] = True
     return p_r, p_b, True, msg, 0, info

@@ -6,7 +6,8 @@ problems have their decoupled optimum inside the energy bounds; most other slave
 touches E_min once or twice).  The plans here take a few hundred numpy operations each
 and are returned only with a certificate; where none holds,
 :func:`ger_abm.control.exact.solve_exact` goes on with Clarabel and its branch and bound,
-as before.
+as before (a master whose bands cannot take its balance, a tree past its budget, a
+horizon past :data:`_SWEEP_MAX_T`).
 
 * :func:`decoupled_plan`: drop the energy bounds (8), and (2)-(10) falls apart into one
   problem per interval.  A slave's buffer then takes its balance (4) within its rating,
@@ -29,7 +30,14 @@ as before.
   function at the sweep's multipliers is a lower bound of the true (non-convex) problem,
   and it must meet the plan's value within :data:`_PROOF_REL`.  Where the true problem
   has a duality gap (E_max binding, so burning energy pays: the per-interval problem is
-  non-convex for ``lam < 0``) the bound falls short and the QP route takes over.
+  non-convex for ``lam < 0``) the bound falls short, and
+  :func:`slave_branch_and_bound` takes over.
+* :func:`slave_branch_and_bound`: the QP route's branch and bound on the intervals'
+  directions with a taut string at every node: a node's relaxation takes a free
+  interval's cost at its convex envelope in the drain (the hull relaxation), its
+  roundings fix every direction (a convex problem).  Proven within the QP route's gaps;
+  on a 100-GER day's 388 such problems 5 sweeps at the median, 3.6 ms against the QP
+  route's 9.9 ms (``benchmarks/bench_closed_form.py``).
 * :func:`master_plan`: a master whose ports can all stay in their bands has (2) = 0, and
   its tie-break stage is the same sweep, each interval's response now the ports' and the
   buffer's best split of the balance (4) at the price ``lam`` of the drain (:class:`_Ports`,
@@ -42,6 +50,9 @@ instances).
 """
 
 from __future__ import annotations
+
+import heapq
+import itertools
 
 import numpy as np
 
@@ -98,16 +109,19 @@ def decoupled_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float]
 
 
 def _response(
-    tau: np.ndarray, lam: np.ndarray, p_bn: float, eta_ch: float, eta_dis: float
-) -> tuple[np.ndarray, np.ndarray]:
+    tau: np.ndarray, lam: np.ndarray, p_bn: float, eta_ch: float, eta_dis: float,
+    side: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """(p, its cost): the minimiser over ``|p| <= P_BN`` of ``(p - tau)^2 + lam g(p)``,
     elementwise (broadcast), and the minimum.  Each side of 0 is a convex quadratic
-    minimised in closed form; the better side wins (ties to discharge: both are 0 there)."""
+    minimised in closed form; the better side wins (ties to discharge: both are 0 there).
+    ``side`` (broadcast with the rest): 1 keeps an interval to discharge (``p >= 0``), 0
+    to charge (``p <= 0``), -1 lets the better side win (the default everywhere)."""
     pd = np.clip(tau - lam / (2.0 * eta_dis), 0.0, p_bn)
     pc = np.clip(tau - lam * (eta_ch / 2.0), -p_bn, 0.0)
     qd = (pd - tau) ** 2 + lam * (pd / eta_dis)
     qc = (pc - tau) ** 2 + lam * (pc * eta_ch)
-    take_d = qd <= qc
+    take_d = qd <= qc if side is None else np.where(side < 0, qd <= qc, side == 1)
     return np.where(take_d, pd, pc), np.where(take_d, qd, qc)
 
 
@@ -249,6 +263,204 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
     value = float(np.sum((p_b - tau) ** 2))
     bound = _dual_gap_closes(problem, lam, p_b, cost, value)
     return None if bound is None else (p_b, value, bound)
+
+
+#: The most sweeps :func:`slave_branch_and_bound` takes (nodes and their roundings): on a
+#: 100-GER day's 388 problems it took 5 at the median and 23 at most.  Past it the QP
+#: route solves the problem.
+_BB_MAX_SWEEPS = 100
+#: The half-width of a jump's window in the grid of :class:`_SlaveTree`, relative to the
+#: jump's multiplier: wide enough for the sweep's roots to tell its ends apart, narrow
+#: enough that the multipliers it gives lose nothing of the bound that counts.
+_JUMP_WINDOW = 1e-9
+
+
+def _jump_price(tau: np.ndarray, bn: float, ec: float, ed: float) -> np.ndarray:
+    """(T,) the multiplier at which an interval's response jumps from discharge (below it)
+    to charge (above), where its cost ``(p - tau)^2 + lam g(p)`` is not convex in the drain:
+    a balance that wants a charge (``tau < 0``) with a lossy buffer (``eta_ch eta_dis <
+    1``); NaN elsewhere.  Both sides cost the same there; unclipped that is ``lam = 4 tau /
+    (1 / eta_dis + eta_ch)``, and where a side's rating clips it, bisection finds it
+    (their difference grows with ``lam``: its slope is the discharge's drain less the
+    charge's)."""
+    jumps = (tau < 0.0) & (ec * ed < 1.0)
+    lam = np.where(jumps, 4.0 * tau / (1.0 / ed + ec), np.nan)
+    clipped = jumps & ((tau - lam / (2.0 * ed) > bn) | (tau - lam * (ec / 2.0) < -bn))
+    if clipped.any():
+        t_c = tau[clipped]
+        lo, hi = 2.0 * t_c / ec, 2.0 * ed * t_c  # the charge reaches 0, the discharge 0
+        for _ in range(100):
+            mid = 0.5 * (lo + hi)
+            q_d = _response(t_c, mid, bn, ec, ed, np.ones(t_c.size))[1]
+            q_c = _response(t_c, mid, bn, ec, ed, np.zeros(t_c.size))[1]
+            above = q_d > q_c  # charging is better: the jump lies below
+            lo, hi = np.where(above, lo, mid), np.where(above, mid, hi)
+        lam[clipped] = 0.5 * (lo + hi)
+    return lam
+
+
+class _SlaveTree:
+    """A slave's problem for :func:`slave_branch_and_bound`: the taut string of a node
+    (some intervals' directions fixed) and of a plan with every direction fixed.
+
+    ``side`` (T,) of a node: 1 discharge only, 0 charge only, -1 free.  A free interval
+    whose response jumps (:func:`_jump_price`) takes the convex envelope of its cost in the
+    drain, the convex hull of its two modes (the relaxation the QP route bounds its nodes
+    with, :func:`ger_abm.control.exact._hull_model`): at the jump its drain may lie anywhere
+    between the two sides'.  The grid holds the jump as a window ``lam_J -+ eps`` (
+    :data:`_JUMP_WINDOW`, relative), the discharge's drain at its start and the charge's at
+    its end, so that S stays continuous and the sweep is the taut string it is elsewhere;
+    an interval whose multiplier falls inside its window mixes the sides, in proportion."""
+
+    def __init__(self, problem: MmpcProblem) -> None:
+        assert problem.p_r_given is not None
+        self.bn, self.ec, self.ed = problem.p_bn, problem.eta_ch, problem.eta_dis
+        self.tau = buffer_power_from_balance(problem.p_r_given,
+                                             u_layer_power(problem.p_u_var, problem.p_ref))  # fmt: skip
+        self.hi_s = (problem.e_init - problem.e_min) / problem.dt_h
+        self.lo_s = (problem.e_init - problem.e_max) / problem.dt_h
+        tau, bn, ec, ed = self.tau, self.bn, self.ec, self.ed
+        self.jump = _jump_price(tau, bn, ec, ed)
+        self.jumps = ~np.isnan(self.jump)
+        self.eps = _JUMP_WINDOW * np.maximum(np.abs(np.nan_to_num(self.jump)), 1.0)
+        # Each side's kinks (as in slave_plan), sorted once.
+        self.kinks = np.sort(np.concatenate(
+            [2 * ed * (tau - bn), 2 * ed * tau, 2 * tau / ec, 2 * (tau + bn) / ec, [0.0]]
+        ))  # fmt: skip
+        self.sweeps = 0
+
+    def _string(self, side: np.ndarray) -> np.ndarray | None:
+        """The node's multipliers by the sweep (None where it finds none)."""
+        self.sweeps += 1
+        tau, bn, ec, ed = self.tau, self.bn, self.ec, self.ed
+        jumping = self.jumps & (side < 0)
+        if jumping.any():
+            at, eps = self.jump[jumping], self.eps[jumping]
+            grid = np.sort(np.concatenate([self.kinks, at - eps, at + eps]))
+            sides = np.broadcast_to(side[:, None], (tau.size, grid.size)).copy()
+            sides[jumping] = (grid[None, :] < at[:, None]).astype(int)  # discharge below
+        else:
+            grid, sides = self.kinks, side[:, None]
+        drains = buffer_drain(_response(tau[:, None], grid, bn, ec, ed, sides)[0], ec, ed)
+        free = buffer_drain(_response(tau, np.zeros(tau.size), bn, ec, ed, side)[0], ec, ed)
+        return _sweep(grid, drains, free, self.hi_s, self.lo_s)
+
+    def node(self, side: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """(the node's Lagrangian bound kW^2, its intervals inside their jump's window, the
+        relaxed plan's net power kW), or None where the sweep finds no multipliers."""
+        lam = self._string(side)
+        if lam is None:
+            return None
+        tau, bn, ec, ed = self.tau, self.bn, self.ec, self.ed
+        p, cost = _response(tau, lam, bn, ec, ed, side)
+        nu = lam - np.append(lam[1:], 0.0)  # as in _dual_gap_closes
+        bound = float(np.sum(cost)) - float(np.sum(np.maximum(nu, 0.0)) * self.hi_s
+                                            + np.sum(np.minimum(nu, 0.0)) * self.lo_s)  # fmt: skip
+        inside = self.jumps & (side < 0) & (np.abs(lam - np.nan_to_num(self.jump)) < self.eps)
+        if inside.any():  # the sides mixed as the grid interpolates them
+            k = np.flatnonzero(inside)
+            start, end = self.jump[k] - self.eps[k], self.jump[k] + self.eps[k]
+            share = (end - lam[k]) / (end - start)  # of the discharge
+            pd = _response(tau[k], start, bn, ec, ed, np.ones(k.size))[0]
+            pc = _response(tau[k], end, bn, ec, ed, np.zeros(k.size))[0]
+            p[k] = share * pd + (1.0 - share) * pc
+        return bound, inside, p
+
+    def plan(self, side: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """The best plan with every direction fixed (a convex problem: its taut string)
+        and its value (2), or None where the sweep finds none or it leaves the bounds."""
+        lam = self._string(side)
+        if lam is None:
+            return None
+        p = _response(self.tau, lam, self.bn, self.ec, self.ed, side)[0]
+        s = np.cumsum(buffer_drain(p, self.ec, self.ed))
+        tol = _FEAS_REL * max(abs(self.hi_s), abs(self.lo_s), float(np.abs(s).max(initial=0.0)), 1.0)
+        if s.max() > self.hi_s + tol or s.min() < self.lo_s - tol:
+            return None
+        return p, float(np.sum((p - self.tau) ** 2))
+
+
+def slave_branch_and_bound(
+    problem: MmpcProblem, gap_rel: float, gap_abs: float
+) -> tuple[np.ndarray, float, float, int] | None:
+    """A slave's optimum where E_max binds and the Lagrangian bound of :func:`slave_plan`
+    falls short: branch and bound on the intervals' directions, every node a taut string.
+
+    The QP route's tree (:func:`ger_abm.control.exact._branch_and_bound`) without its QPs.
+    A node fixes some intervals to discharge or charge; its bound is the Lagrangian bound
+    (weak duality, as in :func:`_dual_gap_closes`) at the multipliers of its relaxation,
+    which takes each free interval's cost at its convex envelope (:class:`_SlaveTree`), the
+    hull relaxation's bound.  Each node is rounded to an incumbent: the plan with every
+    interval fixed to its relaxed net power's sign, a convex taut string, feasible by
+    construction (and checked).  Best bound first; a node is split on its earliest interval
+    inside its jump's window, one the relaxation mixes; a node the bound reaches within
+    the gap of the incumbent is closed.  Every node holds plans (``P_B = 0`` is on both
+    sides and keeps E at E_init), so none is closed for want of one.
+
+    Returns:
+        (p_b (T,) kW, its value (2) kW^2, the tree's lower bound kW^2, the sweeps taken)
+        with the value within ``gap_rel`` (relative) or ``gap_abs`` (kW^2) of the bound,
+        as the QP route proves; None past :data:`_BB_MAX_SWEEPS` sweeps, where a sweep
+        finds no multipliers, or where a node's relaxed plan mixes no sides yet no
+        rounding met its bound (round-off; the QP route then solves the problem).
+    """
+    assert problem.role == "slave"
+    if problem.horizon > _SWEEP_MAX_T:
+        return None
+    tree = _SlaveTree(problem)
+    t = problem.horizon
+    best_p: np.ndarray | None = None
+    best = np.inf
+    tried: set[bytes] = set()
+    heap: list[tuple[float, int, np.ndarray, np.ndarray]] = []
+    order = itertools.count()  # ties of bound: the earlier node first
+    floor = np.inf  # the least bound of the nodes closed by it
+
+    def tol(value: float) -> float:
+        return max(gap_rel * abs(value), gap_abs) if np.isfinite(value) else 0.0
+
+    def visit(side: np.ndarray, parent: float) -> bool:
+        """Bound and round a node; keep it open while it may hold a better plan.  False
+        where the sweep failed on a node that has plans."""
+        nonlocal best, best_p, floor
+        found = tree.node(side)
+        if found is None:  # every node has plans (P_B = 0 keeps E at E_init)
+            return False
+        bound, at_jump, net = found
+        bound = max(bound, parent)  # its plans are some of its parent's
+        rounded = np.where(side >= 0, side, (net >= 0.0).astype(int))
+        key = rounded.astype(np.int8).tobytes()
+        if key not in tried:
+            tried.add(key)
+            plan = tree.plan(rounded)
+            if plan is not None and plan[1] < best:
+                best_p, best = plan
+        if bound >= best - tol(best):
+            floor = min(floor, bound)
+        elif not at_jump.any():
+            return False  # its relaxed plan is a plan, so its rounding should have met it
+        else:
+            heapq.heappush(heap, (bound, next(order), side, at_jump))
+        return True
+
+    if not visit(np.full(t, -1), -np.inf):
+        return None
+    while heap:
+        if tree.sweeps >= _BB_MAX_SWEEPS:
+            return None
+        bound, _, side, at_jump = heapq.heappop(heap)
+        if bound >= best - tol(best):
+            floor = min(floor, bound)
+            break  # every open node's bound is at least this one's
+        k = int(np.flatnonzero(at_jump)[0])
+        for direction in (1, 0):
+            child = side.copy()
+            child[k] = direction
+            if not visit(child, bound):
+                return None
+    if best_p is None:
+        return None
+    return best_p, best, min(floor, best), tree.sweeps
 
 
 class _Ports:

@@ -4,6 +4,7 @@ on the problems a network run poses."""
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -44,28 +45,38 @@ def test_a_network_run_s_problems_are_mostly_solved_in_closed_form_and_as_well(
     closed = [(p, out) for p, out in seen if out[5].get("closed_form")]
     assert len(closed) >= 0.5 * len(seen), (len(closed), len(seen))
     kinds = {out[5]["closed_form"] for _, out in closed}
-    assert kinds == {"decoupled", "taut string"}
+    assert kinds == {"decoupled", "taut string", "branch and bound"}
     for problem, out in closed:
         mine = finish_plan(problem, out[0], out[1], method="exact", solver_ok=True,
                            solver_message="", solve_time_s=0.0, n_evaluations=0)  # fmt: skip
         assert mine.success and out[5]["proven_optimal"]
         ref = solve_mmpc(problem, "exact", closed_form=False)
         gap = max(1e-4 * ref.objective, 1e-3)
-        assert mine.objective <= ref.objective + 1e-6 * max(ref.objective, 1.0)
+        # the tree proves to the QP route's gap, the others to round-off
+        slack = gap if out[5]["closed_form"] == "branch and bound" else 0.0
+        assert mine.objective <= ref.objective + slack + 1e-6 * max(ref.objective, 1.0)
         assert mine.objective >= float(ref.extras["lower_bound"]) - 1e-6  # type: ignore[arg-type]
         if problem.role == "master":
             assert mine.objective_tie_break <= ref.objective_tie_break + 1e-9 + gap * problem.tie_break
 
 
 def test_the_ten_ger_day_with_and_without_the_closed_forms() -> None:
-    """The day with every MMPC problem solved by the QPs, against the default: the same
-    messages sent, the ledger closed in both, powers within 0.5 kW and energies within
-    0.15 kWh (the closed forms prove tie-breaks the QP route left unproven, 9 of 192
-    master solves, up to 3.9 kW^2 better; elsewhere they agree to the solver's accuracy)."""
+    """The day with every MMPC problem solved by the QPs, against the default: the ledger
+    closed in both, powers within 0.5 kW and energies within 0.15 kWh (the closed forms
+    prove tie-breaks the QP route left unproven, 9 of 192 master solves, up to 3.9 kW^2
+    better; elsewhere they agree to the solver's accuracy).  The same plan and P_c
+    messages; offers (and their accepts) only where P_c is round-off, |P_c| < 1e-9 kW,
+    whose sign the last bits of a plan decide (the protocol offers any P_c > 0: 17 of
+    1,682 offers when written)."""
     sc = load_network(DAY)
     off = dataclasses.replace(sc, mmpc_options={**sc.mmpc_options, "closed_form": False})
     on_res, off_res = GridModel(sc).run(), GridModel(off).run()
-    assert on_res.messages["sent"] == off_res.messages["sent"]
+    kinds = [Counter(np.asarray(r.message_log["kind"]).tolist()) for r in (on_res, off_res)]
+    assert kinds[0]["plan"] == kinds[1]["plan"] and kinds[0]["pc"] == kinds[1]["pc"]
+    assert abs(kinds[0]["offer"] - kinds[1]["offer"]) <= 0.02 * kinds[1]["offer"]
+    flipped = (on_res.p_c_kw > 0) != (off_res.p_c_kw > 0)
+    assert np.abs(on_res.p_c_kw[flipped]).max(initial=0.0) < 1e-9
+    assert np.abs(off_res.p_c_kw[flipped]).max(initial=0.0) < 1e-9
     for r in (on_res, off_res):
         assert r.energy_residual_kwh < 1e-9
     for name, atol in (("p_b_kw", 0.5), ("edge_kw", 0.5), ("e_b_kwh", 0.15)):
