@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ger_abm.cli import main
@@ -100,6 +100,9 @@ def test_faults_read_from_a_file_by_names() -> None:
     )
 
 
+# No deadline: a span of 1e7 ms at 1 s means draws some 10,000 windows, which took longer
+# than hypothesis's 200 ms on a loaded machine (a flaky failure, not a slow path).
+@settings(deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), up=st.floats(1_000, 1e6), down=st.floats(1_000, 1e6),
        start=st.integers(0, 10**7), span=st.one_of(st.none(), st.integers(1, 10**7)))
 def test_flap_windows_lie_in_the_fault_and_alternate(seed: int, up: float, down: float,

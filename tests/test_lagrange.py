@@ -550,3 +550,87 @@ def test_a_plan_that_leaves_the_bounds_is_no_incumbent(monkeypatch: pytest.Monke
     # multipliers of 0: every interval takes its own balance, which charges past E_max
     monkeypatch.setattr(lg, "_sweep", lambda grid, drains, *a: np.zeros(drains.shape[0]))
     assert tree.plan(side) is None
+
+
+def _small_slave(seed: int) -> MmpcProblem:
+    """A small slave of the review's kinds: charged towards E_max or not, exact zeros and
+    duplicates in the balance, lossless to very lossy buffers, E_init at a bound, a
+    narrow energy range, dt of 3 min to 1 h."""
+    rng = np.random.default_rng(seed)
+    t = int(rng.integers(1, 6))
+    kind = int(rng.integers(0, 5))
+    scale = float(rng.choice([1.0, 10.0, 30.0, 100.0, 300.0]))
+    tau = rng.normal(0, scale, t) + float(rng.uniform(-3, 1)) * scale
+    if kind == 1:
+        tau = -np.abs(tau)
+    elif kind == 2:
+        tau = np.round(tau / scale) * scale
+    elif kind == 3:
+        tau[rng.random(t) < 0.4] = 0.0
+    e_min, e_max = 10.0, 40.0
+    r = float(rng.random())
+    e_init = e_max if r < 0.15 else e_min if r < 0.25 else float(rng.uniform(35.0, e_max))
+    if kind == 4:
+        e_max = e_min + float(rng.choice([1e-3, 0.1, 1.0]))
+        e_init = float(rng.uniform(e_min, e_max))
+    etas = [(0.9, 0.9), (1.0, 1.0), (0.5, 1.0), (1.0, 0.5), (0.3, 0.3)][int(rng.integers(0, 5))]
+    zero = np.zeros((1, t))
+    return MmpcProblem(p_ref=zero, alpha=[0.1], p_rn=[160.0], p_u_var=-tau, e_init=e_init,
+                       e_min=e_min, e_max=e_max, p_bn=float(rng.choice([0.5, 5.0, 30.0, 400.0])),
+                       eta_ch=etas[0], eta_dis=etas[1], dt_h=float(rng.choice([0.05, 0.25, 1.0])),
+                       role="slave", p_r_given=zero.copy())  # fmt: skip
+
+
+def _degenerate_slave() -> MmpcProblem:
+    """The review's instance where a node's sweep ends on a free tail at B with a negative
+    level before it (a tie the sweep resolves against the multipliers' signs): no interval
+    mixes its sides, the rounding does not meet the bound, and the tree must not close the
+    node as if it did (it hands the problem to the QPs)."""
+    zero = np.zeros((1, 4))
+    return MmpcProblem(p_ref=zero, alpha=[0.1], p_rn=[160.0],
+                       p_u_var=[331.91599782001066, 2.9063852273606017, 381.53929472106074,
+                                233.0477053192886],
+                       e_init=39.191264527991436, e_min=10.0, e_max=40.0, p_bn=30.0,
+                       eta_ch=1.0, eta_dis=0.5, dt_h=1.0, role="slave", p_r_given=zero.copy())  # fmt: skip
+
+
+def test_the_tree_s_plans_and_bounds_against_enumeration_on_small_odd_instances() -> None:
+    """Whatever the tree returns on 150 small instances (and the degenerate one): its bound
+    at most the enumerated optimum, its plan within the gap of it."""
+    from ger_abm.control.lagrange import slave_branch_and_bound
+
+    returned = 0
+    for prob in [_degenerate_slave(), *(_small_slave(s) for s in range(150))]:
+        out = slave_branch_and_bound(prob, 1e-4, 1e-3)
+        if out is None:
+            continue
+        returned += 1
+        best = _enumerated_optimum(prob)
+        p_b, value, bound, _ = out
+        scale = max(best, 1.0)
+        assert bound <= best + 1e-7 * scale, (bound, best)
+        assert bound <= value <= bound + _gap(value), (bound, value)  # what it claims
+        # (the enumeration's QPs are Clarabel's: a few 1e-6 kW^2 off near 0)
+        assert best - 1e-6 * scale - 1e-5 <= value <= best + _gap(best), (value, best)
+        e = energy_trajectory(p_b, prob.e_init, prob.dt_h, prob.eta_ch, prob.eta_dis)
+        tol_e = 1e-9 * prob.e_max
+        assert e.min() >= prob.e_min - tol_e and e.max() <= prob.e_max + tol_e
+        # A loose gap stops the tree with nodes open below its incumbent: its bound must
+        # still be one (the least of the open and closed nodes'), below the optimum.
+        loose = slave_branch_and_bound(prob, 0.3, 0.0)
+        if loose is not None:
+            assert loose[2] <= best + 1e-7 * scale
+            assert loose[2] <= loose[1] and loose[1] - loose[2] <= 0.3 * loose[1] + 1e-9
+    assert returned >= 120
+
+
+def test_the_tree_leaves_horizons_past_96_intervals_to_the_qps() -> None:
+    """Past 96 intervals a sweep costs too much for a tree of them (at 288 it was twice
+    as slow as the QP route): those problems go to the QPs at once."""
+    from ger_abm.control.lagrange import _BB_MAX_T, slave_branch_and_bound
+
+    for t, expect in ((_BB_MAX_T, True), (_BB_MAX_T + 1, False)):
+        probs = [random_slave(s, t=t, drain=-25.0, e_init=38.0) for s in range(6)]
+        hard = [p for p in probs if slave_plan(p) is None]
+        assert hard
+        assert any(slave_branch_and_bound(p, 1e-4, 1e-3) is not None for p in hard) == expect

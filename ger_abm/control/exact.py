@@ -541,8 +541,8 @@ def solve_exact(
             round-off, and a slave's branch and bound with taut strings for its QPs,
             proven within ``gap_rel`` / ``gap_abs`` (at most
             :data:`ger_abm.control.lagrange._BB_MAX_SWEEPS` of them, whatever
-            ``max_nodes``); ``extras["closed_form"]`` names the route, ``qp_solves`` is
-            0.  False solves every problem by the QPs.
+            ``max_nodes``, up to 96 intervals); ``extras["closed_form"]`` names the
+            route, ``qp_solves`` is 0.  False solves every problem by the QPs.
 
     Returns:
         (p_r (Ns, T) kW, p_b (T,) kW, converged, message, iterations, extras) with extras

@@ -6,8 +6,8 @@ problems have their decoupled optimum inside the energy bounds; most other slave
 touches E_min once or twice).  The plans here take a few hundred numpy operations each
 and are returned only with a certificate; where none holds,
 :func:`ger_abm.control.exact.solve_exact` goes on with Clarabel and its branch and bound,
-as before (a master whose bands cannot take its balance, a tree past its budget, a
-horizon past :data:`_SWEEP_MAX_T`).
+as before (a master whose bands cannot take its balance, a tree past its budget or a
+horizon past :data:`_BB_MAX_T`, a taut string's past :data:`_SWEEP_MAX_T`).
 
 * :func:`decoupled_plan`: drop the energy bounds (8), and (2)-(10) falls apart into one
   problem per interval.  A slave's buffer then takes its balance (4) within its rating,
@@ -117,8 +117,9 @@ def _response(
     minimised in closed form; the better side wins (ties to discharge: both are 0 there).
     ``side`` (broadcast with the rest): 1 keeps an interval to discharge (``p >= 0``), 0
     to charge (``p <= 0``), -1 lets the better side win (the default everywhere)."""
-    pd = np.clip(tau - lam / (2.0 * eta_dis), 0.0, p_bn)
-    pc = np.clip(tau - lam * (eta_ch / 2.0), -p_bn, 0.0)
+    # np.clip's values by minimum and maximum (its wrapper costs more than they do here)
+    pd = np.minimum(np.maximum(tau - lam / (2.0 * eta_dis), 0.0), p_bn)
+    pc = np.minimum(np.maximum(tau - lam * (eta_ch / 2.0), -p_bn), 0.0)
     qd = (pd - tau) ** 2 + lam * (pd / eta_dis)
     qc = (pc - tau) ** 2 + lam * (pc * eta_ch)
     take_d = qd <= qc if side is None else np.where(side < 0, qd <= qc, side == 1)
@@ -131,24 +132,17 @@ def _roots(c: np.ndarray, grid: np.ndarray, below: float, above: float) -> tuple
     ``S_j(lam) <= below`` (-inf if every grid value meets it, +inf if none does) and the
     largest with ``S_j(lam) >= above`` (+inf if every grid value meets it, -inf if none)."""
     n, g = c.shape
+    # below: the crossing lies between points count - 1 and count; above: count - 1 and
+    # count as well (the last point at or above is count - 1).  Both at once, (2, n).
+    count = np.stack([np.count_nonzero(c > below, axis=1), np.count_nonzero(c >= above, axis=1)])
+    i0 = np.minimum(np.maximum(count - 1, 0), g - 2)
     rows = np.arange(n)
-    out = []
-    for count, target, first, none in (
-        (np.count_nonzero(c > below, axis=1), below, -np.inf, np.inf),
-        (np.count_nonzero(c >= above, axis=1), above, np.inf, -np.inf),
-    ):
-        # below: the crossing lies between points count - 1 and count; above: count - 1
-        # and count as well (the last point at or above is count - 1)
-        i0 = np.clip(count - 1, 0, g - 2)
-        c0, c1 = c[rows, i0], c[rows, i0 + 1]
-        den = np.where(c0 > c1, c0 - c1, 1.0)
-        x = grid[i0] + (c0 - target) / den * (grid[i0 + 1] - grid[i0])
-        if first == -np.inf:
-            x = np.where(count == 0, first, np.where(count == g, none, x))
-        else:
-            x = np.where(count == g, first, np.where(count == 0, none, x))
-        out.append(x)
-    return out[0], out[1]
+    c0, c1 = c[rows, i0], c[rows, i0 + 1]
+    den = np.where(c0 > c1, c0 - c1, 1.0)
+    x = grid[i0] + (c0 - np.array([[below], [above]])) / den * (grid[i0 + 1] - grid[i0])
+    # no grid value above `below`: -inf; all of them: +inf (and alike for `above`)
+    x = np.where(count == 0, -np.inf, np.where(count == g, np.inf, x))
+    return x[0], x[1]
 
 
 def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
@@ -265,10 +259,15 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
     return None if bound is None else (p_b, value, bound)
 
 
-#: The most sweeps :func:`slave_branch_and_bound` takes (nodes and their roundings): on a
-#: 100-GER day's 388 problems it took 5 at the median and 23 at most.  Past it the QP
-#: route solves the problem.
+#: The most sweeps :func:`slave_branch_and_bound` takes (nodes and their roundings) at a
+#: horizon of up to 24 intervals, and fewer at longer ones (``2400 / T``, at least 16): a
+#: sweep's work grows with T.  On a 100-GER day's 388 problems (T = 24) it took 5 at the
+#: median and 23 at most.  Past it the QP route solves the problem.
 _BB_MAX_SWEEPS = 100
+#: The longest horizon the tree takes: on random E_max instances it was 2-3 times faster
+#: than the QP route at 24-96 intervals, as fast at 144, and at 288 (a sweep 80 ms) twice
+#: as slow, with up to 8 s spent before the QP route took over (a review's finding).
+_BB_MAX_T = 96
 #: The half-width of a jump's window in the grid of :class:`_SlaveTree`, relative to the
 #: jump's multiplier: wide enough for the sweep's roots to tell its ends apart, narrow
 #: enough that the multipliers it gives lose nothing of the bound that counts.
@@ -400,15 +399,17 @@ def slave_branch_and_bound(
     Returns:
         (p_b (T,) kW, its value (2) kW^2, the tree's lower bound kW^2, the sweeps taken)
         with the value within ``gap_rel`` (relative) or ``gap_abs`` (kW^2) of the bound,
-        as the QP route proves; None past :data:`_BB_MAX_SWEEPS` sweeps, where a sweep
+        as the QP route proves; None past its budget of sweeps (:data:`_BB_MAX_SWEEPS`)
+        or a horizon of :data:`_BB_MAX_T`, where a sweep
         finds no multipliers, or where a node's relaxed plan mixes no sides yet no
         rounding met its bound (round-off; the QP route then solves the problem).
     """
     assert problem.role == "slave"
-    if problem.horizon > _SWEEP_MAX_T:
-        return None
-    tree = _SlaveTree(problem)
     t = problem.horizon
+    if t > _BB_MAX_T:
+        return None
+    budget = max(16, _BB_MAX_SWEEPS * 24 // max(t, 24))
+    tree = _SlaveTree(problem)
     best_p: np.ndarray | None = None
     best = np.inf
     tried: set[bytes] = set()
@@ -446,7 +447,7 @@ def slave_branch_and_bound(
     if not visit(np.full(t, -1), -np.inf):
         return None
     while heap:
-        if tree.sweeps >= _BB_MAX_SWEEPS:
+        if tree.sweeps >= budget:
             return None
         bound, _, side, at_jump = heapq.heappop(heap)
         if bound >= best - tol(best):
