@@ -49,6 +49,7 @@ import numpy as np
 from ger_abm.errors import ConfigError, GerAbmError
 from ger_abm.io.network_toml import read_toml
 from ger_abm.io.scenarios import SCENARIO_DIR, load_scenario, resolve_scenario, shipped
+from ger_abm.sweep.store import current_umask
 
 __all__ = ["MARKER", "SCENARIO_DIR", "Figures", "NoFigures", "main", "parse_duration"]
 #: The file in every output folder that says ger-abm wrote it (JSON: the run's metadata).
@@ -512,12 +513,6 @@ def check_rrd(rrd: Path, out: Path, force: bool) -> None:
                           "replace it")  # fmt: skip
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def _write_marker(folder: Path, meta: dict[str, Any]) -> None:
     (folder / MARKER).write_text(json.dumps(meta, indent=2) + "\n")
 
@@ -659,7 +654,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial.", dir=out.parent))
         staged: Path | None = None
         try:
-            tmp.chmod(0o777 & ~_umask())  # mkdtemp's 0700 is for while it is being built
+            tmp.chmod(0o777 & ~current_umask())  # mkdtemp's 0700 is for while it is being built
             _write_marker(tmp, {**meta, "partial": None})
             if kind == "mmpc":
                 outcome = _run_mmpc(sc, tmp, seed, figures, stop)

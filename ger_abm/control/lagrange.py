@@ -36,8 +36,8 @@ horizon past :data:`_BB_MAX_T`, a taut string's past :data:`_SWEEP_MAX_T`).
   directions with a taut string at every node: a node's relaxation takes a free
   interval's cost at its convex envelope in the drain (the hull relaxation), its
   roundings fix every direction (a convex problem).  Proven within the QP route's gaps;
-  on a 100-GER day's 388 such problems 5 sweeps at the median, 3.6 ms against the QP
-  route's 9.9 ms (``benchmarks/bench_closed_form.py``).
+  on a 100-GER day's 388 such problems 5 sweeps at the median, 23 at most, in about a
+  third of the QP route's time (``benchmarks/bench_closed_form.py``).
 * :func:`master_plan`: a master whose ports can all stay in their bands has (2) = 0, and
   its tie-break stage is the same sweep, each interval's response now the ports' and the
   buffer's best split of the balance (4) at the price ``lam`` of the drain (:class:`_Ports`,
@@ -259,9 +259,10 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
     return None if bound is None else (p_b, value, bound)
 
 
-#: The most sweeps :func:`slave_branch_and_bound` takes (nodes and their roundings) at a
-#: horizon of up to 24 intervals, and fewer at longer ones (``2400 / T``, at least 16): a
-#: sweep's work grows with T.  On a 100-GER day's 388 problems (T = 24) it took 5 at the
+#: The sweeps (nodes and their roundings) after which :func:`slave_branch_and_bound` gives
+#: up (it finishes the node it is splitting: at most 3 more) at a horizon of up to 24
+#: intervals, and fewer at longer ones (``2400 / T``, at least 16): a sweep's work grows
+#: with T.  On a 100-GER day's 388 problems (T = 24) it took 5 at the
 #: median and 23 at most.  Past it the QP route solves the problem.
 _BB_MAX_SWEEPS = 100
 #: The longest horizon the tree takes: on random E_max instances it was 2-3 times faster
@@ -399,10 +400,11 @@ def slave_branch_and_bound(
     Returns:
         (p_b (T,) kW, its value (2) kW^2, the tree's lower bound kW^2, the sweeps taken)
         with the value within ``gap_rel`` (relative) or ``gap_abs`` (kW^2) of the bound,
-        as the QP route proves; None past its budget of sweeps (:data:`_BB_MAX_SWEEPS`)
-        or a horizon of :data:`_BB_MAX_T`, where a sweep
-        finds no multipliers, or where a node's relaxed plan mixes no sides yet no
-        rounding met its bound (round-off; the QP route then solves the problem).
+        as the QP route proves.  None (the QP route then solves the problem): past its
+        budget of sweeps (:data:`_BB_MAX_SWEEPS`) or a horizon of :data:`_BB_MAX_T`;
+        where a sweep finds no multipliers; where a node's relaxed plan mixes no sides
+        yet no rounding met its bound (round-off, or a tie the sweep resolved against
+        the multipliers' signs).
     """
     assert problem.role == "slave"
     t = problem.horizon
@@ -422,7 +424,8 @@ def slave_branch_and_bound(
 
     def visit(side: np.ndarray, parent: float) -> bool:
         """Bound and round a node; keep it open while it may hold a better plan.  False
-        where the sweep failed on a node that has plans."""
+        where the tree cannot go on: the sweep found no multipliers, or the node mixes
+        no sides and yet stays open."""
         nonlocal best, best_p, floor
         found = tree.node(side)
         if found is None:  # every node has plans (P_B = 0 keeps E at E_init)

@@ -51,14 +51,16 @@ def _atomic_write(path: Path, write: Any) -> None:
     tmp = Path(name)
     try:
         write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 is for while it is written
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp's 0600 is for while it is written
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
 
 
-def _umask() -> int:
+def current_umask() -> int:
+    """The process's umask (read by setting it and setting it back): the permissions a
+    file written under a temporary name gets once renamed, as ``open`` would give it."""
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
