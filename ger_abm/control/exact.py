@@ -2,8 +2,9 @@
 
 :func:`solve_exact` first tries the closed forms of :mod:`ger_abm.control.lagrange` (most
 of a network run's problems: the optimum without the energy bounds where it meets them, or
-a taut string through them), each returned only with a Lagrangian bound that proves it;
-the QPs below solve the rest.
+a taut string through them), each returned only with a Lagrangian bound that proves it,
+and for a slave near E_max the branch and bound below with a taut string at every node
+(:func:`ger_abm.control.lagrange.slave_branch_and_bound`); the QPs below solve the rest.
 
 Why Clarabel: it is an interior-point solver for convex QPs and second-order cones with a
 plain ``min 1/2 x'Px + q'x  s.t.  Ax + s = b, s in K`` interface over scipy sparse
