@@ -203,6 +203,31 @@ def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
     return lam
 
 
+def _within(drain: np.ndarray, hi_s: float, lo_s: float) -> bool:
+    """Whether S, the drain (T,) summed to each interval, stays within [A, B] = [lo_s,
+    hi_s] (round-off of :data:`_FEAS_REL` allowed)."""
+    s = np.cumsum(drain)
+    tol_s = _FEAS_REL * max(abs(hi_s), abs(lo_s), float(np.abs(s).max(initial=0.0)), 1.0)
+    return not (s.max() > hi_s + tol_s or s.min() < lo_s - tol_s)
+
+
+def _lagrangian_bound(cost: np.ndarray, lam: np.ndarray, hi_s: float, lo_s: float) -> float:
+    """The dual function at the step function ``lam`` (T,): each interval's least cost
+    plus ``lam g(p)`` (``cost``, T) less the bounds' multipliers times B and A (a lower
+    bound of every plan by weak duality, whatever ``lam`` is)."""
+    nu = lam - np.append(lam[1:], 0.0)  # lam(k) = sum_{j >= k} nu(j)
+    return float(np.sum(cost)) - float(np.sum(np.maximum(nu, 0.0)) * hi_s
+                                       + np.sum(np.minimum(nu, 0.0)) * lo_s)  # fmt: skip
+
+
+def _slave_kinks(tau: np.ndarray, bn: float, ec: float, ed: float) -> np.ndarray:
+    """Sorted multipliers where a slave interval's response changes piece (the kinks of
+    S(lam)): each side's rating and 0, and 0 itself (repeated points are harmless)."""
+    return np.sort(np.concatenate(
+        [2 * ed * (tau - bn), 2 * ed * tau, 2 * tau / ec, 2 * (tau + bn) / ec, [0.0]]
+    ))  # fmt: skip
+
+
 def _dual_gap_closes(
     problem: MmpcProblem, lam: np.ndarray, p_b: np.ndarray, cost: np.ndarray, value: float
 ) -> float | None:
@@ -216,13 +241,9 @@ def _dual_gap_closes(
     hi_s = (problem.e_init - problem.e_min) / dt
     lo_s = (problem.e_init - problem.e_max) / dt
     drain = buffer_drain(p_b, ec, ed)
-    s = np.cumsum(drain)
-    tol_s = _FEAS_REL * max(abs(hi_s), abs(lo_s), float(np.abs(s).max(initial=0.0)), 1.0)
-    if s.max() > hi_s + tol_s or s.min() < lo_s - tol_s:
+    if not _within(drain, hi_s, lo_s):
         return None
-    nu = lam - np.append(lam[1:], 0.0)  # lam(k) = sum_{j >= k} nu(j)
-    bound = float(np.sum(cost)) - float(np.sum(np.maximum(nu, 0.0)) * hi_s
-                                        + np.sum(np.minimum(nu, 0.0)) * lo_s)  # fmt: skip
+    bound = _lagrangian_bound(cost, lam, hi_s, lo_s)
     scale = value + float(np.sum(np.abs(lam * drain))) + 1.0
     if not (np.isfinite(bound) and np.isfinite(value)) or bound < value - _PROOF_REL * scale:
         return None
@@ -242,11 +263,7 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
         return None
     bn, ec, ed, dt = problem.p_bn, problem.eta_ch, problem.eta_dis, problem.dt_h
     tau = buffer_power_from_balance(problem.p_r_given, u_layer_power(problem.p_u_var, problem.p_ref))
-    # Where each interval's response changes piece (kinks of S(lam)): rating, 0 from each
-    # side, rating of the other side.
-    grid = np.sort(np.concatenate(  # repeated points are harmless (the same response)
-        [2 * ed * (tau - bn), 2 * ed * tau, 2 * tau / ec, 2 * (tau + bn) / ec, [0.0]]
-    ))  # fmt: skip
+    grid = _slave_kinks(tau, bn, ec, ed)
     drains = buffer_drain(_response(tau[:, None], grid, bn, ec, ed)[0], ec, ed)  # (T, G)
     free = buffer_drain(np.clip(tau, -bn, bn), ec, ed)  # lam = 0: each interval's own optimum
     lam = _sweep(grid, drains, free, (problem.e_init - problem.e_min) / dt,
@@ -323,10 +340,7 @@ class _SlaveTree:
         self.jump = _jump_price(tau, bn, ec, ed)
         self.jumps = ~np.isnan(self.jump)
         self.eps = _JUMP_WINDOW * np.maximum(np.abs(np.nan_to_num(self.jump)), 1.0)
-        # Each side's kinks (as in slave_plan), sorted once.
-        self.kinks = np.sort(np.concatenate(
-            [2 * ed * (tau - bn), 2 * ed * tau, 2 * tau / ec, 2 * (tau + bn) / ec, [0.0]]
-        ))  # fmt: skip
+        self.kinks = _slave_kinks(tau, bn, ec, ed)  # sorted once
         self.sweeps = 0
 
     def _string(self, side: np.ndarray) -> np.ndarray | None:
@@ -353,9 +367,7 @@ class _SlaveTree:
             return None
         tau, bn, ec, ed = self.tau, self.bn, self.ec, self.ed
         p, cost = _response(tau, lam, bn, ec, ed, side)
-        nu = lam - np.append(lam[1:], 0.0)  # as in _dual_gap_closes
-        bound = float(np.sum(cost)) - float(np.sum(np.maximum(nu, 0.0)) * self.hi_s
-                                            + np.sum(np.minimum(nu, 0.0)) * self.lo_s)  # fmt: skip
+        bound = _lagrangian_bound(cost, lam, self.hi_s, self.lo_s)
         inside = self.jumps & (side < 0) & (np.abs(lam - np.nan_to_num(self.jump)) < self.eps)
         if inside.any():  # the sides mixed as the grid interpolates them
             k = np.flatnonzero(inside)
@@ -373,9 +385,7 @@ class _SlaveTree:
         if lam is None:
             return None
         p = _response(self.tau, lam, self.bn, self.ec, self.ed, side)[0]
-        s = np.cumsum(buffer_drain(p, self.ec, self.ed))
-        tol = _FEAS_REL * max(abs(self.hi_s), abs(self.lo_s), float(np.abs(s).max(initial=0.0)), 1.0)
-        if s.max() > self.hi_s + tol or s.min() < self.lo_s - tol:
+        if not _within(buffer_drain(p, self.ec, self.ed), self.hi_s, self.lo_s):
             return None
         return p, float(np.sum((p - self.tau) ** 2))
 
