@@ -339,7 +339,8 @@ class _SlaveTree:
         tau, bn, ec, ed = self.tau, self.bn, self.ec, self.ed
         self.jump = _jump_price(tau, bn, ec, ed)
         self.jumps = ~np.isnan(self.jump)
-        self.eps = _JUMP_WINDOW * np.maximum(np.abs(np.nan_to_num(self.jump)), 1.0)
+        self._jump0 = np.nan_to_num(self.jump)  # 0 where none (masked by `jumps`)
+        self.eps = _JUMP_WINDOW * np.maximum(np.abs(self._jump0), 1.0)
         self.kinks = _slave_kinks(tau, bn, ec, ed)  # sorted once
         self.sweeps = 0
 
@@ -368,7 +369,7 @@ class _SlaveTree:
         tau, bn, ec, ed = self.tau, self.bn, self.ec, self.ed
         p, cost = _response(tau, lam, bn, ec, ed, side)
         bound = _lagrangian_bound(cost, lam, self.hi_s, self.lo_s)
-        inside = self.jumps & (side < 0) & (np.abs(lam - np.nan_to_num(self.jump)) < self.eps)
+        inside = self.jumps & (side < 0) & (np.abs(lam - self._jump0) < self.eps)
         if inside.any():  # the sides mixed as the grid interpolates them
             k = np.flatnonzero(inside)
             start, end = self.jump[k] - self.eps[k], self.jump[k] + self.eps[k]
