@@ -59,6 +59,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 DAY = ROOT / "ger_abm" / "scenarios" / "ten_ger_day.toml"
 PARTS = ("mmpc", "tracking", "variation", "messages")
+#: the solve worker's CPU time (beside the model's run, not a part of its wall time)
+WORKER_CPU = "mmpc worker (cpu, beside the run)"
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: GERs per master (each master has a grid port).
 PER_MASTER = 10
@@ -158,7 +160,8 @@ def big_arrays(model: Any, n: int, m: int) -> list[tuple[str, tuple[int, ...], f
     return sorted(found, key=lambda x: -x[2])
 
 
-def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool) -> None:
+def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool,
+          workers: int | None = None) -> None:
     t_start = time.perf_counter()
     import resource
 
@@ -169,7 +172,7 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
     sc = scale_scenario(n, hours, seed)
     gen_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    model = GridModel(sc)
+    model = GridModel(sc, solve_workers=workers)
     build_s = time.perf_counter() - t0
     if build_only:
         import resource
@@ -196,6 +199,8 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         run_cpu_s = time.process_time() - cpu0
     total_s = time.perf_counter() - t_start
     ru = resource.getrusage(resource.RUSAGE_SELF)
+    pool = model.solve_pool  # its worker has ended with the run and said its peak
+    worker_rss = pool.stats["worker_peak_rss_mb"] if pool else 0.0
     out = {
         "n": n,
         "edges": len(sc.edges),
@@ -210,6 +215,8 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         "events": res.events,
         "messages": res.messages.get("sent", 0),
         "peak_rss_mb": ru.ru_maxrss / 1024,  # KB on Linux
+        "worker_rss_mb": worker_rss,
+        "worker": dict(pool.stats) if pool else None,
         "vm_hwm_mb": _status_mb("VmHWM"),
         "rss_imports_mb": rss_imports,
         "timings_s": dict(res.timings_s),
@@ -236,6 +243,7 @@ def run_child(n: int, hours: float, args: argparse.Namespace, profile: str | Non
         cmd += ["--profile-to", profile]
     if args.build_only:
         cmd += ["--build-only"]
+    cmd += ["--workers-to", args.solve_workers]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
                           timeout=args.timeout or None)  # fmt: skip
@@ -284,6 +292,9 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "events": r["events"],
             "messages": r["messages"],
             "peak_rss_mb": round(r["peak_rss_mb"], 1),
+            "worker_rss_mb": round(r.get("worker_rss_mb", 0.0), 1),
+            "worker_cpu_s": round(t.get(WORKER_CPU, 0.0), 2),
+            "worker_taken": int((r.get("worker") or {}).get("taken", 0)),
             "rss_imports_mb": round(r["rss_imports_mb"], 1),
             **{f"{p}_s": round(t.get(p, 0.0), 2) for p in PARTS},
             "rest_s": round(rest, 2),
@@ -297,12 +308,13 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
-    cols = ["N", "edges", "sim_h", "runs", "wall_s", "cpu_s", "process_s", "events", "peak_rss_mb",
+    cols = ["N", "edges", "sim_h", "runs", "wall_s", "cpu_s", "process_s", "events", "peak_rss_mb", "worker_rss_mb", "worker_cpu_s",
             *(f"{p}_s" for p in PARTS), "rest_s", "residual_kwh", "wall_per_day_s",
             "exp_wall"]  # fmt: skip
     head = {"wall_s": "wall_s(run)", "cpu_s": "cpu_s(run)", "process_s": "wall_s(proc)",
             "wall_per_day_s": "s/24h",
-            "peak_rss_mb": "peakRSS_MB", "residual_kwh": "residual_kWh"}  # fmt: skip
+            "peak_rss_mb": "peakRSS_MB", "worker_rss_mb": "workerRSS_MB",
+            "worker_cpu_s": "worker_cpu", "residual_kwh": "residual_kWh"}  # fmt: skip
     cells = [[head.get(c, c) for c in cols]]
     for r in rows:
         cells.append([f"{r[c]:,}" if isinstance(r[c], int) and not isinstance(r[c], bool)
@@ -419,6 +431,10 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=15, help="functions listed per profile")
     ap.add_argument("--child", nargs=3, metavar=("N", "HOURS", "SEED"), help=argparse.SUPPRESS)
     ap.add_argument("--profile-to", help=argparse.SUPPRESS)
+    ap.add_argument("--workers-to", default="auto", help=argparse.SUPPRESS)
+    ap.add_argument("--solve-workers", default="auto", choices=("auto", "0", "1"),
+                    help="GridModel(solve_workers=...): the MMPC solve worker (auto: the "
+                    "model's default, one from 100 GERs on two CPUs)")  # fmt: skip
     ap.add_argument(
         "--build-only",
         action="store_true",
@@ -439,7 +455,8 @@ def main() -> None:
         return
     if args.child:
         n, h, s = args.child
-        child(int(n), float(h), int(s), args.profile_to, args.build_only)
+        child(int(n), float(h), int(s), args.profile_to, args.build_only,
+              None if args.workers_to == "auto" else int(args.workers_to))
         return
 
     sizes = ints(args.sizes)
@@ -477,7 +494,8 @@ def main() -> None:
         med = {**med, "runs": len(runs), "wall_min": min(walls), "wall_max": max(walls),
                "wall_median": statistics.median(walls)}  # fmt: skip
         results.append(med)
-        parts = ", ".join(f"{k} {v:.2f} s" for k, v in med["timings_s"].items())
+        parts = ", ".join(f"{k} {v:.2f} s" for k, v in med["timings_s"].items()
+                          if k != WORKER_CPU)
         rest = med["wall_s"] - sum(med["timings_s"].get(p, 0.0) for p in PARTS)
         print(f"N = {n:,}: {med['edges']:,} edges, {med['masters']} master(s), {med['hours']:g} h; "
               f"model's run {med['wall_s']:.2f} s (median of {len(runs)}), build "
@@ -487,6 +505,13 @@ def main() -> None:
               f"residual {med['residual_kwh']:.2e} kWh; {med['message']}", flush=True)  # fmt: skip
         print(f"  wall by part: {parts}; the rest (the kernel and the processes' plumbing) "
               f"{rest:.2f} s", flush=True)  # fmt: skip
+        if med.get("worker"):
+            w = med["worker"]
+            print(f"  solve worker: {w['taken']:.0f} of {w['submitted']:.0f} problems handed "
+                  f"over taken ({w['claimed']:.0f} claimed by the run first, "
+                  f"{w['mismatched']:.0f} posed otherwise, {w['to_qps']:.0f} to the QPs); its "
+                  f"CPU {w['worker_cpu_s']:.2f} s, peak RSS {med['worker_rss_mb']:.0f} MB; "
+                  f"the run waited {w['wait_s']:.2f} s on it", flush=True)  # fmt: skip
         print_big(med["big"])
         if not med["success"]:
             print("  NOTE: the run did not succeed (see the message above)")
@@ -512,8 +537,9 @@ def main() -> None:
     for n, (t, mb) in TARGETS.items():
         r = next((x for x in results if x["n"] == n), None)
         if r is not None:
+            both = r["peak_rss_mb"] + r.get("worker_rss_mb", 0.0)
             print(f"target N = {n:,}: {per_hour(r) * 24:.0f} s per day [<= {t:.0f} s], "
-                  f"peak {r['peak_rss_mb']:.0f} MB [<= {mb:.0f} MB]"
+                  f"peak {both:.0f} MB (the run's and its solve worker's) [<= {mb:.0f} MB]"
                   + (" (peak of the shorter run)" if r["hours"] < 24 else ""))  # fmt: skip
     worst = max(r["residual_kwh"] for r in results)
     print(f"largest energy residual {worst:.2e} kWh [target <= 1e-6 at every size]")

@@ -8,7 +8,8 @@ ten-GER day's first 6 h with ``uniform`` and ``normal`` jitter and 5 % loss, and
 :class:`~ger_abm.engine.SimulationResult` (every array by dtype, shape and bytes; dicts,
 tuples and scalars by their ``repr``), the message counters, the message log, the event
 log and the network report included.  Only ``wall_s`` and the values of ``timings_s`` (wall
-times) are left out.
+times) are left out, and its solve worker's key (the results are the same with or without
+one: 100 GERs start one by default).
 
 Usage (the package imported is the one on ``PYTHONPATH``; run it once per revision and
 compare the two files, or give ``--against`` a file written before)::
@@ -69,14 +70,15 @@ def digest(v: Any) -> str:
 
 
 def result_hashes(res: Any) -> dict[str, str]:
-    """One hash per field of a SimulationResult (``timings_s``: its keys only)."""
+    """One hash per field of a SimulationResult (``timings_s``: its keys only, but the
+    solve worker's, which is there only where a worker ran)."""
     out: dict[str, str] = {}
     for f in dataclasses.fields(res):
         if f.name in SKIP:
             continue
         v = getattr(res, f.name)
         if f.name == "timings_s":
-            v = sorted(v)
+            v = sorted(k for k in v if not k.startswith("mmpc worker"))
         out[f.name] = digest(v)
     if res.message_log is not None:  # per column as well, to name what differs
         for k, v in res.message_log.items():

@@ -336,14 +336,16 @@ def _run_network(sc: Any, raw: dict[str, Any], tmp: Path, args: argparse.Namespa
         status(now_ms, until_ms)
 
     watch = tick if bar.enabled or status.path is not None else None
-    res = GridModel(sc, seed=seed).run(progress=watch, should_stop=stop)
+    workers = None if args.solve_workers == "auto" else int(args.solve_workers)
+    res = GridModel(sc, seed=seed, solve_workers=workers).run(progress=watch, should_stop=stop)
     if res.t_ms.size == 0:
         return _Outcome(partial=True, empty=True, where="before the first 3-min interval completed")
     off = None
     compare = bool(raw.get("case", {}).get("compare_without", False))
     if compare and not stop():
         status.phase = "without"
-        off = GridModel(nc.without_sharing(sc), seed=seed).run(progress=watch, should_stop=stop)
+        off = GridModel(nc.without_sharing(sc), seed=seed, solve_workers=workers).run(
+            progress=watch, should_stop=stop)
         if off.t_ms.size == 0:
             off = None  # stopped as it started: as if it never had
     nc.write_timeseries_csv(res, tmp / "timeseries.csv")
@@ -803,6 +805,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--status", metavar="FILE",
                      help="rewrite FILE with the simulated time reached (JSON) every 15 "
                      "simulated minutes, for scripts that watch a run")  # fmt: skip
+    run.add_argument("--solve-workers", choices=("auto", "0", "1"), default="auto",
+                     help="a second process solving the MMPC ahead of the agents (the same "
+                     "results, bit for bit); auto: from 100 GERs on, with two CPUs")  # fmt: skip
     run.set_defaults(func=cmd_run)
     lst = sub.add_parser("list", help="list the shipped scenarios")
     lst.set_defaults(func=cmd_list)

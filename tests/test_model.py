@@ -772,3 +772,30 @@ def test_messages_in_flight_at_the_end_are_not_reported_delivered() -> None:
     assert res.network["delay_ms"]["max"] < TRACKING_PERIOD_MS
     assert res.network["delay_ms"]["count"] == res.messages["delivered"] == (~on).sum()
     assert set(res.message_log["status"][on]) == {"in_flight"}
+
+
+def test_an_agent_s_problem_is_built_again_only_from_other_inputs() -> None:
+    """GerAgent.mmpc_problem keeps its last problem: the same slots, E_init bits, given
+    ports and fault limits give the same object (the solve worker's and the agent's are
+    then one); any of them changed gives a new problem built from it."""
+    sc = random_scenario(3, n=5)
+    model = GridModel(sc, solve_workers=0)
+    agent = model.ger_agents[1]  # a slave
+    slots = np.arange(sc.horizon)
+    first = agent.mmpc_problem(slots, 20.0, {})
+    assert agent.mmpc_problem(np.arange(sc.horizon), 20.0, {}) is first
+    e = agent.ports[0][1]
+    given = {e: np.full(sc.horizon, 3.0)}
+    changed = [
+        agent.mmpc_problem(slots + 1, 20.0, {}),
+        agent.mmpc_problem(slots, float(np.nextafter(20.0, 21.0)), {}),
+        agent.mmpc_problem(slots, 20.0, given),
+    ]
+    agent.port_limits = {e: 5.0}
+    changed.append(agent.mmpc_problem(slots, 20.0, given))
+    agent.port_limits, agent.p_bn_limit = {}, 10.0
+    changed.append(agent.mmpc_problem(slots, 20.0, given))
+    for a, b in zip([first, *changed], changed, strict=False):
+        assert a is not b and not a.identical(b)
+    assert changed[1].e_init == np.nextafter(20.0, 21.0)
+    assert changed[3].p_rn[0] == 5.0 and changed[4].p_bn == 10.0

@@ -553,7 +553,7 @@ def solve_exact(
     if not (isinstance(max_nodes, int) and max_nodes >= 2):
         raise ConfigError([f"max_nodes = {max_nodes!r} must be an int >= 2"], "solve_exact")
     if closed_form:
-        exact = _closed_form(problem, gap_rel, gap_abs)
+        exact = closed_form_solution(problem, gap_rel, gap_abs)
         if exact is not None:
             return exact
     ns, t = problem.n_ports, problem.horizon
@@ -615,8 +615,8 @@ def solve_exact(
     )
 
 
-def _closed_form(
-    problem: MmpcProblem, gap_rel: float, gap_abs: float
+def closed_form_solution(
+    problem: MmpcProblem, gap_rel: float = 1e-4, gap_abs: float = 1e-3
 ) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]] | None:
     """:func:`solve_exact`'s result from a plan of :mod:`ger_abm.control.lagrange`, proven
     optimal without a QP, or None (the QPs solve the problem).  A slave's branch and bound

@@ -42,6 +42,7 @@ __all__ = [
     "objective_terms",
     "port_band",
     "shifted_plan",
+    "solve_closed_form",
     "solve_mmpc",
     "u_layer_power",
 ]
@@ -95,6 +96,31 @@ def solve_mmpc(
         )
     else:
         raise ConfigError([f"method = {method!r} must be 'ga' or 'exact'"], "solve_mmpc")
+    return _finished(problem, method, t0, (p_r, p_b, ok, msg, n_it, extras))
+
+
+def solve_closed_form(
+    problem: MmpcProblem, gap_rel: float = 1e-4, gap_abs: float = 1e-3
+) -> MmpcResult | None:
+    """``solve_mmpc(problem, "exact", gap_rel=..., gap_abs=...)`` where a closed form of
+    :mod:`ger_abm.control.lagrange` proves the plan (the same result, bit for bit, but
+    ``solve_time_s``); None where the exact solve would need its QPs.
+
+    A pure function of the problem and the gaps (the QP route's solver cache plays no
+    part in it), so it can be computed anywhere, ahead of time: the engine's solve
+    worker (:mod:`ger_abm.engine.solve_pool`) does.
+    """
+    from ger_abm.control.exact import closed_form_solution
+
+    t0 = time.perf_counter()
+    out = closed_form_solution(problem, gap_rel, gap_abs)
+    return None if out is None else _finished(problem, "exact", t0, out)
+
+
+def _finished(problem: MmpcProblem, method: str, t0: float, out: tuple) -> MmpcResult:
+    """A solver's ``(p_r, p_b, ok, message, iterations, extras)`` post-processed by
+    :func:`finish_plan`, timed from ``t0``."""
+    p_r, p_b, ok, msg, n_it, extras = out
     return finish_plan(
         problem,
         p_r,

@@ -206,6 +206,24 @@ class MmpcProblem:
             return np.zeros(self.n_ports)
         return np.asarray(1.0 / self.alpha)
 
+    def identical(self, other: MmpcProblem) -> bool:
+        """The same problem to the last bit: every array's dtype, shape and bytes, every
+        number's bits (0.0 is not -0.0), the same role.  What a solve is a pure function of
+        (``==`` on floats would take -0.0 for 0.0)."""
+        for name in _FIELDS:
+            a, b = getattr(self, name), getattr(other, name)
+            if type(a) is not type(b):
+                return False
+            if isinstance(a, np.ndarray):
+                if a.dtype != b.dtype or a.shape != b.shape or a.tobytes() != b.tobytes():
+                    return False
+            elif isinstance(a, float):
+                if a.hex() != b.hex():
+                    return False
+            elif a != b:
+                return False
+        return True
+
     @property
     def bound_tol(self) -> float:
         """kWh, the tolerance of (14)."""

@@ -34,7 +34,9 @@ import functools
 import gc
 import logging
 import math
+import os
 import time
+import weakref
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any
@@ -78,10 +80,14 @@ from ger_abm.engine.protocol import (
     TrackingPolicy,
 )
 from ger_abm.engine.recorder import COLUMNS, Column, MessageLog, Recorder, message_report
+from ger_abm.engine.solve_pool import SolvePool
 from ger_abm.engine.spec import MIN_RATING, GerSpec, NetworkScenario
 from ger_abm.engine.timing import Clock, Delay, Ticker
+from ger_abm.errors import ConfigError
 
 log = logging.getLogger("ger_abm")
+#: the fewest GERs for which a model starts its solve worker by default (``solve_workers``)
+AUTO_WORKER_GERS = 100
 
 
 class GerAgent(FixedAgent):
@@ -123,6 +129,7 @@ class GerAgent(FixedAgent):
         self._edges = model.scenario.edges
         self._ports_cache: tuple[np.ndarray | None, list[np.ndarray], np.ndarray,
                                  np.ndarray] | None = None  # fmt: skip
+        self._problem_memo: tuple[tuple[Any, ...], MmpcProblem] | None = None
         protocol.bind(AgentHost(model, index))
 
     def _port_table(self) -> tuple[np.ndarray | None, list[np.ndarray], np.ndarray, np.ndarray]:
@@ -175,7 +182,18 @@ class GerAgent(FixedAgent):
         """Its problem (2)-(10) over ``slots``; ``from_masters`` maps an edge to the power
         its master's plan puts into this GER (a slave's given ports; the others carry their
         reference within the port's rating).  Built by :meth:`MmpcProblem.prechecked`:
-        everything but ``e_init`` and the given ports comes from the checked scenario."""
+        everything but ``e_init`` and the given ports comes from the checked scenario.
+
+        The last problem built is kept with what it was built from (``slots``, the bits
+        of ``e_now_kwh``, the given ports' bits, its converters' fault limits): asked
+        again with the same, it is returned again (the solve worker's and the agent's
+        are then one object)."""
+        key = (slots.tobytes(), float(e_now_kwh).hex(),
+               tuple((e, a.tobytes()) for e, a in sorted(from_masters.items())),
+               tuple(sorted(self.port_limits.items())), self.p_bn_limit)  # fmt: skip
+        memo = self._problem_memo
+        if memo is not None and memo[0] == key:
+            return memo[1]
         g = self.spec
         p_ref, alpha, p_rn = self.port_data(slots)
         given = None
@@ -185,12 +203,14 @@ class GerAgent(FixedAgent):
                 if kind == "edge" and k in from_masters:
                     given[row] = from_masters[k]
             alpha = np.maximum(alpha, 0.0)
-        return MmpcProblem.prechecked(
+        problem = MmpcProblem.prechecked(
             p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=_cyc(g.p_u_var_kw, slots),
             e_init=e_now_kwh, e_min=g.e_min_kwh, e_max=g.e_max_kwh,
             p_bn=g.p_bn_kw if self.p_bn_limit is None else max(self.p_bn_limit, MIN_RATING),
             eta_ch=g.eta_ch, eta_dis=g.eta_dis, dt_h=0.25, role=g.role, p_r_given=given,
         )  # fmt: skip
+        self._problem_memo = (key, problem)
+        return problem
 
     def solve(
         self, problem: MmpcProblem, method: str, options: dict[str, object], seed: int,
@@ -249,6 +269,13 @@ class AgentHost:
     def agreed(self, giver: int, receiver: int, kw: float) -> None:
         if not self._model.offline[self.index]:
             self._model.ports.agreed(self.index, giver, receiver, kw)
+
+
+def _plan_for(t0: int, start: float, data: np.ndarray) -> np.ndarray:
+    """A master's plan (its first slot from ``start``) on the slots of a slave's tick at
+    ``t0``: shifted by the slots between them, last slot held."""
+    shift = max(round((t0 - start) / MMPC_PERIOD_MS), 0)
+    return data[np.minimum(shift + np.arange(data.size), data.size - 1)]
 
 
 def _cyc(profile: np.ndarray, slots: np.ndarray) -> np.ndarray:
@@ -386,6 +413,11 @@ class GridModel(mesa.Model):
         protocol: a factory ``(agent_index) -> SharingProtocol`` (default: the paper's FCS).
         columns: what to record per interval (default
             :data:`~ger_abm.engine.recorder.COLUMNS`; add a :class:`Column` for more).
+        solve_workers: 1: a second process solves the MMPC problems by their closed forms
+            ahead of the agents (:mod:`ger_abm.engine.solve_pool`; the results are the same
+            bits as without it); 0: none; None (default): one where the exact method runs
+            its closed forms, the network has at least :data:`AUTO_WORKER_GERS` GERs and
+            this process may use two CPUs.
     """
 
     def __init__(
@@ -395,7 +427,11 @@ class GridModel(mesa.Model):
         tracking: dict[str, TrackingPolicy] | None = None,
         protocol: Callable[[int], SharingProtocol] | None = None,
         columns: tuple[Column, ...] = COLUMNS,
+        solve_workers: int | None = None,
     ) -> None:
+        if solve_workers not in (None, 0, 1) or isinstance(solve_workers, bool):
+            raise ConfigError([f"solve_workers = {solve_workers!r} must be 0, 1 or None "
+                               "(one where it pays)"], "GridModel")  # fmt: skip
         policies: dict[str, TrackingPolicy] = {"none": NoSharing()}
         policies.update(tracking or {})
         scenario.validate(known_tracking=("flc", *policies))
@@ -523,6 +559,12 @@ class GridModel(mesa.Model):
         self._masters = [  # each agent's neighbouring masters
             [j for j in self.neighbours[i] if gers[j].role == "master"] for i in range(n)
         ]
+        # each agent's ports to a master, in port order: (edge, master)
+        self._master_ports = [
+            [(e, m) for kind, e, _ in a.ports if kind == "edge"
+             for m in (self.ports.other_end(e, a.index),) if gers[m].role == "master"]
+            for a in self.ger_agents
+        ]  # fmt: skip
         self.mmpc_superseded = 0  # solves that finished after a later one was in force
         self._flc_started = np.full(n, -1, dtype=np.int64)  # latest exchange begun
         self.flc_skipped = 0  # delayed exchange starts overtaken by a later one
@@ -537,6 +579,9 @@ class GridModel(mesa.Model):
             self.fleet.e_min, self.fleet.e_max, self.faults.log, band,
         )
         self._interval_t0 = 0
+        self.solve_pool = self._solve_pool(solve_workers)
+        # slave -> master -> (period, start, data) of the plan it sent last (for the pool)
+        self._plans_sent: list[dict[int, tuple[int, float, np.ndarray]]] = [{} for _ in range(n)]
 
     def _handler(self, protocol: SharingProtocol) -> Callable[[Message], None]:
         """An agent's deliveries: plans to the MMPC coordination, the rest to its protocol;
@@ -643,6 +688,67 @@ class GridModel(mesa.Model):
             self._u_cycle = table
         return np.asarray(self._u_cycle[:, slot % self._u_cycle.shape[1]])
 
+    def _solve_pool(self, workers: int | None) -> SolvePool | None:
+        """The solve worker, started now (its imports take a second, beside the build),
+        where ``workers`` asks for one or (None) it pays; stopped at the run's end."""
+        sc = self.scenario
+        closed = sc.mmpc_method == "exact" and sc.mmpc_options.get("closed_form", True)
+        if workers is None:
+            try:
+                cpus = len(os.sched_getaffinity(0))
+            except AttributeError:  # not Linux
+                cpus = os.cpu_count() or 1
+            workers = int(bool(closed) and self.n_agents >= AUTO_WORKER_GERS and cpus >= 2)
+        if not workers or not closed:
+            return None
+        pool = SolvePool(float(sc.mmpc_options.get("gap_rel", 1e-4)),  # type: ignore[arg-type]
+                         float(sc.mmpc_options.get("gap_abs", 1e-3)))  # type: ignore[arg-type]  # fmt: skip
+        pool.start()
+        weakref.finalize(self, pool.close)
+        return pool
+
+    def _speculate(self, agents: list[int], t0: int, e_read: np.ndarray,
+                   ks: dict[int, int]) -> None:  # fmt: skip
+        """Hand the problems ``agents`` will pose at their tick (``ks``) to the solve
+        worker: a master's and a master-less slave's are known now (the slaves' in the
+        index order they solve in)."""
+        pool = self.solve_pool
+        assert pool is not None
+        horizon = np.arange(self.scenario.horizon)
+        items = [(i, (ks[i], t0), self.ger_agents[i].mmpc_problem(ks[i] + horizon,
+                                                                  float(e_read[i]), {}))
+                 for i in agents]  # fmt: skip
+        pool.submit(items)
+
+    def _speculate_slaves(self, slaves: list[int]) -> None:
+        """Hand the worker the problems of ``slaves`` (waiting, with masters) whose every
+        master has sent its plan for the period they wait for: the problem each will pose
+        if those plans arrive in time (if not, it poses another, and solves it itself)."""
+        pool = self.solve_pool
+        assert pool is not None
+        items = []
+        horizon = np.arange(self.scenario.horizon)
+        for j in slaves:
+            waiting = self._waiting.get(j)
+            if waiting is None:
+                continue
+            k, t0, e_init = waiting
+            given: dict[int, np.ndarray] = {}
+            for e, m in self._master_ports[j]:
+                held = self._received[j].get(m, {}).get(k)
+                if held is None:
+                    sent = self._plans_sent[j].get(m)
+                    if sent is None or sent[0] != k:
+                        break
+                    held = sent[1:]
+                start, data = held
+                assert data is not None
+                given[e] = _plan_for(t0, start, data)
+            else:
+                items.append((j, (k, t0), self.ger_agents[j].mmpc_problem(k + horizon, e_init,
+                                                                          given)))  # fmt: skip
+        pool.submit(items)
+
     def _mmpc_step(self, agents: np.ndarray, ks: np.ndarray) -> None:
         """The agents' 15-min ticks: every plan in force runs on to its next slot; every
         ``mmpc_period_ms`` masters solve and send their plans, slaves wait for them."""
@@ -686,16 +792,28 @@ class GridModel(mesa.Model):
             ks = np.full(agents.size, now // MMPC_PERIOD_MS)
         self.advance_to_now()
         e_read = self.faults.measured(self.fleet.e_b)  # what the sensors read
+        pool = self.solve_pool
+        if pool is not None and pool.ready:
+            tick = {int(i): int(k) for i, k in zip(agents, ks, strict=True)}
+            role = {i: self.ger_agents[i].role for i in tick}
+            self._speculate([i for i in tick if role[i] == "master"]
+                            + sorted(i for i in tick if role[i] == "slave" and not self._masters[i]),
+                            now, e_read, tick)  # fmt: skip
         for i, k in zip(agents, ks, strict=True):
             if self.ger_agents[i].role == "master":
                 self._decide(self.ger_agents[i], int(k), now, float(e_read[i]), {})
         deadline = self.scenario.timing.plan_deadline_ms
+        slaves = []
         for i, k in zip(agents, ks, strict=True):
             if self.ger_agents[i].role == "slave":
                 self._waiting[int(i)] = (int(k), now, float(e_read[i]))
                 self.kernel.call_at(now + deadline, Priority.FOLLOW,
                                     functools.partial(self._plan_deadline, int(i), int(k)))  # fmt: skip
-                self._check_plans(int(i))
+                slaves.append(int(i))
+        if pool is not None and pool.ready:
+            self._speculate_slaves([i for i in slaves if self._masters[i]])
+        for i in slaves:
+            self._check_plans(i)
 
     def _decide(self, agent: GerAgent, k: int, t0: int, e_init: float,
                 given: dict[int, np.ndarray]) -> None:  # fmt: skip
@@ -716,7 +834,10 @@ class GridModel(mesa.Model):
         fault = self.faults.solver_fault(agent.index) if self.faults.specs else None
         compute = sc.timing.mmpc_compute.draw(self.mmpc_compute_rngs[agent.index])
         if fault is None:
-            res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
+            pool = self.solve_pool
+            got = None if pool is None else pool.take(agent.index, (k, t0), problem)
+            res = (got if isinstance(got, MmpcResult)
+                   else agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since))  # fmt: skip
             self.invariants.finite("the MMPC plan (P_R, P_B)", np.append(res.p_r, res.p_b),
                                    self.kernel.now_ms, ger=agent.index)  # fmt: skip
         else:  # the solver fails, or runs into its time budget and is abandoned
@@ -771,13 +892,22 @@ class GridModel(mesa.Model):
         p_r = master.p_r_from(slot)
         start = float(self.plans.t0_ms[i] + slot * MMPC_PERIOD_MS)
         now = self.kernel.now_ms
+        pool = self.solve_pool
+        waiting = []
         for row, (kind, e, _sign) in enumerate(master.ports):
             if kind != "edge":
                 continue
             j = self.ports.other_end(e, i)
             if self.ger_agents[j].role == "slave":
                 self.plan_stats["sent"] += 1
-                self.net.send(Message("plan", i, j, now, k, start, data=-p_r[row]))
+                data = -p_r[row]
+                self.net.send(Message("plan", i, j, now, k, start, data=data))
+                if pool is not None:
+                    self._plans_sent[j][i] = (k, start, data)
+                    if j in self._waiting:
+                        waiting.append(j)
+        if waiting and pool is not None and pool.ready:
+            self._speculate_slaves(waiting)
 
     def _on_plan(self, msg: Message) -> None:
         """A master's plan reaches a slave."""
@@ -823,10 +953,7 @@ class GridModel(mesa.Model):
             self._solved_period[i] = k
             agent = self.ger_agents[i]
             given: dict[int, np.ndarray] = {}
-            for kind, e, _sign in agent.ports:
-                m = self.ports.other_end(e, i) if kind == "edge" else -1
-                if m < 0 or self.ger_agents[m].role != "master":
-                    continue
+            for e, m in self._master_ports[i]:
                 held = self._received[i].get(m, {})
                 period = max((p for p in held if p <= k), default=None)
                 if period is None:
@@ -836,8 +963,7 @@ class GridModel(mesa.Model):
                     del held[p]
                 start, data = held[period]
                 assert data is not None
-                shift = max(round((t0 - start) / MMPC_PERIOD_MS), 0)  # to its own slots
-                given[e] = data[np.minimum(shift + np.arange(data.size), data.size - 1)]
+                given[e] = _plan_for(t0, start, data)
                 self._plan_used(i, m, now, "plan" if period == k else "previous, shifted")
             self._decide(agent, k, t0, e_init, given)
         self.apply_slots()
@@ -1160,6 +1286,10 @@ class GridModel(mesa.Model):
                     break
         finally:
             gc.unfreeze()
+            if self.solve_pool is not None:  # its process ends with the run
+                self.solve_pool.close()
+                self.timings["mmpc worker (cpu, beside the run)"] = self.solve_pool.stats[
+                    "worker_cpu_s"]
         # Close the last interval at exactly `end` (the kernel stops before its events).
         self._advance_to(end)
         self._close_period()

@@ -24,9 +24,11 @@ def run_summary(kind: str, sc: Any, raw: dict[str, Any], seed: int) -> dict[str,
         from ger_abm.engine import GridModel
         from ger_abm.studies import network_case as nc
 
-        res = GridModel(sc, seed=seed).run()
+        # A sweep runs its runs side by side on the cores: no solve worker per run.
+        res = GridModel(sc, seed=seed, solve_workers=0).run()
         compare = bool(raw.get("case", {}).get("compare_without", False))
-        off = GridModel(nc.without_sharing(sc), seed=seed).run() if compare else None
+        off = (GridModel(nc.without_sharing(sc), seed=seed, solve_workers=0).run()
+               if compare else None)  # fmt: skip
         return nc.scenario_summary(sc, res, off, seed, compare)
     if kind == "device":
         from ger_abm.studies import device_case

@@ -1,0 +1,173 @@
+"""The solve worker: a process that solves MMPC problems by their closed forms ahead of the
+engine (:mod:`ger_abm.engine.solve_pool` starts it and holds the protocol's other end).
+
+Run as ``python -m ger_abm._solve_worker READ_FD WRITE_FD``: it reads and writes pickled
+tuples, each framed by its length (:class:`Frames`), on two pipes, and imports only
+:mod:`ger_abm.control` (no engine, no Mesa, no SimPy).
+
+From the engine:
+    ``("batch", [(seq, problem), ...], gap_rel, gap_abs)`` problems to solve;
+    ``("claim", [seq, ...])`` the engine solves these itself: skip them;
+    ``("stop",)``: it answers ``("bye", peak_rss_mb)`` (its own peak, ``VmHWM``) and ends.
+To the engine:
+    ``("hello", info)`` once, at the start (its ``ger_abm`` and numpy, so the engine can
+    check they are its own: the results must be the same bits);
+    ``("start", seq)`` before it solves ``seq``; ``("done", seq, result, cpu_s)`` after
+    (``result``: the :class:`~ger_abm.control.problem.MmpcResult`, or None where the
+    closed forms do not prove a plan and the QPs must); ``("dropped", lo, hi)`` when it is
+    through with the batch of ``seq`` in ``range(lo, hi)``.
+
+Order: the oldest batch first, each from its end (the engine works from its front), and a
+batch is dropped at its first item the engine has claimed: the engine has come that far.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import select
+import struct
+import sys
+import time
+from collections import deque
+from typing import Any
+
+_HEAD = struct.Struct("<I")
+_CHUNK = 1 << 20
+
+
+class Frames:
+    """Length-framed pickles on a pipe: :meth:`send` writes one whole (blocking);
+    :meth:`read` returns every message that has arrived, without waiting (``block``: waits
+    for at least one).  One ``os.read`` takes many messages at once, and asking costs a
+    system call, not a selector (``multiprocessing``'s ``poll`` builds one a call)."""
+
+    def __init__(self, read_fd: int | None = None, write_fd: int | None = None) -> None:
+        self.read_fd, self.write_fd = read_fd, write_fd
+        self._buf = bytearray()
+        if read_fd is not None:
+            os.set_blocking(read_fd, False)
+
+    @staticmethod
+    def frame(msg: tuple[Any, ...]) -> bytes:
+        data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+        return _HEAD.pack(len(data)) + data
+
+    def send(self, msg: tuple[Any, ...]) -> None:
+        self.send_bytes(self.frame(msg))
+
+    def send_bytes(self, data: bytes) -> None:
+        assert self.write_fd is not None
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self.write_fd, view):]
+
+    def read(self, block: bool = False, timeout: float | None = None) -> list[tuple[Any, ...]]:
+        """Every whole message that has arrived (EOFError: the other end has closed);
+        with ``block``, waits for one (at most ``timeout`` s, then returns what it has)."""
+        assert self.read_fd is not None
+        fd, buf = self.read_fd, self._buf
+        out = self._parse()
+        while True:
+            if block and not out and not select.select([fd], [], [], timeout)[0]:
+                return out
+            try:
+                chunk = os.read(fd, _CHUNK)
+            except BlockingIOError:
+                if block and not out:
+                    continue
+                return out
+            if not chunk:
+                raise EOFError("the pipe's other end has closed")
+            buf += chunk
+            out += self._parse()
+            if len(chunk) < _CHUNK and (out or not block):
+                return out
+
+    def _parse(self) -> list[tuple[Any, ...]]:
+        buf, out, at = self._buf, [], 0
+        while len(buf) - at >= 4:
+            (size,) = _HEAD.unpack_from(buf, at)
+            if len(buf) - at - 4 < size:
+                break
+            out.append(pickle.loads(buf[at + 4 : at + 4 + size]))
+            at += 4 + size
+        if at:
+            del buf[:at]
+        return out
+
+    def close(self) -> None:
+        for fd in (self.read_fd, self.write_fd):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self.read_fd = self.write_fd = None
+
+
+def serve(pipe: Frames) -> None:
+    """The worker's loop, until ``("stop",)`` or the engine's end of the pipe closes."""
+    import numpy as np
+
+    import ger_abm
+    from ger_abm.control.mmpc import solve_closed_form
+
+    pipe.send(("hello", {"ger_abm": ger_abm.__file__, "numpy": np.__version__,
+                         "python": sys.version}))  # fmt: skip
+    batches: deque[list[Any]] = deque()  # [items, next index from the end, gaps]
+    claimed: set[int] = set()
+
+    def take(messages: list[tuple[Any, ...]]) -> bool:
+        for msg in messages:
+            if msg[0] == "stop":
+                pipe.send(("bye", _peak_rss_mb()))
+                return False
+            if msg[0] == "batch":
+                batches.append([msg[1], len(msg[1]) - 1, msg[2], msg[3]])
+            elif msg[0] == "claim":
+                claimed.update(msg[1])
+        return True
+
+    try:
+        while True:
+            if not take(pipe.read(block=not batches)):
+                return
+            if not batches:
+                continue
+            batch = batches[0]
+            items, at = batch[0], batch[1]
+            if at < 0 or items[at][0] in claimed:  # done, or the engine has come this far
+                batches.popleft()
+                claimed.difference_update(seq for seq, _ in items)
+                pipe.send(("dropped", items[0][0], items[-1][0] + 1))
+                continue
+            batch[1] = at - 1
+            seq, problem = items[at]
+            pipe.send(("start", seq))
+            t0 = time.process_time()
+            result = solve_closed_form(problem, batch[2], batch[3])
+            pipe.send(("done", seq, result, time.process_time() - t0))
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the engine has gone
+        return
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident set since it started (Linux's ``VmHWM``; 0 elsewhere).
+    Not ``ru_maxrss``: that keeps the parent's size from before ``exec``."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def main(argv: list[str]) -> None:
+    serve(Frames(int(argv[0]), int(argv[1])))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

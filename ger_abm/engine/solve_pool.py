@@ -1,0 +1,326 @@
+"""Speculative MMPC solves on a second core: the engine's side of the solve worker.
+
+The problems a network poses at one MMPC instant are known before the engine gets to them:
+every master's and every master-less slave's at the tick, a slave's with masters as soon as
+its last master's plan is sent (the plan it will solve with is in the message).  The
+engine hands them to a worker process (:mod:`ger_abm._solve_worker`), which solves them by
+the closed forms (:func:`ger_abm.control.mmpc.solve_closed_form`, a pure function of the
+problem) from the end of each batch while the engine goes on from its front; when the
+engine comes to solve one, it takes the worker's result if the problem it poses is the
+one handed over, to the last bit (:meth:`MmpcProblem.identical`), else it solves it itself.
+The worker's result is the engine's own, bit for bit (but ``solve_time_s``), so a run is
+the same with or without the worker; what the closed forms cannot prove goes to the
+engine's own QPs and solver caches, as it would without the worker.
+
+Nothing waits on the worker but a problem it has started: the engine claims what it
+reaches first, and the worker drops the rest of a batch there.  Messages to the worker are
+written by a thread, so the engine never blocks on a full pipe; a worker that fails or does
+not answer is given up (the engine solves everything, with a warning).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ger_abm._solve_worker import Frames
+from ger_abm.control.problem import MmpcProblem, MmpcResult
+
+log = logging.getLogger(__name__)
+
+#: what :meth:`SolvePool.take` returns where the engine solves the problem itself
+MISS = object()
+#: pipe buffer, bytes (Linux caps it at /proc/sys/fs/pipe-max-size, 1 MiB by default)
+_PIPE_BYTES = 1 << 20
+_F_SETPIPE_SZ = 1031
+#: s: a worker on one problem this long is given up (a closed form takes milliseconds)
+STUCK_S = 30.0
+
+
+def _widen(fd: int) -> None:
+    try:
+        import fcntl
+
+        fcntl.fcntl(fd, _F_SETPIPE_SZ, _PIPE_BYTES)
+    except (OSError, ImportError):  # not Linux, or over the cap: the default size
+        pass
+
+
+class SolvePool:
+    """One solve worker and the bookkeeping of what it has been given.
+
+    Args:
+        gap_rel, gap_abs: the exact solve's proof gaps (the scenario's ``[mmpc]``).
+    """
+
+    def __init__(self, gap_rel: float = 1e-4, gap_abs: float = 1e-3) -> None:
+        self.gap_rel, self.gap_abs = float(gap_rel), float(gap_abs)
+        self._seq = 0
+        self._pending: dict[int, tuple[int, Any, MmpcProblem]] = {}  # agent -> (seq, key, problem)
+        self._results: dict[int, MmpcResult | None] = {}
+        self._started: set[int] = set()
+        self._mine: set[int] = set()  # seqs the engine claimed (their results are dropped)
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._inbox: Frames | None = None
+        self._out: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._writer: threading.Thread | None = None
+        self._ready = False
+        self.dead = False
+        #: counters: problems handed over, taken from the worker, solved by the engine
+        #: (claimed before the worker got to them), mismatched (the problem posed was not
+        #: the one handed over), left to the QPs; the worker's CPU seconds; the engine's
+        #: seconds waiting on a problem the worker had started
+        self.stats: dict[str, float] = {"submitted": 0, "taken": 0, "claimed": 0,
+                                        "mismatched": 0, "to_qps": 0, "worker_cpu_s": 0.0,
+                                        "wait_s": 0.0, "worker_peak_rss_mb": 0.0}  # fmt: skip
+
+    # ------------------------------------------------------------------ the process
+
+    def start(self) -> None:
+        """Start the worker (it imports :mod:`ger_abm.control`, about a second, while the
+        engine goes on; nothing is handed over before it has said hello)."""
+        if self._proc is not None or self.dead:
+            return
+        to_r, to_w = os.pipe()
+        from_r, from_w = os.pipe()
+        for fd in (to_w, from_w):
+            _widen(fd)
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])  # the ger_abm this engine runs
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "ger_abm._solve_worker", str(to_r), str(from_w)],
+                pass_fds=(to_r, from_w), env=env, stdin=subprocess.DEVNULL,
+                start_new_session=True,  # a Ctrl-C at the terminal is the engine's to handle
+            )  # fmt: skip
+        except OSError as exc:
+            os.close(to_w)
+            os.close(from_r)
+            self._give_up(f"could not start the solve worker: {exc}")
+            return
+        finally:
+            os.close(to_r)
+            os.close(from_w)
+        self._inbox = Frames(read_fd=from_r)
+        outbox = Frames(write_fd=to_w)
+
+        def write() -> None:  # os.write lets go of the GIL while the pipe is full
+            try:
+                while (data := self._out.get()) is not None:
+                    outbox.send_bytes(data)
+            except OSError:
+                pass
+            finally:
+                outbox.close()
+
+        self._writer = threading.Thread(target=write, name="solve-pool-writer", daemon=True)
+        self._writer.start()
+
+    def close(self) -> None:
+        """Stop the worker: ask it to (it says its peak memory and ends), wait two seconds
+        for that, then kill it."""
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        self._out.put(Frames.frame(("stop",)))
+        self._out.put(None)  # the writer ends after the stop
+        deadline = time.perf_counter() + 2.0
+        while self._inbox is not None and not self.dead and time.perf_counter() < deadline:
+            try:  # what is still on its way, up to the worker's goodbye
+                if any(m[0] == "bye" for m in self._read_all()):
+                    break
+            except (EOFError, OSError):
+                break
+        self._end(proc)
+
+    def _end(self, proc: subprocess.Popen[bytes] | None, kill: bool = False) -> None:
+        if proc is not None:
+            if kill:
+                proc.kill()
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if self._writer is not None:
+            self._writer.join(timeout=2.0)
+            self._writer = None
+        if self._inbox is not None:
+            self._inbox.close()
+            self._inbox = None
+        self._ready = False
+        self._pending.clear()
+        self._results.clear()
+        self._started.clear()
+        self._mine.clear()
+
+    def _give_up(self, why: str) -> None:
+        """The worker is no use (it failed, hangs, or runs other code): kill it; the
+        engine solves everything from now on."""
+        if not self.dead:
+            log.warning("%s; the engine solves every MMPC problem itself", why)
+        self.dead = True
+        proc, self._proc = self._proc, None
+        self._out.put(None)
+        self._end(proc, kill=True)
+
+    @property
+    def ready(self) -> bool:
+        """The worker has said hello (what it has sent so far is read)."""
+        if self._proc is not None and not self.dead:
+            self._drain()
+        return self._ready
+
+    def _send(self, msg: tuple[Any, ...]) -> None:
+        self._out.put(Frames.frame(msg))
+
+    def _handle(self, msg: tuple[Any, ...]) -> None:
+        kind = msg[0]
+        if kind == "done":
+            seq = msg[1]
+            self._started.discard(seq)
+            self.stats["worker_cpu_s"] += msg[3]
+            if seq in self._mine:
+                self._mine.discard(seq)
+            else:
+                self._results[seq] = msg[2]
+        elif kind == "bye":
+            self.stats["worker_peak_rss_mb"] = msg[1]
+        elif kind == "dropped":  # the worker is through with that batch
+            mine = self._mine
+            for seq in range(msg[1], msg[2]):
+                mine.discard(seq)
+        elif kind == "start":
+            if msg[1] not in self._mine:
+                self._started.add(msg[1])
+        elif kind == "hello":
+            import ger_abm
+
+            info = msg[1]
+            if info["ger_abm"] != ger_abm.__file__ or info["numpy"] != np.__version__:
+                self._give_up(f"the solve worker runs {info['ger_abm']} with numpy "
+                              f"{info['numpy']}, not {ger_abm.__file__} with {np.__version__}")  # fmt: skip
+            else:
+                self._ready = True
+
+    def _read_all(self) -> list[tuple[Any, ...]]:
+        assert self._inbox is not None
+        msgs = self._inbox.read(block=True, timeout=0.5)
+        for msg in msgs:
+            self._handle(msg)
+        return msgs
+
+    def _drain(self, block: bool = False) -> None:
+        """Read what the worker has sent (with ``block``, wait up to a second for it)."""
+        inbox = self._inbox
+        if inbox is None or self.dead:
+            return
+        try:
+            for msg in inbox.read(block, timeout=1.0):
+                self._handle(msg)
+        except (EOFError, OSError) as exc:
+            self._give_up(f"the solve worker stopped ({type(exc).__name__})")
+
+    # ------------------------------------------------------------------ the engine's side
+
+    def submit(self, items: list[tuple[int, Any, MmpcProblem]]) -> None:
+        """Hand over ``(agent, key, problem)`` items, in the order the engine expects to
+        solve them; ``key`` says which of the agent's solves it is (a later item of the
+        same agent replaces an earlier one)."""
+        if self._proc is None or self.dead:
+            return
+        if not self.ready or not items:
+            return
+        batch, stale = [], []
+        for agent, key, problem in items:
+            old = self._pending.get(agent)
+            if old is not None:
+                stale.append(old[0])
+            seq = self._seq
+            self._seq += 1
+            self._pending[agent] = (seq, key, problem)
+            batch.append((seq, problem))
+        for seq in stale:
+            self._release(seq)
+        if stale:
+            self._send(("claim", stale))
+        self._send(("batch", batch, self.gap_rel, self.gap_abs))
+        self.stats["submitted"] += len(batch)
+
+    def _release(self, seq: int) -> None:
+        """The engine will not take ``seq``'s result: drop it, or mark it to be dropped."""
+        if self._results.pop(seq, MISS) is MISS:
+            self._mine.add(seq)
+            self._started.discard(seq)
+
+    def take(self, agent: int, key: Any, problem: MmpcProblem) -> MmpcResult | object:
+        """The worker's result for the problem ``agent`` poses now (its solve ``key``), or
+        :data:`MISS`: the engine solves it itself (nothing was handed over for it, it was
+        not this problem, the worker had not started it, or the QPs must solve it)."""
+        spec = self._pending.pop(agent, None)
+        if spec is None:
+            return MISS
+        seq, want, handed = spec
+        if want != key or (problem is not handed and not problem.identical(handed)):
+            self.stats["mismatched"] += 1
+            self._claim(seq)
+            return MISS
+        self._drain()
+        if seq not in self._results and seq in self._started:
+            t0 = time.perf_counter()
+            while seq not in self._results and seq in self._started and not self.dead:
+                self._drain(block=True)
+                if time.perf_counter() - t0 > STUCK_S:
+                    self._give_up(f"the solve worker has been on one problem for {STUCK_S:g} s")
+            self.stats["wait_s"] += time.perf_counter() - t0
+        if seq in self._results:
+            result = self._results.pop(seq)
+            if result is None:
+                self.stats["to_qps"] += 1
+                return MISS
+            self.stats["taken"] += 1
+            return result
+        self.stats["claimed"] += 1
+        self._claim(seq)
+        return MISS
+
+    def _claim(self, seq: int) -> None:
+        self._release(seq)
+        if not self.dead:
+            self._send(("claim", [seq]))
+
+    def settle(self, timeout: float = 30.0) -> bool:
+        """Wait (up to ``timeout`` s) until the worker has answered for every problem
+        handed over and not claimed; whether it has (for tests and benchmarks)."""
+        deadline = time.perf_counter() + timeout
+        while not self.dead and time.perf_counter() < deadline:
+            self._drain()
+            if all(seq in self._results for seq, _, _ in self._pending.values()):
+                return True
+            self._drain(block=True)
+        return False
+
+    def wait_ready(self, timeout: float = 30.0) -> bool:
+        """Wait (up to ``timeout`` s) for the worker's hello; whether it came."""
+        deadline = time.perf_counter() + timeout
+        while self._proc is not None and not self.dead and not self._ready:
+            if time.perf_counter() > deadline:
+                break
+            self._drain(block=True)
+        return self._ready
+
+    def forget(self, agent: int) -> None:
+        """``agent`` will not solve what was handed over for it (it went offline)."""
+        spec = self._pending.pop(agent, None)
+        if spec is not None:
+            self._claim(spec[0])

@@ -1,0 +1,96 @@
+"""Whole runs with and without the solve worker are the same, bit for bit: every recorded
+column, every message, every plan's use, every event; on the scale benchmark's meshed
+network (100 GERs, 10 masters), also with lossy links (plans lost: slaves pose problems
+other than the ones handed over) and with compute times (masters conclude later)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ger_abm.engine import GridModel, LinkSpec, NetworkScenario
+from ger_abm.engine.timing import Delay
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _bench_scale() -> Any:
+    spec = importlib.util.spec_from_file_location("bench_scale", ROOT / "benchmarks" / "bench_scale.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def mesh(n: int = 100, hours: float = 2.0) -> NetworkScenario:
+    return _bench_scale().scale_scenario(n, hours, 1)
+
+
+def run(sc: NetworkScenario, workers: int) -> tuple[Any, dict[str, float] | None]:
+    model = GridModel(sc, solve_workers=workers)
+    pool = model.solve_pool
+    if pool is not None:  # from the first tick on (it starts beside the build)
+        assert pool.wait_ready(60.0)
+    res = model.run()
+    return res, (dict(pool.stats) if pool is not None else None)
+
+
+def assert_same_run(a: Any, b: Any) -> None:
+    ka, kb = a.arrays(), b.arrays()
+    assert ka.keys() == kb.keys()
+    for k in ka:
+        assert ka[k].tobytes() == kb[k].tobytes(), k
+    for k in a.message_log:
+        assert np.asarray(a.message_log[k]).tobytes() == np.asarray(b.message_log[k]).tobytes(), k
+    for f in ("plans", "mmpc_failures", "event_log", "messages", "events", "ledger",
+              "energy_residual_kwh", "success", "network"):  # fmt: skip
+        x, y = getattr(a, f), getattr(b, f)
+        if f == "ledger":
+            assert all(x[k].tobytes() == y[k].tobytes() for k in x), f
+        elif f == "network":
+            assert repr(x) == repr(y), f
+        else:
+            assert x == y, f
+
+
+def test_the_meshed_network_with_and_without_the_worker() -> None:
+    sc = mesh()
+    serial, none = run(sc, 0)
+    spec, stats = run(sc, 1)
+    assert none is None and stats is not None
+    assert stats["taken"] > 400, stats  # most of its 800 problems came from the worker
+    assert stats["mismatched"] == 0
+    assert_same_run(serial, spec)
+
+
+def _lossy(sc: NetworkScenario, loss: float) -> NetworkScenario:
+    edges = tuple(dataclasses.replace(e, link=LinkSpec(latency_ms=40, jitter="exponential",
+                                                       jitter_ms=30.0, loss=loss))
+                  for e in sc.edges)  # fmt: skip
+    return dataclasses.replace(sc, edges=edges)
+
+
+@pytest.mark.parametrize("loss", [0.3])
+def test_lost_plans_make_other_problems_and_the_runs_stay_the_same(loss: float) -> None:
+    sc = _lossy(mesh(), loss)
+    serial, _ = run(sc, 0)
+    spec, stats = run(sc, 1)
+    assert stats is not None and stats["mismatched"] > 0, stats  # posed with an older plan
+    assert serial.plans["missing_used_previous"] + serial.plans["missing_used_own_ref"] > 0
+    assert_same_run(serial, spec)
+
+
+def test_compute_times_and_the_worker() -> None:
+    sc = mesh()
+    timing = dataclasses.replace(sc.timing, mmpc_compute=Delay(ms=200, jitter="uniform",
+                                                               jitter_ms=400.0))  # fmt: skip
+    sc = dataclasses.replace(sc, timing=timing)
+    serial, _ = run(sc, 0)
+    spec, stats = run(sc, 1)
+    assert stats is not None and stats["taken"] > 0
+    assert_same_run(serial, spec)

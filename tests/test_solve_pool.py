@@ -1,0 +1,191 @@
+"""The solve worker (ger_abm._solve_worker) and the engine's side of it
+(ger_abm.engine.solve_pool): its results are solve_mmpc's, bit for bit; a problem posed
+otherwise, one the closed forms cannot prove, a dead or foreign worker all fall back to
+the engine's own solve."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+
+import numpy as np
+import pytest
+
+import ger_abm
+from ger_abm._solve_worker import Frames
+from ger_abm.control import MmpcProblem, MmpcResult, solve_mmpc
+from ger_abm.control.exact import closed_form_solution
+from ger_abm.control.mmpc import solve_closed_form
+from ger_abm.engine.solve_pool import MISS, SolvePool
+from tests.conftest import random_master
+from tests.test_lagrange import _busy_master, _quiet_master, random_slave
+
+
+def same_bits(a: MmpcResult, b: MmpcResult) -> bool:
+    """Every field of two results the same to the last bit, but the wall time."""
+    for f in dataclasses.fields(MmpcResult):
+        if f.name == "solve_time_s":
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            if x.dtype != y.dtype or x.shape != y.shape or x.tobytes() != y.tobytes():
+                return False
+        elif isinstance(x, float):
+            if x.hex() != y.hex():
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def problems() -> list[MmpcProblem]:
+    """Slaves of every route (decoupled, E_min's taut string, E_max's tree) and masters."""
+    out = [random_slave(s, drain=d) for s in range(6) for d in (0.0, 25.0, -25.0)]
+    out += [random_master(s) for s in range(6)]
+    out += [_busy_master(s) for s in range(3)] + [_quiet_master(s) for s in range(3)]
+    return out
+
+
+@pytest.fixture
+def pool():  # type: ignore[no-untyped-def]
+    p = SolvePool()
+    p.start()
+    assert p.wait_ready(60.0), "the worker did not say hello"
+    yield p
+    p.close()
+
+
+def test_frames_carry_messages_whole_across_reads() -> None:
+    r, w = os.pipe()
+    out, inn = Frames(write_fd=w), Frames(read_fd=r)
+    try:
+        assert inn.read() == []
+        big = ("big", b"x" * 70_000)  # more than a pipe holds at once (64 KiB)
+        import threading
+
+        t = threading.Thread(target=lambda: [out.send(m) for m in (("a", 1), big, ("b", [2]))])
+        t.start()
+        got: list[tuple[object, ...]] = []
+        while len(got) < 3:
+            got += inn.read(block=True, timeout=5.0)
+        t.join()
+        assert got == [("a", 1), big, ("b", [2])]
+        assert inn.read(block=True, timeout=0.05) == []  # nothing more: a timeout, no error
+        out.close()
+        with pytest.raises(EOFError):
+            inn.read(block=True, timeout=5.0)
+    finally:
+        inn.close()
+        out.close()
+
+
+def test_solve_closed_form_is_solve_mmpc_where_a_closed_form_proves_the_plan() -> None:
+    routes = set()
+    for prob in problems():
+        res = solve_closed_form(prob)
+        ref = solve_mmpc(prob, "exact")
+        if res is None:
+            assert "closed_form" not in ref.extras
+            continue
+        routes.add(res.extras["closed_form"])
+        assert same_bits(res, ref)
+    assert routes == {"decoupled", "taut string", "branch and bound"}
+
+
+def test_the_worker_s_results_are_the_engine_s_bit_for_bit(pool: SolvePool) -> None:
+    probs = problems()
+    pool.submit([(i, ("k", i), p) for i, p in enumerate(probs)])
+    assert pool.settle(60.0)
+    for i, prob in enumerate(probs):
+        got = pool.take(i, ("k", i), prob)
+        if closed_form_solution(prob) is None:
+            assert got is MISS
+            continue
+        assert isinstance(got, MmpcResult)
+        assert same_bits(got, solve_mmpc(prob, "exact"))
+    st = pool.stats
+    assert st["taken"] + st["to_qps"] == len(probs) and st["to_qps"] >= 1
+    assert st["worker_cpu_s"] > 0
+
+
+def test_a_problem_posed_otherwise_is_not_taken(pool: SolvePool) -> None:
+    prob = random_slave(1)
+    pool.submit([(0, "k", prob), (1, "k", prob)])
+    assert pool.settle(60.0)
+    other = dataclasses.replace(prob, e_init=np.nextafter(prob.e_init, 99.0))
+    assert pool.take(0, "k", other) is MISS  # one ulp of E_init
+    assert pool.take(1, "another solve", prob) is MISS  # another key
+    assert pool.stats["mismatched"] == 2 and pool.stats["taken"] == 0
+    assert pool.take(0, "k", prob) is MISS  # taken once at most
+
+
+def test_identical_tells_every_bit() -> None:
+    prob = random_slave(2)
+    assert prob.identical(dataclasses.replace(prob))
+    assert not prob.identical(dataclasses.replace(prob, e_min=prob.e_min + 1.0))
+    zero = dataclasses.replace(prob, e_min=0.0)
+    assert not zero.identical(dataclasses.replace(prob, e_min=-0.0))  # 0.0 == -0.0, not the bits
+    bumped = prob.p_u_var.copy()
+    bumped[5] = np.nextafter(bumped[5], np.inf)
+    assert not prob.identical(dataclasses.replace(prob, p_u_var=bumped))
+    assert not random_master(0).identical(dataclasses.replace(random_master(0), tie_break=0.0))
+
+
+def test_what_the_engine_reaches_first_it_solves_itself(pool: SolvePool) -> None:
+    probs = [random_slave(s, drain=-25.0) for s in range(40)]  # trees: milliseconds each
+    pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+    first = pool.take(0, "k", probs[0])  # at once: the worker starts from the end
+    assert first is MISS and pool.stats["claimed"] == 1
+    assert pool.settle(60.0)
+    taken = [pool.take(i, "k", p) for i, p in enumerate(probs[1:], 1)]
+    assert all(isinstance(t, MmpcResult) or t is MISS for t in taken)
+    assert pool.stats["taken"] >= 1
+
+
+def test_a_dead_worker_is_given_up_and_the_engine_solves(pool: SolvePool,
+                                                         caplog: pytest.LogCaptureFixture) -> None:  # fmt: skip
+    assert pool._proc is not None
+    pool._proc.kill()
+    pool._proc.wait()
+    prob = random_slave(3)
+    with caplog.at_level(logging.WARNING):
+        pool.submit([(0, "k", prob)])
+        assert pool.take(0, "k", prob) is MISS
+    assert pool.dead and "the engine solves every MMPC problem itself" in caplog.text
+    pool.close()  # and closing after is fine
+
+
+def test_a_worker_running_other_code_is_given_up(monkeypatch: pytest.MonkeyPatch,
+                                                caplog: pytest.LogCaptureFixture) -> None:  # fmt: skip
+    p = SolvePool()
+    p.start()
+    monkeypatch.setattr(ger_abm, "__file__", "/elsewhere/ger_abm/__init__.py")
+    with caplog.at_level(logging.WARNING):
+        assert not p.wait_ready(60.0)
+    assert p.dead and "/elsewhere/" in caplog.text
+    p.close()
+
+
+def test_close_ends_the_worker_and_says_its_memory(pool: SolvePool) -> None:
+    proc = pool._proc
+    pool.submit([(0, "k", random_slave(4))])
+    pool.close()
+    assert proc is not None and proc.poll() is not None
+    assert pool.stats["worker_peak_rss_mb"] > 10
+    pool.close()
+
+
+def test_the_model_takes_0_1_or_none() -> None:
+    from ger_abm.engine import GridModel
+    from ger_abm.errors import ConfigError
+    from tests.engine_helpers import random_scenario
+
+    sc = random_scenario(0, n=4)
+    for bad in (2, -1, True, "1"):
+        with pytest.raises(ConfigError, match="solve_workers"):
+            GridModel(sc, solve_workers=bad)  # type: ignore[arg-type]
+    assert GridModel(sc).solve_pool is None  # 4 GERs: not worth a process
+    model = GridModel(sc, solve_workers=1)
+    assert model.solve_pool is not None
+    model.solve_pool.close()
