@@ -42,11 +42,15 @@ class Frames:
     for at least one).  One ``os.read`` takes many messages at once, and asking costs a
     system call, not a selector (``multiprocessing``'s ``poll`` builds one a call)."""
 
-    def __init__(self, read_fd: int | None = None, write_fd: int | None = None) -> None:
+    def __init__(self, read_fd: int | None = None, write_fd: int | None = None,
+                 post: bool = False) -> None:  # fmt: skip
         self.read_fd, self.write_fd = read_fd, write_fd
         self._buf = bytearray()
+        self._out = bytearray()  # posted, not yet written
         if read_fd is not None:
             os.set_blocking(read_fd, False)
+        if post and write_fd is not None:  # post() and flush() never wait
+            os.set_blocking(write_fd, False)
 
     @staticmethod
     def frame(msg: tuple[Any, ...]) -> bytes:
@@ -61,6 +65,25 @@ class Frames:
         view = memoryview(data)
         while view:
             view = view[os.write(self.write_fd, view):]
+
+    def post(self, data: bytes) -> None:
+        """Queue ``data`` (a :meth:`frame`) and write what the pipe takes now, never
+        waiting; the rest goes with the next :meth:`flush` (for a non-blocking pipe)."""
+        self._out += data
+        self.flush()
+
+    def flush(self, timeout: float | None = 0.0) -> bool:
+        """Write what is posted, waiting up to ``timeout`` s for room (None: as long as it
+        takes); whether all of it is written."""
+        out, fd = self._out, self.write_fd
+        assert fd is not None
+        while out:
+            try:
+                del out[: os.write(fd, out)]
+            except BlockingIOError:
+                if timeout == 0.0 or not select.select([], [fd], [], timeout)[1]:
+                    return False
+        return True
 
     def read(self, block: bool = False, timeout: float | None = None) -> list[tuple[Any, ...]]:
         """Every whole message that has arrived (EOFError: the other end has closed);

@@ -14,18 +14,17 @@ engine's own QPs and solver caches, as it would without the worker.
 
 Nothing waits on the worker but a problem it has started: the engine claims what it
 reaches first, and the worker drops the rest of a batch there.  Messages to the worker are
-written by a thread, so the engine never blocks on a full pipe; a worker that fails or does
-not answer is given up (the engine solves everything, with a warning).
+written without waiting (what a full pipe cannot take goes with the engine's next call to
+the pool), so the engine never blocks on a pipe; a worker that fails or does not answer is
+given up (the engine solves everything, with a warning).
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import queue
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -71,8 +70,7 @@ class SolvePool:
         self._mine: set[int] = set()  # seqs the engine claimed (their results are dropped)
         self._proc: subprocess.Popen[bytes] | None = None
         self._inbox: Frames | None = None
-        self._out: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
-        self._writer: threading.Thread | None = None
+        self._outbox: Frames | None = None
         self._ready = False
         self.dead = False
         #: counters: problems handed over, taken from the worker, solved by the engine
@@ -112,19 +110,8 @@ class SolvePool:
             os.close(to_r)
             os.close(from_w)
         self._inbox = Frames(read_fd=from_r)
-        outbox = Frames(write_fd=to_w)
-
-        def write() -> None:  # os.write lets go of the GIL while the pipe is full
-            try:
-                while (data := self._out.get()) is not None:
-                    outbox.send_bytes(data)
-            except OSError:
-                pass
-            finally:
-                outbox.close()
-
-        self._writer = threading.Thread(target=write, name="solve-pool-writer", daemon=True)
-        self._writer.start()
+        # Written without waiting: what the pipe cannot take yet goes at the next call.
+        self._outbox = Frames(write_fd=to_w, post=True)
 
     def close(self) -> None:
         """Stop the worker: ask it to (it says its peak memory and ends), wait two seconds
@@ -132,8 +119,9 @@ class SolvePool:
         proc, self._proc = self._proc, None
         if proc is None:
             return
-        self._out.put(Frames.frame(("stop",)))
-        self._out.put(None)  # the writer ends after the stop
+        if self._outbox is not None:
+            self._outbox.post(Frames.frame(("stop",)))
+            self._outbox.flush(timeout=2.0)
         deadline = time.perf_counter() + 2.0
         while self._inbox is not None and not self.dead and time.perf_counter() < deadline:
             try:  # what is still on its way, up to the worker's goodbye
@@ -152,9 +140,9 @@ class SolvePool:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        if self._writer is not None:
-            self._writer.join(timeout=2.0)
-            self._writer = None
+        if self._outbox is not None:
+            self._outbox.close()
+            self._outbox = None
         if self._inbox is not None:
             self._inbox.close()
             self._inbox = None
@@ -171,7 +159,6 @@ class SolvePool:
             log.warning("%s; the engine solves every MMPC problem itself", why)
         self.dead = True
         proc, self._proc = self._proc, None
-        self._out.put(None)
         self._end(proc, kill=True)
 
     @property
@@ -182,7 +169,11 @@ class SolvePool:
         return self._ready
 
     def _send(self, msg: tuple[Any, ...]) -> None:
-        self._out.put(Frames.frame(msg))
+        if self._outbox is not None:
+            try:
+                self._outbox.post(Frames.frame(msg))
+            except OSError as exc:  # BrokenPipeError: it has gone
+                self._give_up(f"the solve worker stopped ({type(exc).__name__})")
 
     def _handle(self, msg: tuple[Any, ...]) -> None:
         kind = msg[0]
@@ -226,6 +217,8 @@ class SolvePool:
         if inbox is None or self.dead:
             return
         try:
+            if self._outbox is not None:
+                self._outbox.flush()
             for msg in inbox.read(block, timeout=1.0):
                 self._handle(msg)
         except (EOFError, OSError) as exc:
