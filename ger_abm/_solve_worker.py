@@ -13,9 +13,10 @@ To the engine:
     ``("hello", info)`` once, at the start (its ``ger_abm`` and numpy, so the engine can
     check they are its own: the results must be the same bits);
     ``("start", seq)`` before it solves ``seq``; ``("done", seq, result, cpu_s)`` after
-    (``result``: the :class:`~ger_abm.control.problem.MmpcResult`, or None where the
-    closed forms do not prove a plan and the QPs must); ``("dropped", lo, hi)`` when it is
-    through with the batch of ``seq`` in ``range(lo, hi)``.
+    (``result``: the :class:`~ger_abm.control.problem.MmpcResult`, None where the closed
+    forms do not prove a plan and the QPs must, or the text of an exception the solve
+    raised); ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
+    ``range(lo, hi)``, and so with every ``seq < hi``.
 
 Order: the oldest batch first, each from its end (the engine works from its front), and a
 batch is dropped at its first item the engine has claimed: the engine has come that far.
@@ -71,6 +72,11 @@ class Frames:
         waiting; the rest goes with the next :meth:`flush` (for a non-blocking pipe)."""
         self._out += data
         self.flush()
+
+    @property
+    def unwritten(self) -> int:
+        """Bytes posted and not yet written."""
+        return len(self._out)
 
     def flush(self, timeout: float | None = 0.0) -> bool:
         """Write what is posted, waiting up to ``timeout`` s for room (None: as long as it
@@ -140,6 +146,7 @@ def serve(pipe: Frames) -> None:
                          "python": sys.version}))  # fmt: skip
     batches: deque[list[Any]] = deque()  # [items, next index from the end, gaps]
     claimed: set[int] = set()
+    through = 0  # every seq below it is done with (batches are handed over and dropped in order)
 
     def take(messages: list[tuple[Any, ...]]) -> bool:
         for msg in messages:
@@ -149,7 +156,7 @@ def serve(pipe: Frames) -> None:
             if msg[0] == "batch":
                 batches.append([msg[1], len(msg[1]) - 1, msg[2], msg[3]])
             elif msg[0] == "claim":
-                claimed.update(msg[1])
+                claimed.update(s for s in msg[1] if s >= through)
         return True
 
     try:
@@ -163,13 +170,17 @@ def serve(pipe: Frames) -> None:
             if at < 0 or items[at][0] in claimed:  # done, or the engine has come this far
                 batches.popleft()
                 claimed.difference_update(seq for seq, _ in items)
-                pipe.send(("dropped", items[0][0], items[-1][0] + 1))
+                through = items[-1][0] + 1
+                pipe.send(("dropped", items[0][0], through))
                 continue
             batch[1] = at - 1
             seq, problem = items[at]
             pipe.send(("start", seq))
             t0 = time.process_time()
-            result = solve_closed_form(problem, batch[2], batch[3])
+            try:
+                result: Any = solve_closed_form(problem, batch[2], batch[3])
+            except Exception as exc:  # the engine's own solve of it will meet it (or not)
+                result = f"{type(exc).__name__}: {exc}"
             pipe.send(("done", seq, result, time.process_time() - t0))
     except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the engine has gone
         return

@@ -187,5 +187,88 @@ def test_the_model_takes_0_1_or_none() -> None:
             GridModel(sc, solve_workers=bad)  # type: ignore[arg-type]
     assert GridModel(sc).solve_pool is None  # 4 GERs: not worth a process
     model = GridModel(sc, solve_workers=1)
-    assert model.solve_pool is not None
+    assert model.solve_pool is not None and model.solve_pool._proc is None  # until run()
     model.solve_pool.close()
+
+
+def test_claims_of_what_the_worker_is_done_with_leave_nothing_behind(pool: SolvePool) -> None:
+    """Results never taken, claims of a batch the worker has dropped: nothing is kept for
+    them on either side (a long run's bookkeeping stays bounded)."""
+    probs = [random_slave(s) for s in range(40)]
+    pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+    assert pool.take(20, "k", probs[20]) is MISS  # claimed at once: the worker stops there
+    for _ in range(60):  # until the worker has dropped the batch
+        pool._drain(block=True)
+        if pool._through == pool._seq:
+            break
+    assert pool._through == pool._seq
+    for i, p in enumerate(probs):
+        if i != 20:  # those below 20 never solved there (claimed now), the rest mismatched
+            assert pool.take(i, "k" if i < 20 else "another solve", p) is MISS
+    assert pool.stats["claimed"] >= 20
+    assert not pool._mine and not pool._results and not pool._started and not pool._pending
+    assert pool._outbox is not None and pool._outbox.unwritten == 0
+    pool.submit([(99, "k", probs[0])])  # and the worker goes on
+    assert pool.settle(60.0) and isinstance(pool.take(99, "k", probs[0]), MmpcResult)
+
+
+def test_a_solve_that_raises_in_the_worker_is_the_engine_s_to_meet(pool: SolvePool) -> None:
+    good = random_slave(5)
+    broken = MmpcProblem.prechecked(  # shapes no check saw: the closed form raises
+        p_ref=good.p_ref, alpha=good.alpha, p_rn=good.p_rn, p_u_var=good.p_u_var[:3],
+        e_init=good.e_init, e_min=good.e_min, e_max=good.e_max, p_bn=good.p_bn,
+        eta_ch=good.eta_ch, eta_dis=good.eta_dis, dt_h=good.dt_h, role="slave",
+        p_r_given=good.p_r_given,
+    )  # fmt: skip
+    with pytest.raises(ValueError):
+        solve_closed_form(broken)
+    pool.submit([(0, "k", broken), (1, "k", good)])
+    assert pool.settle(60.0)
+    assert pool.take(0, "k", broken) is MISS and pool.stats["failed"] == 1
+    assert isinstance(pool.take(1, "k", good), MmpcResult) and not pool.dead
+
+
+def test_a_worker_that_stops_answering(pool: SolvePool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stopped mid-solve: the engine waits WAIT_S for that problem, then solves it itself;
+    silent with work handed over for STUCK_S: given up."""
+    import signal
+    import time
+
+    import ger_abm.engine.solve_pool as sp
+
+    monkeypatch.setattr(sp, "WAIT_S", 0.3)
+    monkeypatch.setattr(sp, "STUCK_S", 1.0)
+    probs = [random_slave(s, t=96, drain=-25.0) for s in range(30)]  # trees: slow
+    pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+    deadline = time.perf_counter() + 30
+    while not pool._started and time.perf_counter() < deadline:
+        pool._drain(block=True)
+    assert pool._started and pool._proc is not None
+    os.kill(pool._proc.pid, signal.SIGSTOP)
+    try:
+        seq = next(iter(pool._started))
+        agent = next(a for a, (q, _, _) in pool._pending.items() if q == seq)
+        t0 = time.perf_counter()
+        assert pool.take(agent, "k", probs[agent]) is MISS
+        assert pool.stats["waited_out"] == 1 and time.perf_counter() - t0 < 5.0
+        while not pool.dead and time.perf_counter() - t0 < 30:
+            pool._drain(block=True)
+        assert pool.dead  # silent for STUCK_S with work handed over
+    finally:
+        if pool._proc is not None:
+            os.kill(pool._proc.pid, signal.SIGCONT)
+
+
+def test_a_checkout_reached_through_a_link_is_the_same_code(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from pathlib import Path
+
+    real = Path(ger_abm.__file__).resolve().parents[1]
+    link = tmp_path / "link"
+    link.symlink_to(real, target_is_directory=True)
+    monkeypatch.setattr(ger_abm, "__file__", str(link / "ger_abm" / "__init__.py"))
+    p = SolvePool()
+    p.start()
+    try:
+        assert p.wait_ready(60.0) and not p.dead
+    finally:
+        p.close()

@@ -689,8 +689,9 @@ class GridModel(mesa.Model):
         return np.asarray(self._u_cycle[:, slot % self._u_cycle.shape[1]])
 
     def _solve_pool(self, workers: int | None) -> SolvePool | None:
-        """The solve worker, started now (its imports take a second, beside the build),
-        where ``workers`` asks for one or (None) it pays; stopped at the run's end."""
+        """The solve worker where ``workers`` asks for one or (None) it pays: started when
+        the run starts (its imports take a second, beside the first tick), stopped at its
+        end (a model never run starts no process)."""
         sc = self.scenario
         closed = sc.mmpc_method == "exact" and sc.mmpc_options.get("closed_form", True)
         if workers is None:
@@ -698,12 +699,12 @@ class GridModel(mesa.Model):
                 cpus = len(os.sched_getaffinity(0))
             except AttributeError:  # not Linux
                 cpus = os.cpu_count() or 1
-            workers = int(bool(closed) and self.n_agents >= AUTO_WORKER_GERS and cpus >= 2)
+            workers = int(bool(closed) and self.n_agents >= AUTO_WORKER_GERS and cpus >= 2
+                          and os.name == "posix")  # fmt: skip
         if not workers or not closed:
             return None
         pool = SolvePool(float(sc.mmpc_options.get("gap_rel", 1e-4)),  # type: ignore[arg-type]
                          float(sc.mmpc_options.get("gap_abs", 1e-3)))  # type: ignore[arg-type]  # fmt: skip
-        pool.start()
         weakref.finalize(self, pool.close)
         return pool
 
@@ -1279,6 +1280,8 @@ class GridModel(mesa.Model):
         gc.collect()
         gc.freeze()
         try:
+            if self.solve_pool is not None:
+                self.solve_pool.start()  # (a no-op if started already)
             while end < until:  # in 3-min steps, so that a stop lands on an interval's end
                 end = min(end + TRACKING_PERIOD_MS, until)
                 self.kernel.run(end)

@@ -41,8 +41,13 @@ MISS = object()
 #: pipe buffer, bytes (Linux caps it at /proc/sys/fs/pipe-max-size, 1 MiB by default)
 _PIPE_BYTES = 1 << 20
 _F_SETPIPE_SZ = 1031
-#: s: a worker on one problem this long is given up (a closed form takes milliseconds)
+#: s: a worker that has not answered this long, with work handed over, is given up
 STUCK_S = 30.0
+#: s: the engine waits this long at most for a problem the worker has started, then solves
+#: it itself (a closed form takes milliseconds)
+WAIT_S = 1.0
+#: bytes: a worker that leaves this much unread is given up (it does not read its pipe)
+UNREAD_BYTES = 64 << 20
 
 
 def _widen(fd: int) -> None:
@@ -65,9 +70,11 @@ class SolvePool:
         self.gap_rel, self.gap_abs = float(gap_rel), float(gap_abs)
         self._seq = 0
         self._pending: dict[int, tuple[int, Any, MmpcProblem]] = {}  # agent -> (seq, key, problem)
-        self._results: dict[int, MmpcResult | None] = {}
+        self._results: dict[int, MmpcResult | str | None] = {}
         self._started: set[int] = set()
         self._mine: set[int] = set()  # seqs the engine claimed (their results are dropped)
+        self._through = 0  # the worker is done with every seq below this
+        self._heard = 0.0  # when the worker last said something (perf_counter)
         self._proc: subprocess.Popen[bytes] | None = None
         self._inbox: Frames | None = None
         self._outbox: Frames | None = None
@@ -75,11 +82,14 @@ class SolvePool:
         self.dead = False
         #: counters: problems handed over, taken from the worker, solved by the engine
         #: (claimed before the worker got to them), mismatched (the problem posed was not
-        #: the one handed over), left to the QPs; the worker's CPU seconds; the engine's
-        #: seconds waiting on a problem the worker had started
+        #: the one handed over), left to the QPs, failed in the worker (an exception: the
+        #: engine's own solve meets it too), waited out (started but not done in WAIT_S);
+        #: the worker's CPU seconds; the engine's seconds waiting on a problem the worker
+        #: had started
         self.stats: dict[str, float] = {"submitted": 0, "taken": 0, "claimed": 0,
-                                        "mismatched": 0, "to_qps": 0, "worker_cpu_s": 0.0,
-                                        "wait_s": 0.0, "worker_peak_rss_mb": 0.0}  # fmt: skip
+                                        "mismatched": 0, "to_qps": 0, "failed": 0,
+                                        "waited_out": 0, "worker_cpu_s": 0.0, "wait_s": 0.0,
+                                        "worker_peak_rss_mb": 0.0}  # fmt: skip
 
     # ------------------------------------------------------------------ the process
 
@@ -87,6 +97,9 @@ class SolvePool:
         """Start the worker (it imports :mod:`ger_abm.control`, about a second, while the
         engine goes on; nothing is handed over before it has said hello)."""
         if self._proc is not None or self.dead:
+            return
+        if os.name != "posix":  # pipes handed over by number, select on them: POSIX's
+            self._give_up(f"no solve worker on {os.name}")
             return
         to_r, to_w = os.pipe()
         from_r, from_w = os.pipe()
@@ -101,10 +114,10 @@ class SolvePool:
                 pass_fds=(to_r, from_w), env=env, stdin=subprocess.DEVNULL,
                 start_new_session=True,  # a Ctrl-C at the terminal is the engine's to handle
             )  # fmt: skip
-        except OSError as exc:
+        except Exception as exc:  # OSError, or a platform's refusal of pass_fds
             os.close(to_w)
             os.close(from_r)
-            self._give_up(f"could not start the solve worker: {exc}")
+            self._give_up(f"could not start the solve worker: {type(exc).__name__}: {exc}")
             return
         finally:
             os.close(to_r)
@@ -112,6 +125,7 @@ class SolvePool:
         self._inbox = Frames(read_fd=from_r)
         # Written without waiting: what the pipe cannot take yet goes at the next call.
         self._outbox = Frames(write_fd=to_w, post=True)
+        self._heard = time.perf_counter()
 
     def close(self) -> None:
         """Stop the worker: ask it to (it says its peak memory and ends), wait two seconds
@@ -174,9 +188,13 @@ class SolvePool:
                 self._outbox.post(Frames.frame(msg))
             except OSError as exc:  # BrokenPipeError: it has gone
                 self._give_up(f"the solve worker stopped ({type(exc).__name__})")
+                return
+            if self._outbox.unwritten > UNREAD_BYTES:
+                self._give_up(f"the solve worker has left {self._outbox.unwritten} bytes unread")
 
     def _handle(self, msg: tuple[Any, ...]) -> None:
         kind = msg[0]
+        self._heard = time.perf_counter()
         if kind == "done":
             seq = msg[1]
             self._started.discard(seq)
@@ -187,10 +205,14 @@ class SolvePool:
                 self._results[seq] = msg[2]
         elif kind == "bye":
             self.stats["worker_peak_rss_mb"] = msg[1]
-        elif kind == "dropped":  # the worker is through with that batch
+        elif kind == "dropped":  # the worker is through with that batch, and all before it
+            self._through = max(self._through, msg[2])
             mine = self._mine
-            for seq in range(msg[1], msg[2]):
-                mine.discard(seq)
+            if len(mine) > msg[2] - msg[1]:
+                for seq in range(msg[1], msg[2]):
+                    mine.discard(seq)
+            else:
+                self._mine = {seq for seq in mine if seq >= msg[2]}
         elif kind == "start":
             if msg[1] not in self._mine:
                 self._started.add(msg[1])
@@ -198,7 +220,8 @@ class SolvePool:
             import ger_abm
 
             info = msg[1]
-            if info["ger_abm"] != ger_abm.__file__ or info["numpy"] != np.__version__:
+            same = Path(info["ger_abm"]).resolve() == Path(ger_abm.__file__).resolve()
+            if not same or info["numpy"] != np.__version__:
                 self._give_up(f"the solve worker runs {info['ger_abm']} with numpy "
                               f"{info['numpy']}, not {ger_abm.__file__} with {np.__version__}")  # fmt: skip
             else:
@@ -219,10 +242,15 @@ class SolvePool:
         try:
             if self._outbox is not None:
                 self._outbox.flush()
-            for msg in inbox.read(block, timeout=1.0):
+            msgs = inbox.read(block, timeout=1.0)
+            for msg in msgs:
                 self._handle(msg)
         except (EOFError, OSError) as exc:
             self._give_up(f"the solve worker stopped ({type(exc).__name__})")
+            return
+        if (not msgs and self._seq > self._through and self._ready
+                and time.perf_counter() - self._heard > STUCK_S):  # fmt: skip
+            self._give_up(f"the solve worker has not answered for {STUCK_S:g} s")
 
     # ------------------------------------------------------------------ the engine's side
 
@@ -251,8 +279,9 @@ class SolvePool:
         self.stats["submitted"] += len(batch)
 
     def _release(self, seq: int) -> None:
-        """The engine will not take ``seq``'s result: drop it, or mark it to be dropped."""
-        if self._results.pop(seq, MISS) is MISS:
+        """The engine will not take ``seq``'s result: drop it, or mark it to be dropped
+        (unless the worker is done with it: nothing more will come of it)."""
+        if self._results.pop(seq, MISS) is MISS and seq >= self._through:
             self._mine.add(seq)
             self._started.discard(seq)
 
@@ -273,23 +302,24 @@ class SolvePool:
             t0 = time.perf_counter()
             while seq not in self._results and seq in self._started and not self.dead:
                 self._drain(block=True)
-                if time.perf_counter() - t0 > STUCK_S:
-                    self._give_up(f"the solve worker has been on one problem for {STUCK_S:g} s")
+                if time.perf_counter() - t0 > WAIT_S and seq not in self._results:
+                    self.stats["waited_out"] += 1
+                    break
             self.stats["wait_s"] += time.perf_counter() - t0
         if seq in self._results:
             result = self._results.pop(seq)
-            if result is None:
-                self.stats["to_qps"] += 1
-                return MISS
-            self.stats["taken"] += 1
-            return result
+            if isinstance(result, MmpcResult):
+                self.stats["taken"] += 1
+                return result
+            self.stats["to_qps" if result is None else "failed"] += 1
+            return MISS
         self.stats["claimed"] += 1
         self._claim(seq)
         return MISS
 
     def _claim(self, seq: int) -> None:
         self._release(seq)
-        if not self.dead:
+        if not self.dead and seq >= self._through:
             self._send(("claim", [seq]))
 
     def settle(self, timeout: float = 30.0) -> bool:

@@ -34,7 +34,8 @@ def mesh(n: int = 100, hours: float = 2.0) -> NetworkScenario:
 def run(sc: NetworkScenario, workers: int) -> tuple[Any, dict[str, float] | None]:
     model = GridModel(sc, solve_workers=workers)
     pool = model.solve_pool
-    if pool is not None:  # from the first tick on (it starts beside the build)
+    if pool is not None:  # from the first tick on (the run would start it beside its first)
+        pool.start()
         assert pool.wait_ready(60.0)
     res = model.run()
     return res, (dict(pool.stats) if pool is not None else None)
@@ -96,3 +97,23 @@ def test_compute_times_and_the_worker() -> None:
     spec, stats = run(sc, 1)
     assert stats is not None and stats["taken"] > 0
     assert_same_run(serial, spec)
+
+
+def test_the_faults_day_with_and_without_the_worker() -> None:
+    """Offline GERs (their problems handed over, never posed), converter limits (problems
+    posed with other ratings), solver faults, biased and frozen readings."""
+    from ger_abm.io.network_toml import load_network
+
+    sc = load_network(ROOT / "scenarios" / "faults.toml")
+    serial, _ = run(sc, 0)
+    spec, stats = run(sc, 1)
+    assert stats is not None and stats["taken"] > 0
+    assert_same_run(serial, spec)
+
+
+def test_a_model_never_run_starts_no_worker() -> None:
+    model = GridModel(mesh(100, 0.25))
+    pool = model.solve_pool
+    assert pool is not None and pool._proc is None  # started by run(), stopped at its end
+    res = model.run()
+    assert pool._proc is None and res.timings_s["mmpc worker (cpu, beside the run)"] >= 0.0
