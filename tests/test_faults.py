@@ -156,6 +156,20 @@ def test_an_edge_past_its_capacity_and_a_buffer_out_of_bounds_are_logged() -> No
     assert inv.checks["buffer_bounds"]["violations"] == 1 and "B: E_B = 41" in log[-1]["text"]
 
 
+def test_finite_parts_is_finite_of_the_parts_joined() -> None:
+    """One check counted either way; a NaN or an inf in any part stops the run naming the
+    GER and the value, as finite() of the joined values does (what the MMPC's plans use)."""
+    inv = _inv([])
+    inv.finite_parts("plan", (np.ones((2, 3)), np.zeros(3)), 0, ger=1)
+    assert inv.checks["finite"] == {**inv.checks["finite"], "checked": 1, "violations": 0}
+    for bad in (np.nan, np.inf, -np.inf):
+        part = np.zeros(3)
+        part[2] = bad
+        with pytest.raises(InvariantError, match=f"plan of B at t = 5 ms is {bad}"):
+            inv.finite_parts("plan", (np.ones((2, 3)), part), 5, ger=1)
+    assert inv.checks["finite"]["checked"] == 4 and inv.checks["finite"]["violations"] == 3
+
+
 def test_curtailment_is_a_protection_episode() -> None:
     log: list[dict[str, Any]] = []
     inv = _inv(log)

@@ -120,6 +120,15 @@ class Invariants:
         raise InvariantError(f"{what}{where} at t = {t_ms} ms is {v[pos]}: the run stops",
                              who, what, t_ms)  # fmt: skip
 
+    def finite_parts(self, what: str, parts: tuple[FloatArray, ...], t_ms: int,
+                     ger: int | None = None) -> None:  # fmt: skip
+        """:meth:`finite` of ``parts`` taken together (one check), all of them GER
+        ``ger``'s: joined only when one holds a NaN or inf (for the message)."""
+        if all(np.isfinite(p).all() for p in parts):
+            self.checks["finite"]["checked"] += 1
+            return
+        self.finite(what, np.concatenate([np.ravel(p) for p in parts]), t_ms, ger=ger)
+
     # ------------------------------------------------------------------ edges
 
     def edges(self, flow: FloatArray, cap: FloatArray, t_ms: int,

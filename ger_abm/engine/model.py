@@ -839,8 +839,8 @@ class GridModel(mesa.Model):
             got = None if pool is None else pool.take(agent.index, (k, t0), problem)
             res = (got if isinstance(got, MmpcResult)
                    else agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since))  # fmt: skip
-            self.invariants.finite("the MMPC plan (P_R, P_B)", np.append(res.p_r, res.p_b),
-                                   self.kernel.now_ms, ger=agent.index)  # fmt: skip
+            self.invariants.finite_parts("the MMPC plan (P_R, P_B)", (res.p_r, res.p_b),
+                                         self.kernel.now_ms, ger=agent.index)  # fmt: skip
         else:  # the solver fails, or runs into its time budget and is abandoned
             f = self.faults.specs[fault]
             why = (f"solver fault {fault}: no solution within its time budget of "

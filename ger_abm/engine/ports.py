@@ -130,8 +130,9 @@ class Ports:
         for row, (kind, k, sign) in enumerate(self.of_ger[i]):
             if kind == "grid":
                 self.plan_ext[i] = p_r[row]
-            elif self.controller[k] == i:
-                self.plan_sched[k] = np.clip(sign * p_r[row], -self.p_rn[k], self.p_rn[k])
+            elif self.controller[k] == i:  # np.clip's values by its ufuncs (less to call)
+                rn = self.p_rn[k]
+                self.plan_sched[k] = np.minimum(np.maximum(sign * p_r[row], -rn), rn)
 
     def apply_slots(self, slot: np.ndarray) -> None:
         """Put in force slot ``slot[i]`` of each GER's schedule (an edge follows its
