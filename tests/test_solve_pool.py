@@ -246,11 +246,18 @@ def test_a_worker_that_stops_answering(pool: SolvePool, monkeypatch: pytest.Monk
     assert pool._started and pool._proc is not None
     os.kill(pool._proc.pid, signal.SIGSTOP)
     try:
+        pool._drain()  # what it sent before it stopped: now _started is what it is on
+        while not pool._started:  # it had just finished: let it start another
+            os.kill(pool._proc.pid, signal.SIGCONT)
+            pool._drain(block=True)
+            os.kill(pool._proc.pid, signal.SIGSTOP)
+            pool._drain()
         seq = next(iter(pool._started))
         agent = next(a for a, (q, _, _) in pool._pending.items() if q == seq)
         t0 = time.perf_counter()
         assert pool.take(agent, "k", probs[agent]) is MISS
-        assert pool.stats["waited_out"] == 1 and time.perf_counter() - t0 < 5.0
+        assert pool.stats["waited_out"] == 1 and pool.stats["claimed"] == 0
+        assert time.perf_counter() - t0 < 0.3 + 0.2  # WAIT_S, not a read's second on top
         while not pool.dead and time.perf_counter() - t0 < 30:
             pool._drain(block=True)
         assert pool.dead  # silent for STUCK_S with work handed over
@@ -272,3 +279,35 @@ def test_a_checkout_reached_through_a_link_is_the_same_code(tmp_path, monkeypatc
         assert p.wait_ready(60.0) and not p.dead
     finally:
         p.close()
+
+
+def test_a_worker_idle_longer_than_stuck_s_is_not_given_up(pool: SolvePool,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Silence counts only from when it was given work: a run's long stretch without an
+    MMPC instant (or a paused run) is not a stuck worker."""
+    import time
+
+    import ger_abm.engine.solve_pool as sp
+
+    monkeypatch.setattr(sp, "STUCK_S", 0.5)
+    prob = random_slave(6)
+    pool.submit([(0, "k", prob)])
+    assert pool.settle(60.0) and isinstance(pool.take(0, "k", prob), MmpcResult)
+    for _ in range(20):
+        pool._drain(block=True)
+        if pool._through == pool._seq:
+            break
+    time.sleep(0.8)  # idle, longer than STUCK_S
+    pool.submit([(1, "k", prob)])
+    pool._drain()  # at once: nothing from it yet, and no reason to give it up
+    assert not pool.dead
+    assert pool.settle(60.0) and isinstance(pool.take(1, "k", prob), MmpcResult)
+
+
+def test_closing_after_the_worker_died_unseen_is_quiet(pool: SolvePool) -> None:
+    proc = pool._proc
+    assert proc is not None
+    proc.kill()
+    proc.wait()
+    pool.close()  # writes its stop into a pipe nobody reads: no BrokenPipeError; fds closed
+    assert pool._inbox is None and pool._outbox is None and pool._proc is None

@@ -130,7 +130,7 @@ class Ports:
         for row, (kind, k, sign) in enumerate(self.of_ger[i]):
             if kind == "grid":
                 self.plan_ext[i] = p_r[row]
-            elif self.controller[k] == i:  # np.clip's values by its ufuncs (less to call)
+            elif self.controller[k] == i:  # np.clip's bits by its ufuncs, for rn > 0 (>= MIN_RATING)
                 rn = self.p_rn[k]
                 self.plan_sched[k] = np.minimum(np.maximum(sign * p_r[row], -rn), rn)
 

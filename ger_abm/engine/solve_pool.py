@@ -101,8 +101,18 @@ class SolvePool:
         if os.name != "posix":  # pipes handed over by number, select on them: POSIX's
             self._give_up(f"no solve worker on {os.name}")
             return
-        to_r, to_w = os.pipe()
-        from_r, from_w = os.pipe()
+        try:
+            to_r, to_w = os.pipe()
+        except OSError as exc:  # out of file descriptors, say
+            self._give_up(f"could not start the solve worker: {exc}")
+            return
+        try:
+            from_r, from_w = os.pipe()
+        except OSError as exc:
+            os.close(to_r)
+            os.close(to_w)
+            self._give_up(f"could not start the solve worker: {exc}")
+            return
         for fd in (to_w, from_w):
             _widen(fd)
         env = dict(os.environ)
@@ -133,17 +143,19 @@ class SolvePool:
         proc, self._proc = self._proc, None
         if proc is None:
             return
-        if self._outbox is not None:
-            self._outbox.post(Frames.frame(("stop",)))
-            self._outbox.flush(timeout=2.0)
-        deadline = time.perf_counter() + 2.0
-        while self._inbox is not None and not self.dead and time.perf_counter() < deadline:
-            try:  # what is still on its way, up to the worker's goodbye
-                if any(m[0] == "bye" for m in self._read_all()):
+        try:
+            if self._outbox is not None:
+                self._outbox.post(Frames.frame(("stop",)))
+            deadline = time.perf_counter() + 2.0
+            while self._inbox is not None and not self.dead and time.perf_counter() < deadline:
+                if self._outbox is not None:  # the stop, once the worker reads again
+                    self._outbox.flush()
+                if any(m[0] == "bye" for m in self._read_all()):  # up to its goodbye
                     break
-            except (EOFError, OSError):
-                break
-        self._end(proc)
+        except (EOFError, OSError):  # it has gone (a broken pipe): nothing more to hear
+            pass
+        finally:
+            self._end(proc)
 
     def _end(self, proc: subprocess.Popen[bytes] | None, kill: bool = False) -> None:
         if proc is not None:
@@ -229,20 +241,20 @@ class SolvePool:
 
     def _read_all(self) -> list[tuple[Any, ...]]:
         assert self._inbox is not None
-        msgs = self._inbox.read(block=True, timeout=0.5)
+        msgs = self._inbox.read(block=True, timeout=0.1)
         for msg in msgs:
             self._handle(msg)
         return msgs
 
-    def _drain(self, block: bool = False) -> None:
-        """Read what the worker has sent (with ``block``, wait up to a second for it)."""
+    def _drain(self, block: bool = False, timeout: float = 1.0) -> None:
+        """Read what the worker has sent (with ``block``, wait up to ``timeout`` s for it)."""
         inbox = self._inbox
         if inbox is None or self.dead:
             return
         try:
             if self._outbox is not None:
                 self._outbox.flush()
-            msgs = inbox.read(block, timeout=1.0)
+            msgs = inbox.read(block, timeout=timeout)
             for msg in msgs:
                 self._handle(msg)
         except (EOFError, OSError) as exc:
@@ -262,6 +274,8 @@ class SolvePool:
             return
         if not self.ready or not items:
             return
+        if self._seq == self._through:  # it had nothing to do: its silence starts now
+            self._heard = time.perf_counter()
         batch, stale = [], []
         for agent, key, problem in items:
             old = self._pending.get(agent)
@@ -301,10 +315,10 @@ class SolvePool:
         if seq not in self._results and seq in self._started:
             t0 = time.perf_counter()
             while seq not in self._results and seq in self._started and not self.dead:
-                self._drain(block=True)
-                if time.perf_counter() - t0 > WAIT_S and seq not in self._results:
-                    self.stats["waited_out"] += 1
+                left = WAIT_S - (time.perf_counter() - t0)
+                if left <= 0:
                     break
+                self._drain(block=True, timeout=left)
             self.stats["wait_s"] += time.perf_counter() - t0
         if seq in self._results:
             result = self._results.pop(seq)
@@ -313,7 +327,7 @@ class SolvePool:
                 return result
             self.stats["to_qps" if result is None else "failed"] += 1
             return MISS
-        self.stats["claimed"] += 1
+        self.stats["waited_out" if seq in self._started else "claimed"] += 1
         self._claim(seq)
         return MISS
 

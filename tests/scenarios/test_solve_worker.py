@@ -115,5 +115,6 @@ def test_a_model_never_run_starts_no_worker() -> None:
     model = GridModel(mesh(100, 0.25))
     pool = model.solve_pool
     assert pool is not None and pool._proc is None  # started by run(), stopped at its end
-    res = model.run()
-    assert pool._proc is None and res.timings_s["mmpc worker (cpu, beside the run)"] >= 0.0
+    model.run()
+    # run() started it (it said its peak when stopped) and stopped it
+    assert pool._proc is None and pool.stats["worker_peak_rss_mb"] > 10
