@@ -162,3 +162,26 @@ def test_mmpc_case_stops_between_solves() -> None:
 
     runs = run_mmpc_case(config, should_stop=stop)
     assert [(r.index, r.method) for r in runs] == [(1, config.methods[0]), (2, config.methods[0])]
+
+
+def test_solve_workers_on_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--solve-workers 1 on the ten-GER day (a worker it would not start by itself): the
+    same tables and summary as 0, but the wall times; a value not offered exits 2."""
+    day = str(ROOT / "ger_abm" / "scenarios" / "ten_ger_day.toml")
+    outs = {}
+    for w in ("0", "1"):
+        outs[w] = tmp_path / f"w{w}"
+        assert main(["run", day, "--out", str(outs[w]), "--until", "2h", "--no-progress",
+                     "--solve-workers", w]) == 0  # fmt: skip
+    assert (outs["0"] / "timeseries.csv").read_bytes() == (outs["1"] / "timeseries.csv").read_bytes()
+
+    def plain(path: Path) -> dict[str, object]:
+        s = json.loads((path / "summary.json").read_text())
+        return {k: v for k, v in s.items() if "wall" not in k and k != "timings_s"}
+
+    s1 = json.loads((outs["1"] / "summary.json").read_text())
+    assert plain(outs["0"]) == plain(outs["1"])
+    assert "mmpc worker (cpu, beside the run)" in s1["timings_s"]
+    with pytest.raises(SystemExit) as exc:
+        main(["run", day, "--solve-workers", "2"])
+    assert exc.value.code == 2 and "--solve-workers" in capsys.readouterr().err
