@@ -366,6 +366,11 @@ def figure(results: list[dict], path: Path, note: str) -> None:
     if not all(math.isnan(c) for c in cpu):
         ax.plot(ns, cpu, "s--", color="C1", lw=1, ms=4,
                 label="CPU time of the model's run (wall less the waits for a core)")  # fmt: skip
+    worker = [r["timings_s"].get(WORKER_CPU, 0.0) / r["hours"] * 24 for r in results]
+    if any(w > 0 for w in worker):
+        both = [c + w for c, w in zip(cpu, worker, strict=True)]
+        ax.plot(ns, both, "^:", color="C2", lw=1, ms=4,
+                label="CPU time of the run and its solve worker (the second core)")  # fmt: skip
     lo, hi = min(ns), max([*ns, *TARGETS])
     ref = [day[0] * (x / ns[0]) for x in (lo, hi)]
     ax.plot([lo, hi], ref, ":", color="grey", label=r"$\propto N^1$ (through the first size)")
@@ -448,7 +453,8 @@ def main() -> None:
             ap.error("--replot needs --figure")
         with args.replot.open(newline="") as f:
             table = [{"n": int(r["N"]), "hours": float(r["sim_h"]), "wall_s": float(r["wall_s"]),
-                      "run_cpu_s": float(r.get("cpu_s") or "nan"), "timings_s": {}}
+                      "run_cpu_s": float(r.get("cpu_s") or "nan"),
+                      "timings_s": {WORKER_CPU: float(r.get("worker_cpu_s") or 0.0)}}
                      for r in csv.DictReader(f)]  # fmt: skip
         figure(table, args.figure, f"redrawn from {args.replot.name}")
         print(f"figure written to {args.figure}")
