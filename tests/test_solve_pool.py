@@ -311,3 +311,24 @@ def test_closing_after_the_worker_died_unseen_is_quiet(pool: SolvePool) -> None:
     proc.wait()
     pool.close()  # writes its stop into a pipe nobody reads: no BrokenPipeError; fds closed
     assert pool._inbox is None and pool._outbox is None and pool._proc is None
+
+
+def test_a_worker_asked_for_where_it_has_nothing_to_do_is_a_warning(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    import dataclasses as dc
+
+    from ger_abm.engine import GridModel
+    from tests.engine_helpers import random_scenario
+
+    sc = random_scenario(0, n=4)
+    for other in (dc.replace(sc, mmpc_method="ga"),
+                  dc.replace(sc, mmpc_method="exact", mmpc_options={"closed_form": False})):  # fmt: skip
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            assert GridModel(other, solve_workers=1).solve_pool is None
+        assert "closed forms only" in caplog.text
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            GridModel(other)  # the default asks for nothing: no warning
+        assert "solve worker" not in caplog.text

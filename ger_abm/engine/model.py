@@ -701,6 +701,10 @@ class GridModel(mesa.Model):
                 cpus = os.cpu_count() or 1
             workers = int(bool(closed) and self.n_agents >= AUTO_WORKER_GERS and cpus >= 2
                           and os.name == "posix")  # fmt: skip
+        if workers and not closed:
+            log.warning("solve_workers = 1: the solve worker runs the exact method's closed "
+                        "forms only (mmpc_method = %r, closed_form = %r): no worker",
+                        sc.mmpc_method, sc.mmpc_options.get("closed_form", True))  # fmt: skip
         if not workers or not closed:
             return None
         pool = SolvePool(float(sc.mmpc_options.get("gap_rel", 1e-4)),  # type: ignore[arg-type]
