@@ -36,7 +36,6 @@ import logging
 import math
 import os
 import time
-import weakref
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any
@@ -709,7 +708,6 @@ class GridModel(mesa.Model):
             return None
         pool = SolvePool(float(sc.mmpc_options.get("gap_rel", 1e-4)),  # type: ignore[arg-type]
                          float(sc.mmpc_options.get("gap_abs", 1e-3)))  # type: ignore[arg-type]  # fmt: skip
-        weakref.finalize(self, pool.close)
         return pool
 
     def _speculate(self, agents: list[int], t0: int, e_read: np.ndarray,

@@ -355,9 +355,3 @@ class SolvePool:
                 break
             self._drain(block=True)
         return self._ready
-
-    def forget(self, agent: int) -> None:
-        """``agent`` will not solve what was handed over for it (it went offline)."""
-        spec = self._pending.pop(agent, None)
-        if spec is not None:
-            self._claim(spec[0])
