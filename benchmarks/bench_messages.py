@@ -48,7 +48,7 @@ def ring(n: int) -> tuple[Kernel, MessageNetwork, MessageLog, list[tuple[int, in
     rngs = [np.random.default_rng([7, e]) for e in range(n)]
     net = MessageNetwork(k, edges, [SPEC] * n, rngs)
     log = MessageLog()
-    net.observers.append(log.observe)
+    net.log = log  # as the model has it
     return k, net, log, edges
 
 

@@ -189,6 +189,38 @@ def test_a_replaced_spec_draws_with_its_own_jitter() -> None:
     assert net.send(Message("pc", 0, 1, 0, 0, 0.0)) == want and want > 3
 
 
+def test_send_draws_as_draw_delay_ms_then_draw_lost() -> None:
+    """``send`` writes the common case's draws out (no burst, no loss window); what it
+    delivers and loses is a twin link's ``draw_delay_ms`` then ``draw_lost``, message by
+    message, through a spec replaced, a loss window and a Gilbert-Elliott chain."""
+    import dataclasses
+
+    from ger_abm.engine.network import BurstSpec, Link
+
+    spec = LinkSpec(latency_ms=7, jitter="exponential", jitter_ms=4.0, loss=0.2)
+    k = Kernel()
+    net = MessageNetwork(k, [(0, 1)], [spec], [np.random.default_rng(9)])
+    net.handlers[1] = lambda m: None
+    link = net.link(0, 1)
+    twin = Link(0, 1, spec, np.random.default_rng(9))
+    got, want = [], []
+    for t in range(3_000):
+        if t == 1_000:  # a fault replaces the spec
+            link.spec = twin.spec = dataclasses.replace(spec, jitter="uniform", jitter_ms=9.0)
+        if t == 1_500:  # a loss burst
+            link.loss_windows.append((1_500, 2_000, 0.9))
+            twin.loss_windows.append((1_500, 2_000, 0.9))
+        if t == 2_000:  # bursty loss
+            link.spec = twin.spec = dataclasses.replace(
+                spec, burst=BurstSpec(p_enter=0.1, p_exit=0.3, loss_bad=0.8))
+        got.append(net.send(Message("pc", 0, 1, t, 0, 0.0)))
+        d = twin.draw_delay_ms()
+        want.append(None if twin.draw_lost(t) else d)
+        k.run(t + 1)
+    assert got == want
+    assert 0 < sum(g is None for g in got) < len(got)
+
+
 def test_a_message_is_still_a_frozen_dataclass() -> None:
     """Message's own __init__ (faster than the generated one) takes the fields in their
     order with their defaults, and the instance stays frozen, comparable, hashable,

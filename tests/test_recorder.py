@@ -120,6 +120,48 @@ def test_a_message_in_flight_is_not_delivered_until_it_arrives() -> None:
                             "in_flight": 0}  # fmt: skip
 
 
+def test_the_networks_log_writes_the_rows_observe_writes() -> None:
+    """A network's ``log`` (the model's: the row kept with the message in flight) and the
+    same log as an observer (its row searched at delivery) write the same rows: loss, a
+    down link, an offline receiver, a message in flight at the end, the same message
+    object sent twice with the same delay."""
+    from ger_abm.engine.kernel import Kernel
+    from ger_abm.engine.network import LinkSpec, Message, MessageNetwork
+
+    def run(as_log: bool) -> dict[str, np.ndarray]:
+        k = Kernel()
+        specs = [LinkSpec(latency_ms=20, jitter="exponential", jitter_ms=5.0, loss=0.3),
+                 LinkSpec(latency_ms=10, jitter="none", down=((300, 400),))]  # fmt: skip
+        net = MessageNetwork(k, [(0, 1), (1, 2)], specs,
+                             [np.random.default_rng(s) for s in (1, 2)])  # fmt: skip
+        offline = np.zeros(3, dtype=bool)
+        net.offline = offline
+        for i in range(3):
+            net.handlers[i] = lambda m: None
+        log = MessageLog()
+        if as_log:
+            net.log = log
+        else:
+            net.observers.append(log.observe)
+        twice = Message("pc", 1, 2, 0, 0, 1.0)
+        net.send(twice)
+        net.send(twice)
+        for t in range(0, 1_000, 25):
+            k.run(t + 1) if t else None
+            offline[2] = 500 <= t < 600
+            net.send(Message("pc" if t % 50 else "offer", 0, 1, k.now_ms, 0, 1.0))
+            net.send(Message("accept", 1, 2, k.now_ms, 0, 1.0))
+            net.send(Message("pc", 2, 1, k.now_ms, 0, 1.0))
+        k.run(1_010)
+        net.send(Message("accept", 1, 2, k.now_ms, 0, 1.0))  # in flight at the end
+        return log.arrays()
+
+    a, b = run(True), run(False)
+    assert set(a["status"]) == {"delivered", "lost", "down", "offline", "in_flight"}
+    for f in MessageLog.FIELDS:
+        assert a[f].tolist() == b[f].tolist(), f
+
+
 def test_delays_per_link_are_named_as_the_edges_are() -> None:
     """``<a>-<b>`` of the edge (a, b), in the edges' order, whichever way the messages
     went: as edge_kw and timeseries.csv name the link."""

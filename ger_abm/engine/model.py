@@ -522,7 +522,7 @@ class GridModel(mesa.Model):
         self.var_state = np.zeros(n)
         self.recorder = Recorder(columns)
         self.messages = MessageLog()
-        self.net.observers.append(self.messages.observe)
+        self.net.log = self.messages
         # What the interval being recorded holds of each agent's tracking, (16)-(18): row k
         # its tick k (the latest tick <= k it has reached by the interval's end).  The ticks
         # not recorded yet wait in _tracking_ticks as (agents, their ticks, values).

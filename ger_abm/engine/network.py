@@ -22,7 +22,7 @@ import bisect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -315,26 +315,41 @@ Observer = Callable[[Message, int | None, str], None]
 _MESSAGE = int(Priority.MESSAGE)  # the default delivery priority, as a plain int
 
 
-class _Delivery:
-    """A message's arrival, called by the kernel: one object (no closure and its cells)."""
+class SendLog(Protocol):
+    """What a network's ``log`` does (:class:`~ger_abm.engine.recorder.MessageLog`): a row
+    per message as it is sent, completed when it arrives."""
 
-    __slots__ = ("delay", "handler", "msg", "net", "stats")
+    def sent(self, msg: Message, status: str) -> int: ...
+
+    def arrived(self, row: int, delay: int, status: str) -> None: ...
+
+
+class _Delivery:
+    """A message's arrival, called by the kernel: one object (no closure and its cells).
+    ``row``: its row in the network's log (-1: none)."""
+
+    __slots__ = ("delay", "handler", "msg", "net", "row", "stats")
 
     def __init__(self, net: MessageNetwork, stats: LinkStats, msg: Message, delay: int,
-                 handler: Handler) -> None:  # fmt: skip
+                 handler: Handler, row: int) -> None:  # fmt: skip
         self.net, self.stats, self.msg, self.delay, self.handler = net, stats, msg, delay, handler
+        self.row = row
 
     def __call__(self) -> None:
         net, msg, delay = self.net, self.msg, self.delay
-        offline = net.offline
+        offline, log = net.offline, net.log
         if offline is not None and offline[msg.dst]:
             self.stats.dropped_offline += 1
+            if log is not None and self.row >= 0:
+                log.arrived(self.row, delay, "offline")
             for obs in net.observers:
                 obs(msg, delay, "offline")
             return
         stats = self.stats
         stats.delivered += 1
         stats.delay_ms_total += delay
+        if log is not None and self.row >= 0:
+            log.arrived(self.row, delay, "delivered")
         for obs in net.observers:
             obs(msg, delay, "delivered")
         self.handler(msg)
@@ -364,6 +379,9 @@ class MessageNetwork:
             self.links[(a, b)] = link
             self.links[(b, a)] = link
         self.handlers: dict[int, Handler] = {}
+        #: Where each message's row is written (the model's message log), or None; before
+        #: the observers, without their search for an arriving message's row.
+        self.log: SendLog | None = None
         self.observers: list[Observer] = []
         #: Delivery priority per message kind (default ``Priority.MESSAGE``).
         self.priorities: dict[str, Priority] = {}
@@ -387,8 +405,14 @@ class MessageNetwork:
         stats = link.stats
         stats.sent += 1
         spec = link.spec
-        delay = link.draw_delay_ms()  # the delay, then the loss: the stream's order
-        lost = link.draw_lost(sent)
+        # The delay, then the loss: the stream's order (draw_delay_ms and draw_lost, written
+        # out for the common case: no loss burst, no Gilbert-Elliott chain).
+        draw = link._jitter if link._jitter_of is spec else link._jitter_draw()
+        delay = spec.latency_ms + (0 if draw is None else round(draw()))
+        if spec.burst is None and not link.loss_windows:
+            lost = link.rng.random() < spec.loss
+        else:
+            lost = link.draw_lost(sent)
         status = "in_flight"
         prio = self.priorities.get(msg.kind, _MESSAGE)
         on_link_ms = float(sent)  # its time on the link starts
@@ -413,11 +437,15 @@ class MessageNetwork:
             delay_or_none = None
             status = "lost"
         else:
+            handler = self.handlers[dst]
             if spec.bandwidth_kbps is not None:
                 link.last_arrival[src] = (sent + delay, prio)
-            self.kernel.call_at(sent + delay, prio,
-                                _Delivery(self, stats, msg, delay, self.handlers[dst]))  # fmt: skip
             delay_or_none = delay
+        log = self.log
+        row = -1 if log is None else log.sent(msg, status)
+        if delay_or_none is not None:
+            self.kernel.call_at(sent + delay, prio,
+                                _Delivery(self, stats, msg, delay, handler, row))  # fmt: skip
         for obs in self.observers:
             obs(msg, delay_or_none, status)
         return delay_or_none

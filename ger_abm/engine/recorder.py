@@ -126,9 +126,9 @@ class MessageLog:
     when it arrived, or ``in_flight``: not delivered yet, at the run's end still on the
     way).
 
-    Register :meth:`observe` with :class:`~ger_abm.engine.network.MessageNetwork`: a
-    message's row is written when it is sent and, if it was in flight, completed when it
-    is delivered.
+    Make it a :class:`~ger_abm.engine.network.MessageNetwork`'s ``log`` (or register
+    :meth:`observe` as one of its observers): a message's row is written when it is sent
+    and, if it was in flight, completed when it is delivered.
 
     The rows are kept in typed arrays (``array.array``: 8 bytes an integer, 2 a kind or
     status code), about 36 bytes a message: a day of 10,000 GERs sends some 18 million,
@@ -190,6 +190,31 @@ class MessageLog:
         self._sent.append(msg.sent_ms)
         self._delay.append(-1 if delay is None else delay)
         self._status.append(self._code("status", status))
+
+    def sent(self, msg: Message, status: str) -> int:
+        """A message's row, written as it is sent (``status``: ``in_flight``, ``lost`` or
+        ``down``; the delay -1 until it arrives); returns the row, for :meth:`arrived`.
+        :meth:`observe`'s rows, without its search for the row at delivery: the network
+        (its ``log``) keeps the row with the message in flight."""
+        row = len(self._src)
+        codes = self._codes["kind"]
+        kind = codes.get(msg.kind)
+        self._kind.append(self._code("kind", msg.kind) if kind is None else kind)
+        self._src.append(msg.src)
+        self._dst.append(msg.dst)
+        self._sent.append(msg.sent_ms)
+        self._delay.append(-1)
+        codes = self._codes["status"]
+        code = codes.get(status)
+        self._status.append(self._code("status", status) if code is None else code)
+        return row
+
+    def arrived(self, row: int, delay: int, status: str) -> None:
+        """Row ``row`` (of :meth:`sent`, in flight) arrives after ``delay`` ms: ``delivered``,
+        or ``offline`` (its receiver was offline, and it was dropped)."""
+        if status == "delivered":
+            self._delay[row] = delay
+        self._status[row] = self._code("status", status)
 
     def __len__(self) -> int:
         return len(self._src)
