@@ -44,7 +44,8 @@ def capture(n: int, hours: float, seed: int) -> list[tuple[int, object]]:
 
     engine.GerAgent.solve = spy  # type: ignore[method-assign]
     try:
-        engine.GridModel(scale_scenario(n, hours, seed)).run()
+        # (no solve worker: the problems it solves would not reach GerAgent.solve)
+        engine.GridModel(scale_scenario(n, hours, seed), solve_workers=0).run()
     finally:
         engine.GerAgent.solve = solve  # type: ignore[method-assign]
     return seen

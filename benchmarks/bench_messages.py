@@ -6,7 +6,8 @@ Two loops, each timed in CPU time (``time.process_time``), best of ``--repeat``:
 * ``network``: ``--messages`` messages over the links of a ring of ``--gers`` GERs (latency
   20 ms, exponential jitter 5 ms, loss 1 %, as the ten-GER day's links with some loss),
   sent in bursts of one per GER every 100 ms, each delivered through the kernel to a
-  handler that does nothing, with the message log observing: us per message sent.
+  handler that does nothing, with the message log (the network's ``log``, as the model
+  has it): us per message sent.
 * ``fcs``: the paper's FCS exchange (``SharingProtocol``) on the same ring, every GER with
   a ``P_c`` alternating in sign along the ring, ``--exchanges`` exchanges, over the network
   and the log, with a host that applies nothing (no ports, no physics): us per message.
@@ -48,7 +49,10 @@ def ring(n: int) -> tuple[Kernel, MessageNetwork, MessageLog, list[tuple[int, in
     rngs = [np.random.default_rng([7, e]) for e in range(n)]
     net = MessageNetwork(k, edges, [SPEC] * n, rngs)
     log = MessageLog()
-    net.log = log  # as the model has it
+    if "log" in vars(net):  # as the model has it (a revision before it: as an observer)
+        net.log = log
+    else:
+        net.observers.append(log.observe)
     return k, net, log, edges
 
 

@@ -6,14 +6,15 @@ tuples, each framed by its length (:class:`Frames`), on two pipes, and imports o
 :mod:`ger_abm.control` (no engine, no Mesa, no SimPy).
 
 From the engine:
-    ``("batch", [(seq, problem), ...], gap_rel, gap_abs)`` problems to solve;
+    ``("batch", [(seq, problem), ...], gap_rel, gap_abs)`` problems to solve (each as
+    :func:`pack` packs it);
     ``("claim", [seq, ...])`` the engine solves these itself: skip them;
     ``("stop",)``: it answers ``("bye", peak_rss_mb)`` (its own peak, ``VmHWM``) and ends.
 To the engine:
     ``("hello", info)`` once, at the start (its ``ger_abm`` and numpy, so the engine can
     check they are its own: the results must be the same bits);
     ``("start", seq)`` before it solves ``seq``; ``("done", seq, result, cpu_s)`` after
-    (``result``: the :class:`~ger_abm.control.problem.MmpcResult`, None where the closed
+    (``result``: the :class:`~ger_abm.control.problem.MmpcResult` packed, None where the closed
     forms do not prove a plan and the QPs must, or the text of an exception the solve
     raised); ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
     ``range(lo, hi)``, and so with every ``seq < hi``.
@@ -31,10 +32,84 @@ import struct
 import sys
 import time
 from collections import deque
-from typing import Any
+from typing import Any, Literal, TypeGuard
 
 _HEAD = struct.Struct("<I")
 _CHUNK = 1 << 20
+
+
+# --- problems and results across the pipe ------------------------------------------------
+#
+# A pickled MmpcProblem costs the engine ~40 us, a result's unpickling ~21 us (measured on
+# a 1,000-GER run's problems): pickle reduces each array and the dataclass one by one.
+# Packed, a problem or a result is its fields' values with every float64 array's bytes in
+# one buffer: ``(class, values with None for the arrays, ((field, shape, order), ...),
+# buffer)``.  Unpacked, the arrays are read-only views of that buffer, the same bits in the
+# same memory order (C or Fortran; another layout comes back C, as pickle's), and the object is
+# its class's with those fields (built without __init__, as MmpcProblem.prechecked builds
+# one: the engine's problems are checked, and a result is the worker's own).
+
+_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    names = _NAMES.get(cls)
+    if names is None:
+        import dataclasses
+
+        names = _NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
+
+
+def pack(obj: Any) -> tuple[Any, ...]:
+    """A dataclass instance (an MmpcProblem or an MmpcResult) as plain values and one
+    buffer of its float64 arrays (any other field, arrays of another type included, is
+    kept as it is and pickled with the rest).  Its fields only: for a dataclass with a
+    ``__dict__`` (not ``slots=True``) and no attributes besides its fields."""
+    import numpy as np
+
+    names = _field_names(type(obj))
+    values: list[Any] = []
+    shapes: list[tuple[int, tuple[int, ...], Literal["C", "F"]]] = []
+    flat = []
+    for name in names:
+        v = getattr(obj, name)
+        if type(v) is np.ndarray and v.dtype == np.float64:
+            # its memory order kept, as pickle keeps it (a problem's P_ref is Fortran-
+            # ordered, as fancy indexing leaves it, and a sum's bits follow the order)
+            order: Literal["C", "F"] = (
+                "F" if v.flags.f_contiguous and not v.flags.c_contiguous else "C")
+            shapes.append((len(values), v.shape, order))
+            flat.append(v.ravel(order=order))
+            v = None
+        values.append(v)
+    buf = np.concatenate(flat).tobytes() if flat else b""
+    return (type(obj), tuple(values), tuple(shapes), buf)
+
+
+def unpack(packed: tuple[Any, ...]) -> Any:
+    """The object :func:`pack` packed: the same class, fields and bits (its arrays
+    read-only views of one buffer)."""
+    import numpy as np
+
+    cls, values, shapes, buf = packed
+    data = np.frombuffer(buf, dtype=np.float64)
+    out = list(values)
+    at = 0
+    for i, shape, order in shapes:
+        size = 1
+        for d in shape:
+            size *= d
+        out[i] = data[at : at + size].reshape(shape, order=order)
+        at += size
+    obj = object.__new__(cls)
+    obj.__dict__.update(zip(_field_names(cls), out, strict=True))
+    return obj
+
+
+def is_packed(x: Any) -> TypeGuard[tuple[Any, ...]]:
+    """Whether ``x`` is what :func:`pack` returns."""
+    return type(x) is tuple and len(x) == 4 and isinstance(x[0], type)
 
 
 class Frames:
@@ -178,7 +253,9 @@ def serve(pipe: Frames) -> None:
             pipe.send(("start", seq))
             t0 = time.process_time()
             try:
-                result: Any = solve_closed_form(problem, batch[2], batch[3])
+                result: Any = solve_closed_form(unpack(problem), batch[2], batch[3])
+                if result is not None:
+                    result = pack(result)
             except Exception as exc:  # the engine's own solve of it will meet it (or not)
                 result = f"{type(exc).__name__}: {exc}"
             pipe.send(("done", seq, result, time.process_time() - t0))

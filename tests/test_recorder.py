@@ -162,6 +162,28 @@ def test_the_networks_log_writes_the_rows_observe_writes() -> None:
         assert a[f].tolist() == b[f].tolist(), f
 
 
+def test_a_message_completes_its_row_in_the_log_it_was_sent_under() -> None:
+    """A log set while messages are in flight: theirs complete the old log's rows (the
+    new one has no row for them, and nothing is written to the wrong one)."""
+    from ger_abm.engine.kernel import Kernel
+    from ger_abm.engine.network import LinkSpec, Message, MessageNetwork
+
+    k = Kernel()
+    net = MessageNetwork(k, [(0, 1)], [LinkSpec(latency_ms=10, jitter="none")],
+                         [np.random.default_rng(0)])  # fmt: skip
+    net.handlers[1] = lambda m: None
+    old, new = MessageLog(), MessageLog()
+    net.log = old
+    for t in range(3):
+        net.send(Message("pc", 0, 1, 0, t, 0.0))
+    net.log = new
+    net.send(Message("pc", 0, 1, 0, 9, 0.0))
+    k.run(100)
+    assert list(old.arrays()["status"]) == ["delivered"] * 3
+    assert list(old.arrays()["delay_ms"]) == [10] * 3
+    assert list(new.arrays()["status"]) == ["delivered"] and len(new) == 1
+
+
 def test_delays_per_link_are_named_as_the_edges_are() -> None:
     """``<a>-<b>`` of the edge (a, b), in the edges' order, whichever way the messages
     went: as edge_kw and timeseries.csv name the link."""

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import ger_abm
-from ger_abm._solve_worker import Frames
+from ger_abm._solve_worker import Frames, is_packed, pack, unpack
 from ger_abm.control import MmpcProblem, MmpcResult, solve_mmpc
 from ger_abm.control.exact import closed_form_solution
 from ger_abm.control.mmpc import solve_closed_form
@@ -80,6 +80,45 @@ def test_frames_carry_messages_whole_across_reads() -> None:
         out.close()
 
 
+def test_packed_problems_and_results_unpack_to_the_same_bits() -> None:
+    """What crosses the pipe (pack, pickled, unpickled, unpack): the same class, every
+    field of the same type, every array's dtype, shape and bytes (-0.0 kept), read-only."""
+    import pickle
+
+    probs = problems()
+    signed = probs[0]
+    ref = np.array(signed.p_ref)
+    ref[0, :3] = -0.0
+    probs.append(dataclasses.replace(signed, p_ref=ref, tie_break=0))  # an int field
+    # Fortran order, as the engine's P_ref and given ports come (fancy indexing)
+    probs.append(dataclasses.replace(probs[1], p_ref=np.asfortranarray(probs[1].p_ref),
+                                     p_r_given=np.asfortranarray(probs[1].p_r_given)))  # fmt: skip
+    assert probs[-1].p_ref.flags.f_contiguous and not probs[-1].p_ref.flags.c_contiguous
+    for prob in probs:
+        res = solve_closed_form(prob) or solve_mmpc(prob, "exact")
+        for obj in (prob, res):
+            packed = pack(obj)
+            assert is_packed(packed) and not is_packed(obj) and not is_packed(("a", 1))
+            back = unpack(pickle.loads(pickle.dumps(packed, pickle.HIGHEST_PROTOCOL)))
+            assert type(back) is type(obj)
+            for f in dataclasses.fields(obj):
+                x, y = getattr(obj, f.name), getattr(back, f.name)
+                assert type(x) is type(y), f.name
+                if isinstance(x, np.ndarray):
+                    assert (x.dtype, x.shape, x.tobytes()) == (y.dtype, y.shape, y.tobytes())
+                    assert not y.flags.writeable, f.name
+                    layout = ("C_CONTIGUOUS", "F_CONTIGUOUS")
+                    assert [x.flags[k] for k in layout] == [y.flags[k] for k in layout], f.name
+                elif isinstance(x, float):
+                    assert x.hex() == y.hex(), f.name
+                else:
+                    assert x == y, f.name
+            if isinstance(obj, MmpcProblem):
+                assert obj.identical(back)
+            else:
+                assert same_bits(obj, back)
+
+
 def test_solve_closed_form_is_solve_mmpc_where_a_closed_form_proves_the_plan() -> None:
     routes = set()
     for prob in problems():
@@ -107,6 +146,24 @@ def test_the_worker_s_results_are_the_engine_s_bit_for_bit(pool: SolvePool) -> N
     st = pool.stats
     assert st["taken"] + st["to_qps"] == len(probs) and st["to_qps"] >= 1
     assert st["worker_cpu_s"] > 0
+
+
+def test_a_result_that_does_not_unpack_is_the_engine_s_to_solve(
+        pool: SolvePool, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:  # fmt: skip
+    from ger_abm.engine import solve_pool as sp
+
+    prob = random_slave(2)
+    pool.submit([(0, "k", prob)])
+    assert pool.settle(60.0)
+
+    def broken(packed: object) -> object:
+        raise ValueError("a buffer too short")
+
+    monkeypatch.setattr(sp, "unpack", broken)
+    with caplog.at_level(logging.ERROR, logger="ger_abm.engine.solve_pool"):
+        assert pool.take(0, "k", prob) is MISS
+    assert pool.stats["failed"] == 1 and pool.stats["taken"] == 0
+    assert "does not unpack" in caplog.text
 
 
 def test_a_problem_posed_otherwise_is_not_taken(pool: SolvePool) -> None:

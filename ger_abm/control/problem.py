@@ -344,7 +344,7 @@ def band_violation(p_r: ArrayLike, p_ref: ArrayLike, alpha: ArrayLike) -> FloatA
     """
     p_r = np.asarray(p_r, dtype=float)
     lo, hi = port_band(p_ref, alpha)
-    return p_r - np.clip(p_r, lo, hi)
+    return p_r - p_r.clip(lo, hi)
 
 
 def u_layer_power(p_u_var: ArrayLike, p_ref: ArrayLike) -> FloatArray:
@@ -382,7 +382,7 @@ def energy_trajectory(
         (..., T) kWh.
     """
     drain = buffer_drain(p_b, eta_ch, eta_dis)
-    return np.asarray(e_init, dtype=float)[..., None] - dt_h * np.cumsum(drain, axis=-1)
+    return np.asarray(e_init, dtype=float)[..., None] - dt_h * drain.cumsum(axis=-1)
 
 
 def objective_terms(problem: MmpcProblem, p_r: ArrayLike, p_b: ArrayLike) -> tuple[float, float]:
@@ -404,7 +404,7 @@ def _master_terms(problem: MmpcProblem, p_r: FloatArray, j: FloatArray) -> tuple
     ``p_r`` (Ns, T) kW and their band violations ``j`` (Ns, T) kW (3)."""
     w = problem.omega[:, None]
     dev = p_r - problem.p_ref
-    return float(np.sum(w * j**2)), float(problem.tie_break * np.sum(w * dev**2))
+    return float((w * j**2).sum()), float(problem.tie_break * (w * dev**2).sum())
 
 
 def finish_plan(
@@ -432,24 +432,25 @@ def finish_plan(
     residual = p_r.sum(axis=0) + p_b + p_u
     # objective_terms(problem, p_r, p_b), from the J and the balance just computed
     obj, tie = (
-        (float(np.sum(residual**2)), 0.0) if problem.role == "slave"
+        (float((residual**2).sum()), 0.0) if problem.role == "slave"
         else _master_terms(problem, p_r, j)
     )  # fmt: skip
+    # (the arrays' own reductions: np.max's and np.sum's, without their wrappers)
     violations = [
-        float(np.max(e_ref - problem.e_max, initial=0.0)),
-        float(np.max(problem.e_min - e_ref, initial=0.0)),
-        float(np.max(np.abs(p_b) - problem.p_bn, initial=0.0)),
+        float((e_ref - problem.e_max).max(initial=0.0)),
+        float((problem.e_min - e_ref).max(initial=0.0)),
+        float((np.abs(p_b) - problem.p_bn).max(initial=0.0)),
     ]
     if problem.role == "master":
-        violations.append(float(np.max(np.abs(p_r) - problem.p_rn[:, None], initial=0.0)))
-        violations.append(float(np.max(np.abs(residual), initial=0.0)))
+        violations.append(float((np.abs(p_r) - problem.p_rn[:, None]).max(initial=0.0)))
+        violations.append(float(np.abs(residual).max(initial=0.0)))
     max_violation = max(violations)
     feas_tol = 1e-6 * max(problem.p_bn, float(problem.p_rn.max()), problem.e_max)
     feasible = max_violation <= feas_tol
     if feasible:
         # Solver round-off (about 1e-8 kWh) can leave E_ref a hair outside (8); snap it, so
         # that E_ref(0) is always a valid next period's E_init.
-        e_ref = np.clip(e_ref, problem.e_min, problem.e_max)
+        e_ref = e_ref.clip(problem.e_min, problem.e_max)
     message = solver_message
     if not feasible:
         message += f"; plan infeasible: worst violation {max_violation:.3g}"

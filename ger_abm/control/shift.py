@@ -68,10 +68,10 @@ def buffer_shift(
     j = np.asarray(j, dtype=float)
     at_min = e_ref <= e_min + tol_kwh
     at_max = e_ref >= e_max - tol_kwh
-    hits = np.flatnonzero(at_min | at_max)
-    if hits.size == 0:
+    hit = at_min | at_max
+    if not hit.any():
         return ShiftResult(None, None, None, 0.0, 0.0, e_ref.copy())
-    t_a = int(hits[0])
+    t_a = int(hit.argmax())  # the first
     window = e_ref[: t_a + 1]
     j_sum = float(j[:, : t_a + 1].sum())
     if at_min[t_a]:
@@ -103,4 +103,4 @@ def uncomfortable_index(j: ArrayLike, p_ref: ArrayLike, p_rn: ArrayLike) -> Floa
     j = np.asarray(j, dtype=float)
     p_ref = np.asarray(p_ref, dtype=float)
     base = np.where(p_ref != 0.0, np.abs(p_ref), np.asarray(p_rn, dtype=float)[:, None])
-    return np.asarray(np.sum((j / base) ** 2, axis=1))
+    return np.asarray(((j / base) ** 2).sum(axis=1))

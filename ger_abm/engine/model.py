@@ -239,6 +239,9 @@ class GerAgent(FixedAgent):
         return np.asarray(self.plan.p_r[:, np.minimum(slot + np.arange(t), t - 1)])
 
 
+_DEADLINE = int(Priority.DEADLINE)  # (a plain int: the kernel's key without a conversion)
+
+
 class AgentHost:
     """One agent's view of the model, all a :class:`SharingProtocol` sees (its ``Host``)."""
 
@@ -246,9 +249,11 @@ class AgentHost:
         self._model = model
         self.index = index
         self.n_agents = model.n_agents
+        # (the model's clock and network never change: one attribute less per message)
+        self._kernel, self._net = model.kernel, model.net
 
     def now_ms(self) -> int:
-        return self._model.kernel.now_ms
+        return self._kernel.now_ms
 
     def neighbours(self) -> list[int]:
         return self._model.neighbours[self.index]
@@ -257,10 +262,10 @@ class AgentHost:
         if self._model.offline[self.index]:  # offline (a fault): it sends nothing
             self._model.faults.count(self.index, "suppressed_sends")
             return
-        self._model.net.send(msg)
+        self._net.send(msg)
 
     def call_at(self, time_ms: int, callback: Callable[[], None]) -> None:
-        self._model.kernel.call_at(time_ms, Priority.DEADLINE, callback)
+        self._kernel.call_at(time_ms, _DEADLINE, callback)
 
     def headroom_kw(self, giver: int, receiver: int) -> float:
         return self._model.ports.headroom_kw(giver, receiver)

@@ -326,21 +326,21 @@ class SendLog(Protocol):
 
 class _Delivery:
     """A message's arrival, called by the kernel: one object (no closure and its cells).
-    ``row``: its row in the network's log (-1: none)."""
+    ``log`` and ``row``: the log it was sent under and its row there (None: none)."""
 
-    __slots__ = ("delay", "handler", "msg", "net", "row", "stats")
+    __slots__ = ("delay", "handler", "log", "msg", "net", "row", "stats")
 
     def __init__(self, net: MessageNetwork, stats: LinkStats, msg: Message, delay: int,
-                 handler: Handler, row: int) -> None:  # fmt: skip
+                 handler: Handler, log: SendLog | None, row: int) -> None:  # fmt: skip
         self.net, self.stats, self.msg, self.delay, self.handler = net, stats, msg, delay, handler
-        self.row = row
+        self.log, self.row = log, row
 
     def __call__(self) -> None:
-        net, msg, delay = self.net, self.msg, self.delay
-        offline, log = net.offline, net.log
+        net, msg, delay, log = self.net, self.msg, self.delay, self.log
+        offline = net.offline
         if offline is not None and offline[msg.dst]:
             self.stats.dropped_offline += 1
-            if log is not None and self.row >= 0:
+            if log is not None:
                 log.arrived(self.row, delay, "offline")
             for obs in net.observers:
                 obs(msg, delay, "offline")
@@ -348,7 +348,7 @@ class _Delivery:
         stats = self.stats
         stats.delivered += 1
         stats.delay_ms_total += delay
-        if log is not None and self.row >= 0:
+        if log is not None:
             log.arrived(self.row, delay, "delivered")
         for obs in net.observers:
             obs(msg, delay, "delivered")
@@ -380,7 +380,9 @@ class MessageNetwork:
             self.links[(b, a)] = link
         self.handlers: dict[int, Handler] = {}
         #: Where each message's row is written (the model's message log), or None; before
-        #: the observers, without their search for an arriving message's row.
+        #: the observers, without their search for an arriving message's row.  A message
+        #: completes its row in the log it was sent under (one set while messages are in
+        #: flight has no row for them).
         self.log: SendLog | None = None
         self.observers: list[Observer] = []
         #: Delivery priority per message kind (default ``Priority.MESSAGE``).
@@ -445,7 +447,7 @@ class MessageNetwork:
         row = -1 if log is None else log.sent(msg, status)
         if delay_or_none is not None:
             self.kernel.call_at(sent + delay, prio,
-                                _Delivery(self, stats, msg, delay, handler, row))  # fmt: skip
+                                _Delivery(self, stats, msg, delay, handler, log, row))  # fmt: skip
         for obs in self.observers:
             obs(msg, delay_or_none, status)
         return delay_or_none

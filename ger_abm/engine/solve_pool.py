@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ger_abm._solve_worker import Frames
+from ger_abm._solve_worker import Frames, is_packed, pack, unpack
 from ger_abm.control.problem import MmpcProblem, MmpcResult
 
 log = logging.getLogger(__name__)
@@ -70,7 +70,8 @@ class SolvePool:
         self.gap_rel, self.gap_abs = float(gap_rel), float(gap_abs)
         self._seq = 0
         self._pending: dict[int, tuple[int, Any, MmpcProblem]] = {}  # agent -> (seq, key, problem)
-        self._results: dict[int, MmpcResult | str | None] = {}
+        # (a result as the worker packed it, None: the QPs must solve it, or an exception's text)
+        self._results: dict[int, tuple[Any, ...] | str | None] = {}
         self._started: set[int] = set()
         self._mine: set[int] = set()  # seqs the engine claimed (their results are dropped)
         self._through = 0  # the worker is done with every seq below this
@@ -284,7 +285,7 @@ class SolvePool:
             seq = self._seq
             self._seq += 1
             self._pending[agent] = (seq, key, problem)
-            batch.append((seq, problem))
+            batch.append((seq, pack(problem)))
         for seq in stale:
             self._release(seq)
         if stale:
@@ -322,9 +323,16 @@ class SolvePool:
             self.stats["wait_s"] += time.perf_counter() - t0
         if seq in self._results:
             result = self._results.pop(seq)
-            if isinstance(result, MmpcResult):
-                self.stats["taken"] += 1
-                return result
+            if is_packed(result):
+                try:
+                    res = unpack(result)  # (only what is taken is unpacked)
+                except Exception:  # not what the worker should send: the engine solves it
+                    log.exception("the solve worker's result for GER %d does not unpack", agent)
+                    res = None
+                if isinstance(res, MmpcResult):
+                    self.stats["taken"] += 1
+                    return res
+                result = "does not unpack"
             self.stats["to_qps" if result is None else "failed"] += 1
             return MISS
         self.stats["waited_out" if seq in self._started else "claimed"] += 1
