@@ -180,20 +180,14 @@ class MessageLog:
                     if len(rows) == 1:
                         self._in_flight[key] = rows[0]
                 assert delay is not None
-                if status == "delivered":
-                    self._delay[row] = delay
-                self._status[row] = self._code("status", status)
+                self.arrived(row, delay, status)
                 return
-        self._kind.append(self._code("kind", msg.kind))
-        self._src.append(msg.src)
-        self._dst.append(msg.dst)
-        self._sent.append(msg.sent_ms)
-        self._delay.append(-1 if delay is None else delay)
-        self._status.append(self._code("status", status))
+        self.sent(msg, status, -1 if delay is None else delay)
 
-    def sent(self, msg: Message, status: str) -> int:
+    def sent(self, msg: Message, status: str, delay: int = -1) -> int:
         """A message's row, written as it is sent (``status``: ``in_flight``, ``lost`` or
-        ``down``; the delay -1 until it arrives); returns the row, for :meth:`arrived`.
+        ``down``; the delay -1 until it arrives, or ``delay`` where :meth:`observe` is told
+        of an arrival it did not see sent); returns the row, for :meth:`arrived`.
         :meth:`observe`'s rows, without its search for the row at delivery: the network
         (its ``log``) keeps the row with the message in flight."""
         row = len(self._src)
@@ -203,7 +197,7 @@ class MessageLog:
         self._src.append(msg.src)
         self._dst.append(msg.dst)
         self._sent.append(msg.sent_ms)
-        self._delay.append(-1)
+        self._delay.append(delay)
         codes = self._codes["status"]
         code = codes.get(status)
         self._status.append(self._code("status", status) if code is None else code)
