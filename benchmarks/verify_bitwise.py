@@ -4,7 +4,10 @@ Runs (a) the ten-GER day (``ger_abm/scenarios/ten_ger_day.toml``), (b) the gener
 100-GER network of ``bench_scale.py`` for 2 h (``scale_scenario(100, 2)``), (c) the
 faults day (``scenarios/faults.toml``), (d) the day over LTE
 (``ger_abm/scenarios/feeder_lte.toml``: bursty loss, capacities, an outage) and (e, f) the
-ten-GER day's first 6 h with ``uniform`` and ``normal`` jitter and 5 % loss, and hashes every field of each
+ten-GER day's first 6 h with ``uniform`` and ``normal`` jitter and 5 % loss, (g, h) the
+generated 300-GER network for 3 h with its solve worker (started and waited for before the
+run, so that it takes its share: ``scale_100_2h`` is over before the worker says hello)
+and without one (``no_worker_300_3h``: its hashes must equal ``worker_300_3h``'s), and hashes every field of each
 :class:`~ger_abm.engine.SimulationResult` (every array by dtype, shape and bytes; dicts,
 tuples and scalars by their ``repr``), the message counters, the message log, the event
 log and the network report included.  Only ``wall_s`` and the values of ``timings_s`` (wall
@@ -17,7 +20,8 @@ compare the two files, or give ``--against`` a file written before)::
     PYTHONPATH=/path/to/rev python benchmarks/verify_bitwise.py --out /tmp/rev.json
     PYTHONPATH=. python benchmarks/verify_bitwise.py --against /tmp/rev.json
 
-Exit 1 when a hash differs (each differing field is printed).
+Exit 1 when a hash differs (each differing field is printed), or the runs with and without
+the solve worker differ.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 SKIP = {"wall_s"}
 CASES = ("ten_ger_day", "scale_100_2h", "faults", "feeder_lte", "jitter_uniform",
-         "jitter_normal")
+         "jitter_normal", "worker_300_3h", "no_worker_300_3h")
 
 
 def _feed(h: Any, v: Any) -> None:
@@ -110,6 +114,25 @@ def run_case(name: str) -> Any:
         from bench_scale import scale_scenario
 
         return simulate(scale_scenario(100, 2))
+    if name in ("worker_300_3h", "no_worker_300_3h"):
+        # The generated 300-GER network for 3 h, with its solve worker waited for before
+        # the run (it takes about half the problems), and without one: the same hashes.
+        sys.path.insert(0, str(HERE))
+        from bench_scale import scale_scenario
+
+        from ger_abm.engine import GridModel
+
+        model = GridModel(scale_scenario(300, 3), solve_workers=int(name == "worker_300_3h"))
+        pool = model.solve_pool
+        if pool is not None:
+            pool.start()
+            if not pool.wait_ready():
+                raise SystemExit(f"{name}: the solve worker did not start")
+        res = model.run()
+        if pool is not None:
+            print(f"{name}: the worker's results taken {pool.stats['taken']} of "
+                  f"{pool.stats['submitted']} handed over", flush=True)  # fmt: skip
+        return res
     raise ValueError(name)
 
 
@@ -128,11 +151,20 @@ def main() -> None:
         hashes[name] = result_hashes(res)
         print(f"{name}: {len(hashes[name])} fields, {res.messages.get('sent')} messages, "
               f"all {digest(hashes[name])[:16]}", flush=True)  # fmt: skip
+    pair, pair_bad = ("worker_300_3h", "no_worker_300_3h"), 0
+    if all(k in hashes for k in pair):
+        same = hashes[pair[0]] == hashes[pair[1]]
+        print(f"with and without the solve worker: {'the same' if same else 'DIFFERENT'}")
+        if not same:
+            pair_bad = 1
+            for k in sorted(hashes[pair[0]]):
+                if hashes[pair[0]][k] != hashes[pair[1]].get(k):
+                    print(f"DIFFERS {pair[0]}.{k} from {pair[1]}")
     if args.out:
         args.out.write_text(json.dumps(hashes, indent=1, sort_keys=True))
     if args.against:
         ref = json.loads(args.against.read_text())
-        bad = 0
+        bad = pair_bad
         for name, fields in hashes.items():
             theirs = ref.get(name)
             if theirs is None:
@@ -145,6 +177,7 @@ def main() -> None:
                     bad += 1
         print("bit for bit: " + ("yes" if not bad else f"NO ({bad} fields differ)"))
         sys.exit(1 if bad else 0)
+    sys.exit(pair_bad)
 
 
 if __name__ == "__main__":

@@ -134,12 +134,17 @@ def _roots(c: np.ndarray, grid: np.ndarray, below: float, above: float) -> tuple
     n, g = c.shape
     # below: the crossing lies between points count - 1 and count; above: count - 1 and
     # count as well (the last point at or above is count - 1).  Both at once, (2, n).
-    count = np.stack([np.count_nonzero(c > below, axis=1), np.count_nonzero(c >= above, axis=1)])
+    # (the counts by add.reduce into one array: np.count_nonzero's axis and np.stack are
+    # Python wrappers; the same integers)
+    count = np.empty((2, n), dtype=np.intp)
+    np.add.reduce(c > below, axis=1, out=count[0])
+    np.add.reduce(c >= above, axis=1, out=count[1])
     i0 = np.minimum(np.maximum(count - 1, 0), g - 2)
-    rows = np.arange(n)
-    c0, c1 = c[rows, i0], c[rows, i0 + 1]
+    at = i0 + np.arange(0, n * g, g)  # c[rows, i0] as a flat index (c is C-contiguous)
+    c0, c1 = c.take(at), c.take(at + 1)
     den = np.where(c0 > c1, c0 - c1, 1.0)
-    x = grid[i0] + (c0 - np.array([[below], [above]])) / den * (grid[i0 + 1] - grid[i0])
+    g0 = grid.take(i0)
+    x = g0 + (c0 - np.array([[below], [above]])) / den * (grid.take(i0 + 1) - g0)
     # no grid value above `below`: -inf; all of them: +inf (and alike for `above`)
     x = np.where(count == 0, -np.inf, np.where(count == g, np.inf, x))
     return x[0], x[1]
@@ -159,7 +164,7 @@ def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
         ``lam``, or None where no stretch can be kept inside the bounds.
     """
     t = drains.shape[0]
-    cum, cum_free = np.cumsum(drains, axis=0), np.cumsum(free)
+    cum, cum_free = drains.cumsum(axis=0), free.cumsum()
     lam = np.zeros(t)
     a, s_a = 0, 0.0
     while a < t:
@@ -174,10 +179,10 @@ def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
             c = cum[a : a + width] - cum[a - 1] if a else cum[:width]
             # lam >= lower keeps S(j) <= B, lam <= upper keeps S(j) >= A
             lower, upper = _roots(c, grid, hi_s - s_a, lo_s - s_a)
-            if np.any(lower == np.inf) or np.any(upper == -np.inf):
+            if (lower == np.inf).any() or (upper == -np.inf).any():
                 return None  # E_min (E_max) cannot be kept even charging (discharging)
             run_lo, run_hi = np.maximum.accumulate(lower), np.minimum.accumulate(upper)
-            empty = np.flatnonzero(run_lo > run_hi)
+            empty = (run_lo > run_hi).nonzero()[0]
             if empty.size or a + width >= t:
                 break
             width = min(2 * width, t - a)
@@ -195,9 +200,9 @@ def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
         # The string touches the bound it bends at where its multiplier is the level
         # (the last such interval of the stretch): S = B there, or S = A.
         if touches_b:
-            touch, s_a = int(np.flatnonzero(lower[:end] == level)[-1]), hi_s
+            touch, s_a = int((lower[:end] == level).nonzero()[0][-1]), hi_s
         else:
-            touch, s_a = int(np.flatnonzero(upper[:end] == level)[-1]), lo_s
+            touch, s_a = int((upper[:end] == level).nonzero()[0][-1]), lo_s
         lam[a : a + touch + 1] = level
         a += touch + 1
     return lam
@@ -206,7 +211,7 @@ def _sweep(grid: np.ndarray, drains: np.ndarray, free: np.ndarray, hi_s: float,
 def _within(drain: np.ndarray, hi_s: float, lo_s: float) -> bool:
     """Whether S, the drain (T,) summed to each interval, stays within [A, B] = [lo_s,
     hi_s] (round-off of :data:`_FEAS_REL` allowed)."""
-    s = np.cumsum(drain)
+    s = drain.cumsum()
     tol_s = _FEAS_REL * max(abs(hi_s), abs(lo_s), float(np.abs(s).max(initial=0.0)), 1.0)
     return not (s.max() > hi_s + tol_s or s.min() < lo_s - tol_s)
 
@@ -216,8 +221,8 @@ def _lagrangian_bound(cost: np.ndarray, lam: np.ndarray, hi_s: float, lo_s: floa
     plus ``lam g(p)`` (``cost``, T) less the bounds' multipliers times B and A (a lower
     bound of every plan by weak duality, whatever ``lam`` is)."""
     nu = lam - np.append(lam[1:], 0.0)  # lam(k) = sum_{j >= k} nu(j)
-    return float(np.sum(cost)) - float(np.sum(np.maximum(nu, 0.0)) * hi_s
-                                       + np.sum(np.minimum(nu, 0.0)) * lo_s)  # fmt: skip
+    return float(cost.sum()) - float(np.maximum(nu, 0.0).sum() * hi_s
+                                     + np.minimum(nu, 0.0).sum() * lo_s)  # fmt: skip
 
 
 def _slave_kinks(tau: np.ndarray, bn: float, ec: float, ed: float) -> np.ndarray:
@@ -244,7 +249,7 @@ def _dual_gap_closes(
     if not _within(drain, hi_s, lo_s):
         return None
     bound = _lagrangian_bound(cost, lam, hi_s, lo_s)
-    scale = value + float(np.sum(np.abs(lam * drain))) + 1.0
+    scale = value + float(np.abs(lam * drain).sum()) + 1.0
     if not (np.isfinite(bound) and np.isfinite(value)) or bound < value - _PROOF_REL * scale:
         return None
     return min(bound, value)
@@ -265,13 +270,13 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
     tau = buffer_power_from_balance(problem.p_r_given, u_layer_power(problem.p_u_var, problem.p_ref))
     grid = _slave_kinks(tau, bn, ec, ed)
     drains = buffer_drain(_response(tau[:, None], grid, bn, ec, ed)[0], ec, ed)  # (T, G)
-    free = buffer_drain(np.clip(tau, -bn, bn), ec, ed)  # lam = 0: each interval's own optimum
+    free = buffer_drain(tau.clip(-bn, bn), ec, ed)  # lam = 0: each interval's own optimum
     lam = _sweep(grid, drains, free, (problem.e_init - problem.e_min) / dt,
                  (problem.e_init - problem.e_max) / dt)  # fmt: skip
     if lam is None:
         return None
     p_b, cost = _response(tau, lam, bn, ec, ed)
-    value = float(np.sum((p_b - tau) ** 2))
+    value = float(((p_b - tau) ** 2).sum())
     bound = _dual_gap_closes(problem, lam, p_b, cost, value)
     return None if bound is None else (p_b, value, bound)
 
@@ -511,8 +516,9 @@ class _Ports:
         (any price of a flat stretch: the ports' powers are the same along it)."""
         kinks, sk = self.kinks, self.s_kinks
         n = kinks.shape[1]
-        idx = np.count_nonzero(sk[:, None, :] < s[:, :, None], axis=2)  # (T, X)
-        i1 = np.clip(idx, 1, n - 1)
+        # (np.count_nonzero's and np.clip's integers, without their Python wrappers)
+        idx = np.add.reduce(sk[:, None, :] < s[:, :, None], axis=2, dtype=np.intp)  # (T, X)
+        i1 = np.minimum(np.maximum(idx, 1), n - 1)
         rows = np.arange(s.shape[0])[:, None]
         m0, m1 = kinks[rows, i1 - 1], kinks[rows, i1]
         s0, s1 = sk[rows, i1 - 1], sk[rows, i1]

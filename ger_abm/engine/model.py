@@ -719,14 +719,21 @@ class GridModel(mesa.Model):
                    ks: dict[int, int]) -> None:  # fmt: skip
         """Hand the problems ``agents`` will pose at their tick (``ks``) to the solve
         worker: a master's and a master-less slave's are known now (the slaves' in the
-        index order they solve in)."""
+        index order they solve in).  Built from the back and handed over in batches of 8,
+        16, 32, ... problems as they are built (the list's last 8 first): the worker takes
+        its batches in turn, each from its end, so it starts on the list's end while the
+        engine builds the rest, and works towards the front, where the engine solves (at
+        1,000 GERs a tick's first batch is ~720 problems, ~50 ms to build)."""
         pool = self.solve_pool
         assert pool is not None
         horizon = np.arange(self.scenario.horizon)
-        items = [(i, (ks[i], t0), self.ger_agents[i].mmpc_problem(ks[i] + horizon,
-                                                                  float(e_read[i]), {}))
-                 for i in agents]  # fmt: skip
-        pool.submit(items)
+        end, size = len(agents), 8
+        while end > 0:
+            start = max(end - size, 0)
+            pool.submit([(i, (ks[i], t0), self.ger_agents[i].mmpc_problem(ks[i] + horizon,
+                                                                          float(e_read[i]), {}))
+                         for i in agents[start:end]])  # fmt: skip
+            end, size = start, 2 * size
 
     def _speculate_slaves(self, slaves: list[int]) -> None:
         """Hand the worker the problems of ``slaves`` (waiting, with masters) whose every

@@ -118,3 +118,25 @@ def test_a_model_never_run_starts_no_worker() -> None:
     model.run()
     # run() started it (it said its peak when stopped) and stopped it
     assert pool._proc is None and pool.stats["worker_peak_rss_mb"] > 10
+
+
+def test_a_tick_s_problems_reach_the_worker_from_the_back_in_growing_batches() -> None:
+    """The worker takes its batches in turn, each from its end, and the engine solves
+    from the list's front: so the list's last 8 problems go first (the worker starts on
+    them while the engine builds the rest), then the 16 before them, and so on."""
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.batches: list[list[int]] = []
+
+        def submit(self, items: list[tuple[int, Any, Any]]) -> None:
+            self.batches.append([agent for agent, _, _ in items])
+
+    model = GridModel(mesh(40, 0.25), solve_workers=0)
+    rec = Recorder()
+    model.solve_pool = rec  # type: ignore[assignment]
+    agents = list(range(3, 40))  # 37 of them
+    model._speculate(agents, 0, model.fleet.e_b.copy(), dict.fromkeys(agents, 0))
+    assert [len(b) for b in rec.batches] == [8, 16, 13]
+    assert rec.batches[0] == agents[-8:]
+    assert [a for b in reversed(rec.batches) for a in b] == agents  # each batch in order
