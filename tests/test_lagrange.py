@@ -634,3 +634,90 @@ def test_the_tree_leaves_horizons_past_96_intervals_to_the_qps() -> None:
         hard = [p for p in probs if slave_plan(p) is None]
         assert hard
         assert any(slave_branch_and_bound(p, 1e-4, 1e-3) is not None for p in hard) == expect
+
+
+def test_a_master_s_tree_closes_the_tie_break_s_dual_gap_near_e_max() -> None:
+    """Near E_max (the tie-break's intervals not convex in the drain) the sweep's bound
+    falls short; the tree's plan keeps every port in its band, is feasible, its bound is
+    a bound (no plan of the QP route's lies below it) and its value is within the gap of
+    the QP route's tie-break (on these instances never proven, and up to 1.5 times the tree's)."""
+    from ger_abm.control.lagrange import master_branch_and_bound, master_plan
+    from ger_abm.control.problem import band_violation, finish_plan
+
+    gap = [p for p in (_busy_master(s, drain=-5.0, e_init=38.0) for s in range(30))
+           if master_plan(p) is None]  # fmt: skip
+    assert len(gap) >= 10
+    for prob in gap:
+        out = master_branch_and_bound(prob, 1e-4, 1e-3)
+        assert out is not None
+        p_r, p_b, value, bound, sweeps = out
+        assert 1 <= sweeps <= 100 and bound <= value + 1e-9
+        ref = solve_mmpc(prob, "exact", closed_form=False)
+        ref_tie = ref.objective_tie_break / prob.tie_break
+        assert bound <= ref_tie + 1e-6 * max(ref_tie, 1.0)  # a lower bound of every plan
+        assert np.abs(band_violation(p_r, prob.p_ref, prob.alpha)).max() <= 1e-9
+        done = finish_plan(prob, p_r, p_b, method="exact", solver_ok=True, solver_message="",
+                           solve_time_s=0.0, n_evaluations=0)  # fmt: skip
+        assert done.success, done.message
+        assert done.objective == 0.0
+        assert done.objective_tie_break / prob.tie_break == pytest.approx(value, rel=1e-12)
+        assert value <= ref_tie + max(1e-4 * ref_tie, 1e-3)
+        res = solve_mmpc(prob, "exact")
+        assert res.extras["closed_form"] == "branch and bound" and res.extras["qp_solves"] == 0
+        assert res.extras["tie_break_proven"] and res.extras["proven_optimal"]
+        assert res.objective_tie_break == done.objective_tie_break
+
+
+def _enumerated_tie_break(prob: MmpcProblem) -> float:
+    """The tie-break stage with J = 0 (every port in its band) minimised over every
+    charge/discharge pattern: 2^T convex QPs of the QP route's model (small T only),
+    its value ``sum omega (P_R - P_ref)^2`` in kW^2 from the QP's port powers."""
+    import itertools
+
+    from ger_abm.control.exact import _capped, _master_model, _Qp
+
+    model = _master_model(prob, j_fixed=np.zeros(prob.p_ref.shape))
+    base = max(float(prob.p_rn.max()), prob.p_bn)
+    qp = _Qp(model, 200)
+    best = np.inf
+    ns, t = prob.p_ref.shape
+    for bits in itertools.product((0, 1), repeat=t):
+        x, ok, _, _ = qp.solve(_capped(model, np.array(bits), prob.p_bn / base))
+        if ok:
+            p_r = x[: ns * t].reshape(ns, t) * base
+            best = min(best, float(np.sum(prob.omega[:, None] * (p_r - prob.p_ref) ** 2)))
+    return best
+
+
+def test_a_master_s_tree_matches_the_enumerated_tie_break() -> None:
+    """Differential test of the master's tree against all 2^T direction patterns (T = 8,
+    near E_max, where the sweep's bound falls short)."""
+    from ger_abm.control.lagrange import master_branch_and_bound, master_plan
+
+    checked = 0
+    for seed in range(16):
+        rng = np.random.default_rng(seed)
+        t = 8
+        p_ref = np.vstack([rng.uniform(-60, 60, t), rng.uniform(-60, 60, t),
+                           rng.uniform(-30, 30, t)])  # fmt: skip
+        prob = MmpcProblem(p_ref=p_ref, alpha=[0.2, 0.3, 0.5], p_rn=[160.0, 160.0, 200.0],
+                           p_u_var=rng.normal(0.0, 10.0, t) + 10.0, e_init=38.0, e_min=10.0,
+                           e_max=40.0, p_bn=80.0)  # fmt: skip
+        if master_plan(prob) is not None:
+            continue
+        out = master_branch_and_bound(prob, 1e-4, 1e-3)
+        if out is None:
+            continue
+        best = _enumerated_tie_break(prob)
+        _, _, value, bound, _ = out
+        assert bound <= best + 1e-6 * max(best, 1.0), (seed, bound, best)
+        # the root's bound, the dual function at its multipliers, bounds every pattern
+        from ger_abm.control.lagrange import _MasterTree, _Ports
+        from ger_abm.control.problem import u_layer_power
+
+        tree = _MasterTree(prob, _Ports(prob), u_layer_power(prob.p_u_var, prob.p_ref))
+        root = tree.node(tree.start)
+        assert root is not None and root[0] <= best + 1e-6 * max(best, 1.0), (seed, root[0], best)
+        assert value <= best + max(1e-4 * best, 1e-3) + 1e-6 * max(best, 1.0), (seed, value, best)
+        checked += 1
+    assert checked >= 5

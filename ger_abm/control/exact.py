@@ -3,8 +3,10 @@
 :func:`solve_exact` first tries the closed forms of :mod:`ger_abm.control.lagrange` (most
 of a network run's problems: the optimum without the energy bounds where it meets them, or
 a taut string through them), each returned only with a Lagrangian bound that proves it,
-and for a slave near E_max the branch and bound below with a taut string at every node
-(:func:`ger_abm.control.lagrange.slave_branch_and_bound`); the QPs below solve the rest.
+and near E_max the branch and bound below with a taut string at every node (a slave's,
+:func:`ger_abm.control.lagrange.slave_branch_and_bound`; a master's tie-break stage where
+every port can stay in its band, :func:`ger_abm.control.lagrange.master_branch_and_bound`);
+the QPs below solve the rest.
 
 Why Clarabel: it is an interior-point solver for convex QPs and second-order cones with a
 plain ``min 1/2 x'Px + q'x  s.t.  Ax + s = b, s in K`` interface over scipy sparse
@@ -69,6 +71,7 @@ from scipy import sparse
 
 from ger_abm.control.lagrange import (
     decoupled_plan,
+    master_branch_and_bound,
     master_plan,
     slave_branch_and_bound,
     slave_plan,
@@ -540,7 +543,8 @@ def solve_exact(
             decoupled optimum; a slave's taut string; a master's, where every port can
             stay in its band), each returned only when a Lagrangian bound proves it to
             round-off, and a slave's branch and bound with taut strings for its QPs,
-            proven within ``gap_rel`` / ``gap_abs`` (at most
+            proven within ``gap_rel`` / ``gap_abs``, and a master's tie-break alike
+            where its ports can stay in their bands (at most
             :data:`ger_abm.control.lagrange._BB_MAX_SWEEPS` of them, whatever
             ``max_nodes``, up to 96 intervals); ``extras["closed_form"]`` names the
             route, ``qp_solves`` is 0.  False solves every problem by the QPs.
@@ -646,13 +650,21 @@ def closed_form_solution(
                    f"optimal within {gap_rel:g} rel / {gap_abs:g} abs")  # fmt: skip
     else:
         staged = master_plan(problem)
-        if staged is None:
-            return None
-        p_r, p_b, _ = staged
+        if staged is not None:
+            p_r, p_b, _ = staged
+            how = "taut string"
+            msg = ("closed form: every port in its band, (2) = 0; the tie-break by the taut "
+                   "string through the energy bounds, proven by its dual")
+        else:  # E_max binding: the tie-break's dual gap, closed by a tree
+            master_tree = master_branch_and_bound(problem, gap_rel, gap_abs)
+            if master_tree is None:
+                return None
+            p_r, p_b, _, _, sweeps = master_tree
+            how = "branch and bound"
+            msg = ("closed form: every port in its band, (2) = 0; the tie-break by branch "
+                   f"and bound on directions, {sweeps} taut strings, optimal within "
+                   f"{gap_rel:g} rel / {gap_abs:g} abs")
         bound = 0.0  # every port in its band: (2) is 0, its least value
-        how = "taut string"
-        msg = ("closed form: every port in its band, (2) = 0; the tie-break by the taut "
-               "string through the energy bounds, proven by its dual")
     info: dict[str, object] = {"lower_bound": bound, "proven_optimal": True, "qp_solves": 0,
                                "closed_form": how}  # fmt: skip
     if sweeps:

@@ -42,6 +42,12 @@ horizon past :data:`_BB_MAX_T`, a taut string's past :data:`_SWEEP_MAX_T`).
   its tie-break stage is the same sweep, each interval's response now the ports' and the
   buffer's best split of the balance (4) at the price ``lam`` of the drain (:class:`_Ports`,
   :func:`_master_response`).
+* :func:`master_branch_and_bound`: where that sweep's bound falls short (E_max binding),
+  the slave's tree on the intervals' directions with the master's response on each side
+  (:class:`_MasterTree`): on a 1,000-GER network's first 3 h it proves 54 of the 61
+  masters that went to the QPs, in 5 sweeps at the median (23 at most), about 5.6 ms
+  each against the QP route's 16.5 ms, its tie-break within 2e-11 of the QP route's
+  (``benchmarks/bench_closed_form.py``).
 
 Every plan returned here is proven to within :data:`_PROOF_REL` of the optimum, far
 tighter than the QP route's ``gap_rel``: it is the optimum Clarabel would give, to the
@@ -53,6 +59,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from typing import Any
 
 import numpy as np
 
@@ -426,9 +433,26 @@ def slave_branch_and_bound(
     t = problem.horizon
     if t > _BB_MAX_T:
         return None
-    budget = max(16, _BB_MAX_SWEEPS * 24 // max(t, 24))
     tree = _SlaveTree(problem)
-    best_p: np.ndarray | None = None
+    found = _search(tree, np.full(t, -1), _budget(t), gap_rel, gap_abs)
+    if found is None:
+        return None
+    p_b, value, bound = found
+    return p_b, value, bound, tree.sweeps
+
+
+def _budget(t: int) -> int:
+    """The sweeps a tree may take at a horizon of ``t`` intervals (:data:`_BB_MAX_SWEEPS`)."""
+    return max(16, _BB_MAX_SWEEPS * 24 // max(t, 24))
+
+
+def _search(tree: _SlaveTree | _MasterTree, start: np.ndarray, budget: int, gap_rel: float,
+            gap_abs: float) -> tuple[Any, float, float] | None:  # fmt: skip
+    """The branch and bound of :func:`slave_branch_and_bound` and
+    :func:`master_branch_and_bound` on ``tree`` (its ``node``, ``plan`` and ``sweeps``)
+    from the node ``start`` (1 discharge, 0 charge, -1 free per interval): (the best
+    plan's payload, its value, the tree's lower bound), or None."""
+    best_p: Any = None
     best = np.inf
     tried: set[bytes] = set()
     heap: list[tuple[float, int, np.ndarray, np.ndarray]] = []
@@ -463,7 +487,7 @@ def slave_branch_and_bound(
             heapq.heappush(heap, (bound, next(order), side, at_jump))
         return True
 
-    if not visit(np.full(t, -1), -np.inf):
+    if not visit(start, -np.inf):
         return None
     while heap:
         if tree.sweeps >= budget:
@@ -480,7 +504,7 @@ def slave_branch_and_bound(
                 return None
     if best_p is None:
         return None
-    return best_p, best, min(floor, best), tree.sweeps
+    return best_p, best, min(floor, best)
 
 
 class _Ports:
@@ -531,6 +555,27 @@ class _Ports:
         return np.sum(self.w[:, :, None] * (p_r - self.ref[:, :, None]) ** 2, axis=0)
 
 
+def _master_sides(
+    ports: _Ports, p_u: np.ndarray, lam: np.ndarray, problem: MmpcProblem
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``[(p_b, cost, p_r)`` charging, ``(p_b, cost, p_r)`` discharging``]`` at multipliers
+    ``lam`` (T, X): each side's minimiser (:func:`_master_response`), its cost ``inf``
+    where the side is empty."""
+    bn, ec, ed = problem.p_bn, problem.eta_ch, problem.eta_dis
+    s_min, s_max = ports.s_kinks[:, :1], ports.s_kinks[:, -1:]  # (T, 1)
+    p_lo = np.maximum(-bn, -p_u[:, None] - s_max)
+    p_hi = np.minimum(bn, -p_u[:, None] - s_min)
+    out = []
+    for c, lo, hi in ((lam * ec, p_lo, np.minimum(0.0, p_hi)),
+                      (lam / ed, np.maximum(0.0, p_lo), p_hi)):  # fmt: skip
+        p = np.clip(-p_u[:, None] - ports.supply(c), lo, hi)
+        p_r = ports.take(ports.price(-p_u[:, None] - p))
+        q = ports.cost(p_r) + lam * buffer_drain(p, ec, ed)
+        q = np.where(lo <= hi, q, np.inf)  # an empty side
+        out.append((p, q, p_r))
+    return out
+
+
 def _master_response(
     ports: _Ports, p_u: np.ndarray, lam: np.ndarray, problem: MmpcProblem
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -541,25 +586,23 @@ def _master_response(
     ``lam / eta_dis`` or ``lam eta_ch``), so the ports take the price ``c`` and the buffer
     the rest, clipped to the side's range (the minimiser of a convex function of P_B on an
     interval), the ports then re-priced to the clipped balance."""
-    bn, ec, ed = problem.p_bn, problem.eta_ch, problem.eta_dis
-    s_min, s_max = ports.s_kinks[:, :1], ports.s_kinks[:, -1:]  # (T, 1)
-    p_lo = np.maximum(-bn, -p_u[:, None] - s_max)
-    p_hi = np.minimum(bn, -p_u[:, None] - s_min)
-    best = None
-    for c, lo, hi in ((lam * ec, p_lo, np.minimum(0.0, p_hi)),
-                      (lam / ed, np.maximum(0.0, p_lo), p_hi)):  # fmt: skip
-        p = np.clip(-p_u[:, None] - ports.supply(c), lo, hi)
-        p_r = ports.take(ports.price(-p_u[:, None] - p))
-        q = ports.cost(p_r) + lam * buffer_drain(p, ec, ed)
-        q = np.where(lo <= hi, q, np.inf)  # an empty side
-        if best is None:
-            best = (p, q, p_r)
-        else:
-            take = q < best[1]
-            best = (np.where(take, p, best[0]), np.where(take, q, best[1]),
-                    np.where(take[None], p_r, best[2]))  # fmt: skip
-    assert best is not None
-    return best
+    (pc, qc, rc), (pd, qd, rd) = _master_sides(ports, p_u, lam, problem)
+    take = qd < qc
+    return np.where(take, pd, pc), np.where(take, qd, qc), np.where(take[None], rd, rc)
+
+
+def _master_kinks(problem: MmpcProblem, ports: _Ports, p_u: np.ndarray) -> np.ndarray:
+    """(T, K) each interval's kinks of its response in lam, sorted: a port's kink seen
+    through either side's slope, and where the buffer reaches 0 or an end of its range
+    from either side."""
+    ec, ed, t = problem.eta_ch, problem.eta_dis, problem.horizon
+    s_ends = -p_u[:, None] - np.column_stack([np.zeros(t), np.full(t, problem.p_bn),
+                                              np.full(t, -problem.p_bn)])  # fmt: skip
+    mu_ends = ports.price(s_ends)
+    kinks = np.concatenate([ports.kinks * ed, ports.kinks / ec, mu_ends * ed, mu_ends / ec,
+                            np.zeros((t, 1))], axis=1)  # fmt: skip
+    kinks.sort(axis=1)
+    return kinks
 
 
 def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -588,14 +631,7 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
         return None  # an interval whose balance no buffer power within its rating can take
     ec, ed, dt = problem.eta_ch, problem.eta_dis, problem.dt_h
     t = problem.horizon
-    # Kinks of each interval's response in lam: a port's kink seen through either side's
-    # slope, and where the buffer reaches 0 or an end of its range from either side.
-    s_ends = -p_u[:, None] - np.column_stack([np.zeros(t), np.full(t, problem.p_bn),
-                                              np.full(t, -problem.p_bn)])  # fmt: skip
-    mu_ends = ports.price(s_ends)
-    kinks = np.concatenate([ports.kinks * ed, ports.kinks / ec, mu_ends * ed, mu_ends / ec,
-                            np.zeros((t, 1))], axis=1)  # fmt: skip
-    kinks.sort(axis=1)
+    kinks = _master_kinks(problem, ports, p_u)
     own = buffer_drain(_master_response(ports, p_u, kinks, problem)[0], ec, ed)  # (T, K)
     grid = np.unique(kinks)
     drains = np.empty((t, grid.size))
@@ -615,3 +651,180 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
     if bound is None:
         return None
     return p_r, p_b, value
+
+
+class _MasterTree:
+    """A master's tie-break stage (J = 0, every port within its band) for
+    :func:`master_branch_and_bound`: the taut string of a node and of a plan with every
+    direction fixed, as :class:`_SlaveTree`'s with :func:`_master_sides` as each interval's
+    response on a side.
+
+    Each side's drain is linear in lam between the interval's kinks
+    (:func:`_master_kinks`), so it is interpolated onto the grid of all of them exactly.
+    A free interval takes the better side: discharging below the multiplier where the
+    sides cost the same (their difference is nondecreasing in lam: its slope is the
+    discharge's drain less the charge's), charging above; that jump (located between the
+    interval's kinks by the sides' costs, linearly) is held as a window ``lam_J -+ eps``
+    of the grid, the discharge's drain at its start and the charge's at its end, the
+    convex hull of the two modes, as in :class:`_SlaveTree`.  Where the jump is located
+    only roughly the node's bound is still a bound: it is the dual function at the
+    sweep's multipliers, the true per-interval minima (weak duality); only its tightness
+    depends on the multipliers."""
+
+    def __init__(self, problem: MmpcProblem, ports: _Ports, p_u: np.ndarray) -> None:
+        self.problem, self.ports, self.p_u = problem, ports, p_u
+        ec, ed = problem.eta_ch, problem.eta_dis
+        bn = problem.p_bn
+        self.hi_s = (problem.e_init - problem.e_min) / problem.dt_h
+        self.lo_s = (problem.e_init - problem.e_max) / problem.dt_h
+        s_min, s_max = ports.s_kinks[:, 0], ports.s_kinks[:, -1]
+        p_lo = np.maximum(-bn, -p_u - s_max)
+        p_hi = np.minimum(bn, -p_u - s_min)
+        # an interval whose buffer range lies on one side of 0 takes that side only
+        self.start = np.where(p_hi < 0.0, 0, np.where(p_lo > 0.0, 1, -1))
+        kinks = _master_kinks(problem, ports, p_u)  # (T, K)
+        (pc, qc, _), (pd, qd, _) = _master_sides(ports, p_u, kinks, problem)
+        dc, dd = buffer_drain(pc, ec, ed), buffer_drain(pd, ec, ed)
+        self.grid = grid = np.unique(kinks)
+        t = problem.horizon
+        self.drain_c, self.drain_d = np.empty((t, grid.size)), np.empty((t, grid.size))
+        for k in range(t):
+            self.drain_c[k] = np.interp(grid, kinks[k], dc[k])
+            self.drain_d[k] = np.interp(grid, kinks[k], dd[k])
+        # The jump: where qd - qc (nondecreasing) turns positive.  Between two kinks each
+        # side's cost is quadratic in lam with the side's drain as its slope, so the
+        # difference is the quadratic through its value at the first kink and its slopes
+        # at both: its root there.  Past the last kink (before the first) the responses
+        # are constant and the difference linear.  +inf: discharging is never worse; -inf:
+        # charging always is better.
+        diff = qd - qc
+        slope = dd - dc  # (T, K), the difference's slope
+        jump = np.full(t, np.nan)
+        for i in np.flatnonzero(self.start < 0).tolist():
+            row, at, g = diff[i], kinks[i], slope[i]
+            above = np.flatnonzero(row > 0.0)
+            if not above.size:
+                jump[i] = at[-1] - row[-1] / g[-1] if g[-1] > 0.0 else np.inf
+            elif above[0] == 0:
+                jump[i] = at[0] - row[0] / g[0] if g[0] > 0.0 else -np.inf
+            else:
+                j = int(above[0])
+                h = float(at[j] - at[j - 1])
+                q0, g0, g1 = float(row[j - 1]), float(g[j - 1]), float(g[j])
+                a2 = (g1 - g0) / (2.0 * h) if h > 0.0 else 0.0
+                disc = g0 * g0 - 4.0 * a2 * q0
+                den = g0 + np.sqrt(disc) if disc >= 0.0 else 0.0
+                x = -2.0 * q0 / den if den > 0.0 else h * q0 / (q0 - float(row[j]))
+                jump[i] = at[j - 1] + min(max(x, 0.0), h)
+        self.jump = jump
+        self.eps = _JUMP_WINDOW * np.maximum(np.abs(np.nan_to_num(jump, posinf=0.0,
+                                                                  neginf=0.0)), 1.0)  # fmt: skip
+        zero = _master_sides(ports, p_u, np.zeros((t, 1)), problem)
+        self.free_c = buffer_drain(zero[0][0][:, 0], ec, ed)
+        self.free_d = buffer_drain(zero[1][0][:, 0], ec, ed)
+        self.sweeps = 0
+
+    def _string(self, side: np.ndarray) -> np.ndarray | None:
+        """The node's multipliers by the sweep (None where it finds none)."""
+        self.sweeps += 1
+        free = side < 0
+        jumping = free & np.isfinite(self.jump)
+        if jumping.any():
+            at, eps = self.jump[jumping], self.eps[jumping]
+            grid = np.sort(np.concatenate([self.grid, at - eps, at + eps]))
+            dc = np.array([np.interp(grid, self.grid, r) for r in self.drain_c])
+            dd = np.array([np.interp(grid, self.grid, r) for r in self.drain_d])
+        else:
+            grid, dc, dd = self.grid, self.drain_c, self.drain_d
+        # discharge where fixed so, and a free interval below its jump (its window's start)
+        below = np.where(free[:, None], grid[None, :] <= np.nan_to_num(
+            self.jump, nan=np.inf)[:, None] - np.where(jumping, self.eps, 0.0)[:, None],
+            side[:, None] == 1)  # fmt: skip
+        drains = np.where(below, dd, dc)
+        at_zero = np.where(free, 0.0 <= np.nan_to_num(self.jump, nan=np.inf), side == 1)
+        return _sweep(grid, drains, np.where(at_zero, self.free_d, self.free_c), self.hi_s,
+                      self.lo_s)  # fmt: skip
+
+    def _at(self, side: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(p_b, cost, p_r, discharging) at ``lam``: each interval's side (a free one's
+        better side)."""
+        (pc, qc, rc), (pd, qd, rd) = _master_sides(self.ports, self.p_u, lam[:, None],
+                                                   self.problem)  # fmt: skip
+        pc, qc, rc, pd, qd, rd = pc[:, 0], qc[:, 0], rc[..., 0], pd[:, 0], qd[:, 0], rd[..., 0]
+        # a free interval: the side the sweep's grid gave it (below its jump: discharge);
+        # its cost the lesser of the two, the true minimum the bound must take
+        dis = np.where(side < 0, lam < np.nan_to_num(self.jump, nan=np.inf), side == 1)
+        cost = np.where(side < 0, np.minimum(qd, qc), np.where(dis, qd, qc))
+        return (np.where(dis, pd, pc), cost, np.where(dis[None], rd, rc),
+                np.stack([pc, pd]))  # fmt: skip
+
+    def node(self, side: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """(the node's Lagrangian bound kW^2, its intervals inside their jump's window, the
+        relaxed plan's buffer power kW), or None where the sweep finds no multipliers."""
+        lam = self._string(side)
+        if lam is None:
+            return None
+        p_b, cost, _, both = self._at(side, lam)
+        bound = _lagrangian_bound(cost, lam, self.hi_s, self.lo_s)
+        jumping = (side < 0) & np.isfinite(self.jump)
+        inside = jumping & (np.abs(lam - np.nan_to_num(self.jump)) < self.eps)
+        if inside.any():  # the sides mixed as the grid interpolates them
+            k = np.flatnonzero(inside)
+            start, end = self.jump[k] - self.eps[k], self.jump[k] + self.eps[k]
+            share = (end - lam[k]) / (end - start)  # of the discharge
+            p_b = p_b.copy()
+            p_b[k] = share * both[1][k] + (1.0 - share) * both[0][k]
+        return bound, inside, p_b
+
+    def plan(self, side: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], float] | None:
+        """The best plan with every direction fixed (a convex problem: its taut string),
+        ``((p_r, p_b), its tie-break value)``, or None where the sweep finds none or it
+        breaks the balance (4) or the energy bounds."""
+        lam = self._string(side)
+        if lam is None:
+            return None
+        p_b, _, p_r, _ = self._at(side, lam)
+        pr = self.problem
+        balance = p_r.sum(axis=0) + p_b + self.p_u
+        if np.abs(balance).max() > _FEAS_REL * max(float(np.abs(self.p_u).max()), pr.p_bn, 1.0):
+            return None
+        if not _within(buffer_drain(p_b, pr.eta_ch, pr.eta_dis), self.hi_s, self.lo_s):
+            return None
+        return (p_r, p_b), float(self.ports.cost(p_r[:, :, None]).sum())
+
+
+def master_branch_and_bound(
+    problem: MmpcProblem, gap_rel: float, gap_abs: float
+) -> tuple[np.ndarray, np.ndarray, float, float, int] | None:
+    """A master's two-stage optimum where every port can stay in its band but the
+    Lagrangian bound of :func:`master_plan`'s sweep falls short (E_max binding: the
+    tie-break's intervals are not convex in the drain): branch and bound on the
+    intervals' directions, every node a taut string (:class:`_MasterTree`), as
+    :func:`slave_branch_and_bound` does for a slave.  Stage 1, (2) = 0, holds for every
+    plan the tree returns (every port within its band); the tie-break is proven within
+    ``gap_rel`` / ``gap_abs`` (kW^2, of its value without its weight), as the QP route's
+    stage 2 proves it.
+
+    Returns:
+        (p_r (Ns, T) kW, p_b (T,) kW, the tie-break's value kW^2, the tree's bound kW^2,
+        the sweeps taken), or None (the QP route solves the problem): a band outside its
+        rating, an interval no buffer power can balance, a horizon past
+        :data:`_BB_MAX_T`, or the tree could not prove a plan (as
+        :func:`slave_branch_and_bound`)."""
+    assert problem.role == "master"
+    t = problem.horizon
+    if problem.tie_break == 0.0 or t > _BB_MAX_T:
+        return None
+    ports = _Ports(problem)
+    if np.any(ports.d_lo > ports.d_hi):
+        return None
+    p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    s_min, s_max = ports.s_kinks[:, 0], ports.s_kinks[:, -1]
+    if np.any(np.maximum(-problem.p_bn, -p_u - s_max) > np.minimum(problem.p_bn, -p_u - s_min)):
+        return None
+    tree = _MasterTree(problem, ports, p_u)
+    found = _search(tree, tree.start, _budget(t), gap_rel, gap_abs)
+    if found is None:
+        return None
+    (p_r, p_b), value, bound = found
+    return p_r, p_b, value, bound, tree.sweeps
