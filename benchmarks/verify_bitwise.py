@@ -132,6 +132,8 @@ def run_case(name: str) -> Any:
         if pool is not None:
             print(f"{name}: the worker's results taken {pool.stats['taken']} of "
                   f"{pool.stats['submitted']} handed over", flush=True)  # fmt: skip
+            if pool.dead or not pool.stats["taken"]:  # else the two runs match trivially
+                raise SystemExit(f"{name}: the solve worker gave up or took nothing")
         return res
     raise ValueError(name)
 

@@ -721,3 +721,25 @@ def test_a_master_s_tree_matches_the_enumerated_tie_break() -> None:
         assert value <= best + max(1e-4 * best, 1e-3) + 1e-6 * max(best, 1.0), (seed, value, best)
         checked += 1
     assert checked >= 5
+
+
+def test_a_master_s_tree_closes_a_child_that_holds_no_plan() -> None:
+    """An interval the root fixes to one side can leave a child with no buffer power its
+    ports can balance: that child is empty and closed, not the end of the tree (a
+    review's instance; the 2^T enumeration's optimum 3749.1794 kW^2)."""
+    from ger_abm.control.lagrange import master_branch_and_bound, master_plan
+
+    r = 138.21381033098925
+    prob = MmpcProblem(
+        p_ref=[[-r, r, -r, r, r, -r, r, r, -r]], alpha=[1.0], p_rn=[r],
+        p_u_var=[24.295652995431883, 45.66534655273439, 12.168260943443306, 18.024811859749533,
+                 23.53347760419091, 9.933637799809832, 44.31260473091828, 8.556103224956694,
+                 38.592750535165806],
+        e_init=35.8998913477499, e_min=10.0, e_max=40.0, p_bn=80.0, eta_ch=0.5, eta_dis=0.5,
+    )  # fmt: skip
+    assert master_plan(prob) is None
+    out = master_branch_and_bound(prob, 1e-4, 1e-3)
+    assert out is not None
+    best = _enumerated_tie_break(prob)
+    assert best == pytest.approx(3749.1794, rel=1e-7)
+    assert out[3] <= best + 1e-6 * best and out[2] <= best + max(1e-4 * best, 1e-3)

@@ -44,10 +44,11 @@ horizon past :data:`_BB_MAX_T`, a taut string's past :data:`_SWEEP_MAX_T`).
   :func:`_master_response`).
 * :func:`master_branch_and_bound`: where that sweep's bound falls short (E_max binding),
   the slave's tree on the intervals' directions with the master's response on each side
-  (:class:`_MasterTree`): on a 1,000-GER network's first 3 h it proves 54 of the 61
-  masters that went to the QPs, in 5 sweeps at the median (23 at most), about 5.6 ms
-  each against the QP route's 16.5 ms, its tie-break within 2e-11 of the QP route's
-  (``benchmarks/bench_closed_form.py``).
+  (:class:`_MasterTree`): on a 1,000-GER network's first 3 h it proves 55 of the 61
+  masters that went to the QPs, in 5 sweeps at the median (23 at most), in about the
+  QP route's time (10.2 against 10.3 ms, the failed sweep included) but as a pure
+  function of the problem (the solve worker can take it), its tie-break within 2e-11 of
+  the QP route's, or better where that one's stage 2 was unproven.
 
 Every plan returned here is proven to within :data:`_PROOF_REL` of the optimum, far
 tighter than the QP route's ``gap_rel``: it is the optimum Clarabel would give, to the
@@ -147,7 +148,7 @@ def _roots(c: np.ndarray, grid: np.ndarray, below: float, above: float) -> tuple
     np.add.reduce(c > below, axis=1, out=count[0])
     np.add.reduce(c >= above, axis=1, out=count[1])
     i0 = np.minimum(np.maximum(count - 1, 0), g - 2)
-    at = i0 + np.arange(0, n * g, g)  # c[rows, i0] as a flat index (c is C-contiguous)
+    at = i0 + np.arange(0, n * g, g)  # c[rows, i0] as an index of c's C-order flattening
     c0, c1 = c.take(at), c.take(at + 1)
     den = np.where(c0 > c1, c0 - c1, 1.0)
     g0 = grid.take(i0)
@@ -447,11 +448,18 @@ def _budget(t: int) -> int:
 
 
 def _search(tree: _SlaveTree | _MasterTree, start: np.ndarray, budget: int, gap_rel: float,
-            gap_abs: float) -> tuple[Any, float, float] | None:  # fmt: skip
+            gap_abs: float, empty_nodes: bool = False) -> tuple[Any, float, float] | None:  # fmt: skip
     """The branch and bound of :func:`slave_branch_and_bound` and
     :func:`master_branch_and_bound` on ``tree`` (its ``node``, ``plan`` and ``sweeps``)
     from the node ``start`` (1 discharge, 0 charge, -1 free per interval): (the best
-    plan's payload, its value, the tree's lower bound), or None."""
+    plan's payload, its value, the tree's lower bound), or None.
+
+    A node whose sweep finds no multipliers ends the search (a slave's nodes all hold
+    plans: ``P_B = 0`` is on both sides), unless ``empty_nodes``: then a node below the
+    root is closed as holding no plan (a master's interval fixed to one side may have no
+    buffer power there that its ports can balance; the sweep finds no multipliers exactly
+    where no plan keeps the energy bounds, its relaxation having the same drains' range
+    per interval as the problem)."""
     best_p: Any = None
     best = np.inf
     tried: set[bytes] = set()
@@ -468,8 +476,8 @@ def _search(tree: _SlaveTree | _MasterTree, start: np.ndarray, budget: int, gap_
         no sides and yet stays open."""
         nonlocal best, best_p, floor
         found = tree.node(side)
-        if found is None:  # every node has plans (P_B = 0 keeps E at E_init)
-            return False
+        if found is None:  # no multipliers: no plan, or (a slave's) round-off
+            return empty_nodes and parent > -np.inf  # a master's child: closed, empty
         bound, at_jump, net = found
         bound = max(bound, parent)  # its plans are some of its parent's
         rounded = np.where(side >= 0, side, (net >= 0.0).astype(int))
@@ -741,7 +749,9 @@ class _MasterTree:
             self.jump, nan=np.inf)[:, None] - np.where(jumping, self.eps, 0.0)[:, None],
             side[:, None] == 1)  # fmt: skip
         drains = np.where(below, dd, dc)
-        at_zero = np.where(free, 0.0 <= np.nan_to_num(self.jump, nan=np.inf), side == 1)
+        # (as the rows: a free interval discharges up to its window's start)
+        at_zero = np.where(free, 0.0 <= np.nan_to_num(self.jump, nan=np.inf)
+                           - np.where(jumping, self.eps, 0.0), side == 1)  # fmt: skip
         return _sweep(grid, drains, np.where(at_zero, self.free_d, self.free_c), self.hi_s,
                       self.lo_s)  # fmt: skip
 
@@ -823,7 +833,7 @@ def master_branch_and_bound(
     if np.any(np.maximum(-problem.p_bn, -p_u - s_max) > np.minimum(problem.p_bn, -p_u - s_min)):
         return None
     tree = _MasterTree(problem, ports, p_u)
-    found = _search(tree, tree.start, _budget(t), gap_rel, gap_abs)
+    found = _search(tree, tree.start, _budget(t), gap_rel, gap_abs, empty_nodes=True)
     if found is None:
         return None
     (p_r, p_b), value, bound = found

@@ -312,7 +312,8 @@ class SolvePool:
             self.stats["mismatched"] += 1
             self._claim(seq)
             return MISS
-        self._drain()
+        if seq not in self._results:  # (else nothing to read for it: no system call)
+            self._drain()
         if seq not in self._results and seq in self._started:
             t0 = time.perf_counter()
             while seq not in self._results and seq in self._started and not self.dead:
