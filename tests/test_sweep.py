@@ -218,10 +218,13 @@ def test_aggregate_over_seeds(tmp_path: Path) -> None:
 
 
 def test_killed_worker_and_resume(tmp_path: Path) -> None:
-    """Eight tasks on two workers; one worker process is killed while it runs a task, and
-    the sweep is stopped after four rows.  Every task is then a row or a failure, none
-    twice; --resume runs the rest and leaves the finished files alone."""
-    study = load_study(write_study(tmp_path, seeds=4, minutes=240, latencies="[0, 200]"))
+    """Twelve tasks on two workers; one worker process is killed while it runs a task,
+    and the sweep is stopped once five rows are in.  Every task is then a row or a
+    failure, none twice; --resume runs the rest and leaves the finished files alone.
+    (With eight tasks, the three left after the fifth row could all complete within one
+    of the runner's half-second waits, and the sweep end before it was stopped: seen
+    once in CI on a loaded machine.)"""
+    study = load_study(write_study(tmp_path, seeds=6, minutes=240, latencies="[0, 200]"))
     sdir = SweepDir(tmp_path / "out")
     sdir.prepare(study, resume=False, force=False)
     killed: list[int] = []
@@ -252,7 +255,7 @@ def test_killed_worker_and_resume(tmp_path: Path) -> None:
     rows, failed = sdir.finished(), {f["task"] for f in sdir.failures()}
     assert rows <= keys and failed <= keys and not rows & failed
     assert len(first.done) == len(set(first.done)) and set(first.done) == rows
-    assert 5 <= len(rows) < 8
+    assert 5 <= len(rows) < 12
     stamps = {k: (sdir.tasks / f"{k}.parquet").stat().st_mtime_ns for k in rows}
     study2 = load_study(study.source)
     sdir2 = SweepDir(sdir.root)
@@ -263,7 +266,7 @@ def test_killed_worker_and_resume(tmp_path: Path) -> None:
     assert {k: (sdir.tasks / f"{k}.parquet").stat().st_mtime_ns for k in rows} == stamps
     table = sdir2.write_results()
     pairs = list(zip(table["point"].to_pylist(), table["seed"].to_pylist(), strict=True))
-    assert len(pairs) == len(set(pairs)) == 8
+    assert len(pairs) == len(set(pairs)) == 12
     assert not sdir2.failures()
 
 
