@@ -160,6 +160,18 @@ def big_arrays(model: Any, n: int, m: int) -> list[tuple[str, tuple[int, ...], f
     return sorted(found, key=lambda x: -x[2])
 
 
+def _build_name() -> str:
+    """Which build ran: ``compiled`` (``GER_ABM_COMPILE=1``, ger_abm/_native.py), or
+    ``pure`` with why (no build, a source changed since, or ``GER_ABM_PURE``)."""
+    from ger_abm import _native
+
+    ok, why = _native.check()
+    got = _native.loaded()
+    if ok and len(got) == len(_native.MODULES):
+        return "compiled"
+    return f"pure ({why})" if not got else f"mixed ({len(got)} compiled)"
+
+
 def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool,
           workers: int | None = None) -> None:
     t_start = time.perf_counter()
@@ -225,6 +237,7 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         "message": res.message,
         "blas": {v: os.environ.get(v) for v in BLAS_VARS},
         "big": big_arrays(model, n, len(sc.edges)),
+        "build": _build_name(),
     }
     print("RESULT " + json.dumps(out), flush=True)
 
@@ -302,6 +315,7 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "wall_per_day_s": round(day, 1),
             "extrapolated": r["hours"] < 24,
             "exp_wall": (round(exponent(results[i - 1], r), 3) if i else ""),
+            "build": r.get("build", ""),
         }
         rows.append(row)
     return rows
@@ -547,6 +561,7 @@ def main() -> None:
             print(f"target N = {n:,}: {per_hour(r) * 24:.0f} s per day [<= {t:.0f} s], "
                   f"peak {both:.0f} MB (the run's and its solve worker's) [<= {mb:.0f} MB]"
                   + (" (peak of the shorter run)" if r["hours"] < 24 else ""))  # fmt: skip
+    print("build: " + ", ".join(sorted({str(r.get("build", "?")) for r in results})))
     worst = max(r["residual_kwh"] for r in results)
     print(f"largest energy residual {worst:.2e} kWh [target <= 1e-6 at every size]")
     if args.out:

@@ -153,6 +153,10 @@ def main() -> None:
         hashes[name] = result_hashes(res)
         print(f"{name}: {len(hashes[name])} fields, {res.messages.get('sent')} messages, "
               f"all {digest(hashes[name])[:16]}", flush=True)  # fmt: skip
+    from ger_abm import _native
+
+    print(f"build: {_native.STATE[1] if _native.STATE else '?'}; compiled modules run: "
+          f"{','.join(_native.loaded()) or 'none'}", flush=True)  # fmt: skip
     pair, pair_bad = ("worker_300_3h", "no_worker_300_3h"), 0
     if all(k in hashes for k in pair):
         same = hashes[pair[0]] == hashes[pair[1]]

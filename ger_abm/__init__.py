@@ -8,7 +8,11 @@ Strategy of Grid Energy Router".  Layers import one way:
 * the device-physics layer, the engine (SimPy and Mesa), I/O, then the CLI.
 """
 
-from ger_abm.errors import ConfigError, GerAbmError, SolverError
+from ger_abm import _native
+
+_native.check()  # before any engine module: the compiled build runs only where it is current
+
+from ger_abm.errors import ConfigError, GerAbmError, SolverError  # noqa: E402
 
 __version__ = "0.1.0"
 

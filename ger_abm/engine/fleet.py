@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ger_abm.control._checks import FloatArray
 
@@ -112,6 +113,7 @@ class Ledger:
         return math.fsum(np.concatenate([np.asarray(t, dtype=float).ravel() for t in terms]))
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # (subclassed where compiled: _native)
 @dataclass
 class Fleet:
     """Arrays of the whole fleet and the exact energy-level integrator.

@@ -24,6 +24,7 @@ from heapq import heappush
 from typing import Any
 
 import simpy
+from mypy_extensions import mypyc_attr
 from simpy.events import Event
 
 MS_PER_S = 1_000
@@ -88,6 +89,7 @@ class _Due(Event):
 _FIRE = (_fire,)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # (subclassed where compiled: _native)
 class Kernel:
     """The engine's clock and scheduler.
 
@@ -107,7 +109,9 @@ class Kernel:
         now = self.env._now
         return now if type(now) is int else int(now)
 
-    def timeout(self, delay_ms: int, priority: Priority = Priority.INTEGRATION) -> Event:
+    # (``int | float``: the compiled build checks annotated types at the call, so that a
+    # float would raise its TypeError before the ValueError naming the value below)
+    def timeout(self, delay_ms: int | float, priority: Priority = Priority.INTEGRATION) -> Event:
         """An event ``delay_ms`` (an int >= 0) from now, ordered by ``priority`` at its instant."""
         if not isinstance(delay_ms, int) or delay_ms < 0:
             raise ValueError(f"delay_ms = {delay_ms!r} must be a non-negative int (ms)")

@@ -25,8 +25,10 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ger_abm.engine.kernel import Kernel, Priority
+from ger_abm.engine.message import Message
 from ger_abm.errors import Problems
 
 JITTERS = ("none", "exponential", "uniform", "normal")
@@ -116,42 +118,6 @@ class LinkSpec:
         if bw is not None and (isinstance(bw, bool) or not isinstance(bw, int | float)
                                or not (np.isfinite(bw) and 0.01 <= bw <= 1e8)):  # fmt: skip
             p.add(f"{where}.bandwidth_kbps", bw, "must be a number of kbit/s in [0.01, 1e8]")
-
-
-@dataclass(frozen=True)
-class Message:
-    """One message.
-
-    Attributes:
-        kind: protocol message type, e.g. ``"pc"``, ``"offer"``, ``"accept"``.
-        src: sender's agent index.
-        dst: receiver's agent index.
-        sent_ms: send time, ms.
-        period: the tracking period the message belongs to.
-        value: the payload, kW (a ``"plan"``: the plan's start, ms).
-        exchange: the exchange within the period (a protocol may run several): with
-            ``period`` it names the exchange, so a stale message is recognised whatever the
-            agents' clocks.
-        data: a vector payload (a ``"plan"``: the power it puts into the receiver per
-            15-min slot, kW).
-    """
-
-    kind: str
-    src: int
-    dst: int
-    sent_ms: int
-    period: int
-    value: float
-    exchange: int = 0
-    data: np.ndarray | None = None
-
-    def __init__(self, kind: str, src: int, dst: int, sent_ms: int, period: int, value: float,
-                 exchange: int = 0, data: np.ndarray | None = None) -> None:  # fmt: skip
-        # The generated __init__ of a frozen dataclass sets each field through
-        # object.__setattr__; the instance's dict directly is a third of the time a message.
-        d = self.__dict__
-        d["kind"], d["src"], d["dst"], d["sent_ms"] = kind, src, dst, sent_ms
-        d["period"], d["value"], d["exchange"], d["data"] = period, value, exchange, data
 
 
 @dataclass
@@ -355,6 +321,7 @@ class _Delivery:
         self.handler(msg)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # (subclassed where compiled: _native)
 class MessageNetwork:
     """All links of the graph; delivers messages through the kernel.
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ger_abm.control._checks import FloatArray
 from ger_abm.control.compensation import edge_compensation_balance
@@ -23,6 +24,7 @@ from ger_abm.engine.fleet import Fleet
 Port = tuple[str, int, float]
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # (subclassed where compiled: _native)
 class Ports:
     """The network's ports and their set-points.
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ger_abm.control import FuzzyTracker, clip_compensation
 from ger_abm.control._checks import FloatArray
@@ -171,6 +172,7 @@ class _Deadline:
             self.proto._done(self.tag)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # (subclassed where compiled: _native)
 class SharingProtocol:
     """The paper's single-round FCS over messages, for one agent.
 

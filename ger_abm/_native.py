@@ -1,0 +1,124 @@
+"""The engine's optional compiled build: which modules mypyc compiles, and whether this
+process runs them.
+
+``GER_ABM_COMPILE=1 pip install -e .`` (or a non-editable install) compiles
+:data:`MODULES` with mypyc (``setup.py``) into extension modules beside their sources, one
+shared library for the group (``ger_abm/_compiled__mypyc*.so``), and writes
+:data:`BUILD_FILE`: each module's SHA-256 as compiled.  Python would import an extension
+module before its source, so that a source edited since the build would not run; here
+the compiled modules run only while every source is the one they were compiled from.
+Otherwise (a source changed, the build file missing or unreadable, or
+``GER_ABM_PURE=1``) a finder on ``sys.meta_path`` loads all of them from their sources: a
+compiled module calls the others of its group directly, so the group runs whole or not
+at all.  :func:`check` decides, once, when ``ger_abm`` is imported, before any of them.
+
+The results are the same bit for bit (``tests/scenarios/test_native.py`` compiles the
+build and compares the ten-GER day's every field); only the time differs
+(``benchmarks/bench_scale.py`` says which build it measured).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import json
+import os
+import sys
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import ModuleType
+
+#: the modules the compiled build compiles: the message path, the ports, the fleet's
+#: integration and the FCS list forms (what a 1,000-GER day spends most of its Python in)
+MODULES = (
+    "ger_abm.engine.kernel",
+    "ger_abm.engine.network",
+    "ger_abm.engine.protocol",
+    "ger_abm.engine.ports",
+    "ger_abm.engine.fleet",
+    "ger_abm.control.compensation",
+)
+#: the group's shared library, ``ger_abm/_compiled__mypyc*.so``
+GROUP = "ger_abm._compiled"
+ROOT = Path(__file__).resolve().parent
+#: written by ``setup.py`` when it compiles: ``{"modules": {name: sha256 of its source}}``
+BUILD_FILE = ROOT / "_native_build.json"
+
+
+def source_of(name: str, root: Path = ROOT) -> Path:
+    """The source file of one of :data:`MODULES` under the package directory ``root``."""
+    return root.joinpath(*name.split(".")[1:]).with_suffix(".py")
+
+
+def source_hashes(root: Path = ROOT, modules: Sequence[str] = MODULES) -> dict[str, str]:
+    """SHA-256 of each module's source, by name."""
+    return {m: hashlib.sha256(source_of(m, root).read_bytes()).hexdigest() for m in modules}
+
+
+def decide(root: Path = ROOT, environ: Mapping[str, str] = os.environ,
+           modules: Sequence[str] = MODULES) -> tuple[bool, str]:  # fmt: skip
+    """Whether the compiled modules under ``root`` may run, and why (or why not)."""
+    if environ.get("GER_ABM_PURE", "") not in ("", "0"):
+        return False, "GER_ABM_PURE is set"
+    build = root / BUILD_FILE.name
+    if not build.is_file():
+        return False, "no compiled build"
+    try:
+        built = json.loads(build.read_text())["modules"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return False, f"{build.name} does not read ({type(exc).__name__})"
+    now = source_hashes(root, modules)
+    changed = sorted(m for m in modules if built.get(m) != now[m])
+    if changed:
+        return False, f"changed since the build: {', '.join(changed)}"
+    return True, "compiled"
+
+
+class _SourceFinder(importlib.abc.MetaPathFinder):
+    """Finds :data:`MODULES` as their sources (ahead of their extension modules)."""
+
+    def __init__(self, root: Path, modules: Sequence[str]) -> None:
+        self.root, self.modules = root, frozenset(modules)
+
+    def find_spec(self, fullname: str, path: Sequence[str] | None,
+                  target: ModuleType | None = None) -> importlib.machinery.ModuleSpec | None:  # fmt: skip
+        if fullname not in self.modules:
+            return None
+        return importlib.util.spec_from_file_location(fullname, source_of(fullname, self.root))
+
+
+#: (compiled modules may run, why), set by :func:`check`
+STATE: tuple[bool, str] | None = None
+
+
+def check() -> tuple[bool, str]:
+    """Decide once whether this process runs the compiled modules; where it does not but
+    they are there, load their sources instead (a changed source: with a warning)."""
+    global STATE
+    if STATE is not None:
+        return STATE
+    ok, why = decide()
+    if not ok:
+        built = any(source_of(m).with_suffix("").parent.glob(source_of(m).stem + ".*.so")
+                    for m in MODULES)  # fmt: skip
+        if built:
+            sys.meta_path.insert(0, _SourceFinder(ROOT, MODULES))
+            if why.startswith("changed") or why.endswith(")"):
+                warnings.warn(f"ger_abm: running the engine from its sources, not its compiled "
+                              f"build ({why}); rebuild it with GER_ABM_COMPILE=1 pip install "
+                              f"-e .", RuntimeWarning, stacklevel=3)  # fmt: skip
+    STATE = (ok, why)
+    return STATE
+
+
+def loaded() -> list[str]:
+    """Which of :data:`MODULES` this process has imported compiled."""
+    out = []
+    for m in MODULES:
+        mod = sys.modules.get(m)
+        if mod is not None and str(getattr(mod, "__file__", "")).endswith(".so"):
+            out.append(m)
+    return out
