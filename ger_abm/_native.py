@@ -32,7 +32,12 @@ from pathlib import Path
 from types import ModuleType
 
 #: the modules the compiled build compiles: the message path, the ports, the fleet's
-#: integration and the FCS list forms (what a 1,000-GER day spends most of its Python in)
+#: integration, the plans in force, the recorder, the solve worker's engine side, the
+#: clocks and the FCS list forms (what a 1,000-GER day spends most of its Python in).  Not
+#: ``engine/model.py``: mypyc 2.4.1's build of it fails at run time (SystemError in
+#: dictobject.c, binding a method of GridModel, a subclass of Mesa's Model); not
+#: ``engine/invariants.py`` (it subclasses a builtin type); not ``_solve_worker.py`` (it
+#: runs as ``python -m``, which an extension module cannot)
 MODULES = (
     "ger_abm.engine.kernel",
     "ger_abm.engine.network",
@@ -40,6 +45,10 @@ MODULES = (
     "ger_abm.engine.ports",
     "ger_abm.engine.fleet",
     "ger_abm.control.compensation",
+    "ger_abm.engine.plans",
+    "ger_abm.engine.recorder",
+    "ger_abm.engine.solve_pool",
+    "ger_abm.engine.timing",
 )
 #: the group's shared library, ``ger_abm/_compiled__mypyc*.so``
 GROUP = "ger_abm._compiled"

@@ -23,6 +23,22 @@ def random_master(seed: int, t: int = 24, **changes: object) -> MmpcProblem:
     return MmpcProblem(**kwargs)  # type: ignore[arg-type]
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """On the compiled build (``GER_ABM_COMPILE=1``, ger_abm/_native.py) a test marked
+    ``spies`` is skipped: it replaces a method of a compiled class on an object to watch
+    it, which compiled callers do not see (they call the method itself).  The sources'
+    suite runs it; ``tests/scenarios/test_native_build.py`` holds the build to them."""
+    import ger_abm.engine  # noqa: F401  (the engine's modules, as built)
+    from ger_abm import _native
+
+    if not _native.loaded():
+        return
+    skip = pytest.mark.skip(reason="replaces a method of a class the compiled build compiles")
+    for item in items:
+        if item.get_closest_marker("spies") is not None:
+            item.add_marker(skip)
+
+
 @pytest.fixture
 def table3() -> dict[str, object]:
     return dict(TABLE3)

@@ -71,6 +71,7 @@ class _SpyFlc:
 from ger_abm.engine import GerSpec as GerSpecDefaults  # noqa: E402  (its field defaults)
 
 
+@pytest.mark.spies
 @pytest.mark.parametrize("drift_ppm", [-1000.0, -1.0, 0.0, 1000.0])
 def test_the_tracking_columns_hold_each_agents_own_tick_of_the_interval(drift_ppm: float) -> None:
     """Row k of dE_ref_in, m_a, NP_c, P_c and ME_ref holds each GER's tick k, whatever its

@@ -247,6 +247,7 @@ def _advance_as_before(f: Fleet, t_ms: int) -> None:
     f.t_last = t_ms
 
 
+@pytest.mark.spies
 @settings(max_examples=200, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), samples=st.integers(1, 40), n=st.integers(1, 8))
 def test_the_crossing_test_is_the_paths_elementwise(seed: int, samples: int, n: int) -> None:

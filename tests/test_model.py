@@ -81,6 +81,7 @@ def _port_powers_in_force(model: GridModel) -> list[np.ndarray]:
     return seen
 
 
+@pytest.mark.spies
 @given(st.integers(0, 10_000), st.integers(3, 8), st.floats(5.0, 40.0))
 @settings(max_examples=15, deadline=None)
 def test_port_ratings_bound_compensation(seed: int, n: int, p_rn: float) -> None:
@@ -218,6 +219,7 @@ def test_a_stale_exchange_is_recognised_by_its_id_not_its_send_time() -> None:
     assert proto.state.pc_of == {j: 25.0}
 
 
+@pytest.mark.spies
 def test_clock_offsets_spread_the_tracking_and_the_fcs_still_matches_exchanges() -> None:
     """Agents tick at their own offsets; early messages wait for their exchange, so
     without loss the outcome equals the centralised FCS."""
@@ -310,6 +312,7 @@ def test_a_plan_after_the_deadline_is_counted_late() -> None:
     assert res.plans["on_time"] == 0
 
 
+@pytest.mark.spies
 def test_compute_time_delays_the_plan_and_the_exchange() -> None:
     """A 2 s MMPC compute time: the new plan is in force 2 s after its instant; a 300 ms
     FLC compute time: the FCS exchange starts 300 ms after the tracking instant."""
@@ -349,6 +352,7 @@ def test_network_report_sees_loss_and_incomplete_exchanges() -> None:
     assert 0 < c["agreed"] <= min(c["asked_to_receive"], c["offered"]) + 1e-9
 
 
+@pytest.mark.spies
 def test_before_the_first_plan_ports_carry_their_reference_and_the_u_layer_its_forecast() -> None:
     """The U-layer's forecast power (5) is the environment: it does not wait for a plan;
     ports carry their references until the GER controlling them has a plan in force."""
@@ -393,6 +397,7 @@ def _two_ger(compute_ms: int) -> NetworkScenario:
                            timing=TimingSpec(mmpc_compute=Delay(float(compute_ms))))  # fmt: skip
 
 
+@pytest.mark.spies
 @pytest.mark.parametrize("compute_ms", [0, 120_000])
 def test_a_plan_taking_effect_mid_exchange_keeps_the_rating(compute_ms: int) -> None:
     """A plan in force 2 min into an exchange period raises the schedule under compensation
@@ -444,6 +449,7 @@ def test_a_late_plan_starts_in_the_slot_its_ticks_reached(compute_ms: int, slot_
     assert adopted == [slot_after]
 
 
+@pytest.mark.spies
 def test_an_exchange_overtaken_by_a_later_one_does_not_start() -> None:
     sc = random_scenario(7, n=5, duration_ms=3 * 3_600_000)
     sc = dataclasses.replace(sc, timing=TimingSpec(flc_compute=Delay(0.0, "exponential", 120_000.0)))
@@ -724,6 +730,7 @@ def _plans_and_solves(sc: NetworkScenario) -> tuple[Any, dict[int, np.ndarray], 
     return model.run(), sent, solves
 
 
+@pytest.mark.spies
 def test_a_plan_of_a_later_period_is_kept_for_it_not_used_for_this_one() -> None:
     """Period 1's plan is lost; at period 1's deadline (1,800,499 ms) the slave already
     has period 2's (sent at 1,800,000 ms): it solves period 1 with period 0's plan shifted
@@ -744,6 +751,7 @@ def test_a_plan_of_a_later_period_is_kept_for_it_not_used_for_this_one() -> None
         {"ger": "S", "master": "M", "t_ms": 1_800_499, "used": "previous, shifted"}]
 
 
+@pytest.mark.spies
 def test_without_an_earlier_plan_a_later_periods_plan_leaves_the_slave_its_own_ref() -> None:
     res, sent, solves = _plans_and_solves(_master_and_slave(((0, 100),), 2))
     assert sorted(sent) == [0, 1] and sorted(solves) == [900_499, 901_999]

@@ -218,6 +218,7 @@ def test_variation_draws_are_the_per_block_calls(n: int, n_s: int, blocks: int, 
         assert start.tobytes() == want_start.tobytes()
 
 
+@pytest.mark.spies
 def test_the_flc_route_is_one_policy_call() -> None:
     """All GERs of the day share one FLC: one group, one call of its vectorised route."""
     model = GridModel(_day())

@@ -15,9 +15,10 @@ from __future__ import annotations
 from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ger_abm.control import delta_e_ref
 from ger_abm.engine.network import Message
@@ -82,6 +83,7 @@ COLUMNS: tuple[Column, ...] = (
 )  # fmt: skip
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # (subclassed where compiled: _native)
 class Recorder:
     """Collects one row per interval from the columns' reporters.
 
@@ -120,6 +122,7 @@ class Recorder:
         return {c.name: np.array([r[c.name] for r in self.rows]) for c in self.columns}
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # (subclassed where compiled: _native)
 class MessageLog:
     """Every message sent: kind, sender, receiver, send time, delay (-1: not delivered)
     and status (``delivered``, ``lost``, ``down``, ``offline``: its receiver was offline
@@ -135,7 +138,7 @@ class MessageLog:
     which Python lists of int and str objects held at about 300 bytes each.
     """
 
-    FIELDS = ("kind", "src", "dst", "sent_ms", "delay_ms", "status")
+    FIELDS: ClassVar[tuple[str, ...]] = ("kind", "src", "dst", "sent_ms", "delay_ms", "status")
 
     def __init__(self) -> None:
         self._kind = array("h")
