@@ -4,15 +4,17 @@ process runs them.
 ``GER_ABM_COMPILE=1 pip install -e .`` (or a non-editable install) compiles
 :data:`MODULES` with mypyc (``setup.py``) into extension modules beside their sources, one
 shared library for the group (``ger_abm/_compiled__mypyc*.so``), and writes
-:data:`BUILD_FILE`: each module's SHA-256 as compiled.  Python would import an extension
-module before its source, so that a source edited since the build would not run; here
-the compiled modules run only while every source is the one they were compiled from.
-Otherwise (a source changed, the build file missing or unreadable, or
-``GER_ABM_PURE=1``) a finder on ``sys.meta_path`` loads all of them from their sources: a
+:data:`BUILD_FILE` once they are built: each source's SHA-256 as compiled and each
+extension module's as built.  Python would import an extension module before its source,
+so that a source edited since the build would not run; here the compiled modules run only
+while every source is the one they were compiled from and every extension module the one
+built from it (a build that failed or stopped half-way, or one of other modules, does not
+run).  Otherwise (a source changed, the build file missing or unreadable, another
+build's extension modules, or ``GER_ABM_PURE=1``) a finder on ``sys.meta_path`` loads all of them from their sources: a
 compiled module calls the others of its group directly, so the group runs whole or not
 at all.  :func:`check` decides, once, when ``ger_abm`` is imported, before any of them.
 
-The results are the same bit for bit (``tests/scenarios/test_native.py`` compiles the
+The results are the same bit for bit (``tests/scenarios/test_native_build.py`` compiles the
 build and compares the ten-GER day's every field); only the time differs
 (``benchmarks/bench_scale.py`` says which build it measured).
 """
@@ -44,11 +46,9 @@ MODULES = (
     "ger_abm.engine.protocol",
     "ger_abm.engine.ports",
     "ger_abm.engine.fleet",
-    "ger_abm.control.compensation",
     "ger_abm.engine.plans",
     "ger_abm.engine.recorder",
     "ger_abm.engine.solve_pool",
-    "ger_abm.engine.timing",
 )
 #: the group's shared library, ``ger_abm/_compiled__mypyc*.so``
 GROUP = "ger_abm._compiled"
@@ -62,27 +62,74 @@ def source_of(name: str, root: Path = ROOT) -> Path:
     return root.joinpath(*name.split(".")[1:]).with_suffix(".py")
 
 
+def extension_of(name: str, root: Path = ROOT) -> Path | None:
+    """The extension module beside a module's source (any of this Python's suffixes:
+    ``.cpython-311-x86_64-linux-gnu.so``, ``.pyd``, ...), or None."""
+    base = source_of(name, root).with_suffix("")
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        p = base.with_name(base.name + suffix)
+        if p.is_file():
+            return p
+    return None
+
+
 def source_hashes(root: Path = ROOT, modules: Sequence[str] = MODULES) -> dict[str, str]:
     """SHA-256 of each module's source, by name."""
     return {m: hashlib.sha256(source_of(m, root).read_bytes()).hexdigest() for m in modules}
 
 
+def extension_hashes(root: Path = ROOT, modules: Sequence[str] = MODULES) -> dict[str, str]:
+    """SHA-256 of each module's extension module and of the group's library, by path
+    relative to ``root`` (a module without one is left out)."""
+    files = [extension_of(m, root) for m in modules]
+    lib = root / (GROUP.split(".")[-1] + "__mypyc")
+    files.append(next((lib.with_name(lib.name + s) for s in importlib.machinery.EXTENSION_SUFFIXES
+                       if lib.with_name(lib.name + s).is_file()), None))  # fmt: skip
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in files if p is not None}  # fmt: skip
+
+
+def built_modules(root: Path = ROOT) -> list[str]:
+    """The package's modules under ``root`` that have an extension module beside their
+    source (whatever build left it)."""
+    out = []
+    for src in root.rglob("*.py"):
+        name = ".".join(("ger_abm", *src.relative_to(root).with_suffix("").parts))
+        if extension_of(name, root) is not None:
+            out.append(name)
+    return sorted(out)
+
+
 def decide(root: Path = ROOT, environ: Mapping[str, str] = os.environ,
            modules: Sequence[str] = MODULES) -> tuple[bool, str]:  # fmt: skip
-    """Whether the compiled modules under ``root`` may run, and why (or why not)."""
+    """Whether the compiled modules under ``root`` may run, and why (or why not): the
+    build file's sources are today's, its extension modules (and the group's library) are
+    the ones beside them, bit for bit, and no other module has one."""
     if environ.get("GER_ABM_PURE", "") not in ("", "0"):
         return False, "GER_ABM_PURE is set"
     build = root / BUILD_FILE.name
     if not build.is_file():
         return False, "no compiled build"
     try:
-        built = json.loads(build.read_text())["modules"]
+        record = json.loads(build.read_text())
+        built, exts = dict(record["modules"]), dict(record["extensions"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return False, f"{build.name} does not read ({type(exc).__name__})"
-    now = source_hashes(root, modules)
+    if set(built) != set(modules):
+        return False, "built for other modules"
+    try:
+        now = source_hashes(root, modules)
+        there = extension_hashes(root, modules)
+    except OSError as exc:
+        return False, f"a source does not read ({type(exc).__name__})"
     changed = sorted(m for m in modules if built.get(m) != now[m])
     if changed:
         return False, f"changed since the build: {', '.join(changed)}"
+    if there != exts or len(exts) != len(modules) + 1:
+        return False, "the extension modules are not the ones built"
+    stray = sorted(set(built_modules(root)) - set(modules))
+    if stray:
+        return False, f"extension modules not in the build: {', '.join(stray)}"
     return True, "compiled"
 
 
@@ -111,11 +158,13 @@ def check() -> tuple[bool, str]:
         return STATE
     ok, why = decide()
     if not ok:
-        built = any(source_of(m).with_suffix("").parent.glob(source_of(m).stem + ".*.so")
-                    for m in MODULES)  # fmt: skip
-        if built:
-            sys.meta_path.insert(0, _SourceFinder(ROOT, MODULES))
-            if why.startswith("changed") or why.endswith(")"):
+        try:
+            forced = sorted(set(built_modules()) | set(MODULES))
+        except OSError:
+            forced = list(MODULES)
+        if any(extension_of(m) is not None for m in forced):
+            sys.meta_path.insert(0, _SourceFinder(ROOT, forced))
+            if why not in ("no compiled build", "GER_ABM_PURE is set"):
                 warnings.warn(f"ger_abm: running the engine from its sources, not its compiled "
                               f"build ({why}); rebuild it with GER_ABM_COMPILE=1 pip install "
                               f"-e .", RuntimeWarning, stacklevel=3)  # fmt: skip
