@@ -81,10 +81,7 @@ def source_hashes(root: Path = ROOT, modules: Sequence[str] = MODULES) -> dict[s
 def extension_hashes(root: Path = ROOT, modules: Sequence[str] = MODULES) -> dict[str, str]:
     """SHA-256 of each module's extension module and of the group's library, by path
     relative to ``root`` (a module without one is left out)."""
-    files = [extension_of(m, root) for m in modules]
-    lib = root / (GROUP.split(".")[-1] + "__mypyc")
-    files.append(next((lib.with_name(lib.name + s) for s in importlib.machinery.EXTENSION_SUFFIXES
-                       if lib.with_name(lib.name + s).is_file()), None))  # fmt: skip
+    files = [extension_of(m, root) for m in (*modules, GROUP + "__mypyc")]
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in files if p is not None}  # fmt: skip
 
