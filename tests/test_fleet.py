@@ -147,7 +147,7 @@ def deliverable_numpy_scalars(f: Fleet, demand: np.ndarray, w: np.ndarray) -> np
 
 @settings(max_examples=150, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12), samples=st.integers(1, 180),
-       route=st.sampled_from(["python", "across", "runs"]), near=st.booleans())
+       route=st.sampled_from(["python", "across", "runs", "auto"]), near=st.booleans())
 def test_bound_crossings_equal_the_numpy_scalar_route_bit_for_bit(seed: int, n: int,
                                                                   samples: int, route: str,
                                                                   near: bool) -> None:  # fmt: skip
@@ -155,11 +155,12 @@ def test_bound_crossings_equal_the_numpy_scalar_route_bit_for_bit(seed: int, n: 
     (most cross a bound within the block, some more than once), or (``near``) with small
     demands about zero that sit on a bound and leave it: every route of the engine (one GER
     at a time in Python floats, ``across`` the fleet at once, one GER at a time in
-    ``runs`` of samples) gives the numpy scalar route's powers exactly (the bits, signed
-    zeros included)."""
+    ``runs`` of samples; ``auto``: the route by the cost, with the GERs held on a bound
+    all along taken at once first) gives the numpy scalar route's powers exactly (the
+    bits, signed zeros included)."""
     import ger_abm.engine.fleet as fleet_module
 
-    fleet_module._ROUTE, before = route, fleet_module._ROUTE
+    fleet_module._ROUTE, before = (None if route == "auto" else route), fleet_module._ROUTE
     try:
         _check_bound_crossings(seed, n, samples, near)
     finally:
@@ -274,14 +275,14 @@ def test_the_crossing_test_is_the_paths_elementwise(seed: int, samples: int, n: 
     seen: list[np.ndarray] = []
     import ger_abm.engine.fleet as fleet_module
 
-    def spy(self: Fleet, p: np.ndarray, cols: np.ndarray, ww: np.ndarray) -> None:
+    def spy(self: Fleet, p: np.ndarray, cols: np.ndarray, ww: np.ndarray, par: object) -> None:
         seen.append(cols.copy())
 
     before = fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE
     fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE = spy, "python"  # type: ignore[method-assign]
     try:
         with np.errstate(invalid="ignore"):
-            f._deliver(demand, w)
+            f._deliver(demand, w, f._params(slice(None)))
     finally:
         fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE = before  # type: ignore[method-assign]
     got = np.zeros(n, bool)
@@ -311,3 +312,115 @@ def test_column_sums_are_numpys_to_the_bit(samples: int) -> None:
         got_col, got_w = _colsum(x), _wsum(w, x)
     assert got_col.tobytes() == want_col.tobytes()
     assert got_w.tobytes() == want_w.tobytes()
+
+
+def _held_fleet(seed: int, n: int) -> tuple[Fleet, np.ndarray]:
+    """Buffers on or near their bounds (+-0.0 bounds among them) and demands that push
+    most of them past the bound they sit on all block long (with zeros, -0.0, tiny
+    drains back and, for some GERs, a sample that leaves the bound)."""
+    rng = np.random.default_rng(seed)
+    lo = rng.choice([10.0, 0.0, -0.0], n)
+    hi = np.full(n, 40.0)
+    e = np.where(rng.random(n) < 0.5, lo, np.where(rng.random(n) < 0.7, hi, lo + 5.0))
+    f = Fleet(e_b=e.copy(), e_min=lo, e_max=hi, p_bn=rng.uniform(20, 200, n),
+              eta_ch=rng.uniform(0.85, 1.0, n), eta_dis=rng.uniform(0.85, 1.0, n),
+              edges=np.zeros((0, 2), dtype=int), sample_ms=1_000)  # fmt: skip
+    samples = 180
+    outward = np.where(e == lo, 1.0, -1.0)  # discharge from E_min, charge at E_max
+    demand = outward * (np.abs(rng.normal(0, 30, (samples, n))) + 1e-3)
+    demand[rng.random(demand.shape) < 0.05] = 0.0
+    demand[rng.random(demand.shape) < 0.03] = -0.0
+    # a tiny drain back (or a sample that leaves), on a third of the GERs
+    back = (rng.random(demand.shape) < 0.02) & (rng.random(n) < 0.3)[None, :]
+    demand[back] = -outward[np.nonzero(back)[1]] * rng.choice([1e-13, 1e-9, 5.0], int(back.sum()))
+    return f, demand
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40))
+def test_gers_held_on_a_bound_equal_the_numpy_scalar_route_bit_for_bit(seed: int, n: int) -> None:
+    """The GERs that start on a bound and stay on it the whole block, taken at once
+    (``_parked``), and the rest by their route: the numpy scalar route's powers, to the bit."""
+    f, demand = _held_fleet(seed, n)
+    w = np.random.default_rng(seed).choice([1_000.0, 250.0, 17.0], demand.shape[0])
+    got = f._deliverable(demand.copy(), w)
+    ref = deliverable_numpy_scalars(f, demand, w)
+    np.testing.assert_array_equal(got.view(np.int64), ref.view(np.int64))
+
+
+@pytest.mark.spies
+def test_held_gers_are_taken_at_once() -> None:
+    """Most GERs of :func:`_held_fleet` are held on their bound all block: ``_parked``
+    takes them, and only the others reach a route (else the test above tests little)."""
+    import ger_abm.engine.fleet as fleet_module
+
+    f, demand = _held_fleet(3, 200)
+    w = np.full(demand.shape[0], 1_000.0)
+    seen: list[int] = []
+    before = fleet_module.Fleet._in_runs, fleet_module.Fleet._across
+
+    def spy(self: Fleet, p: np.ndarray, cols: np.ndarray, *rest: object) -> None:
+        seen.append(cols.size)
+        route = before[0] if len(rest) == 3 else before[1]
+        route(self, p, cols, *rest)  # type: ignore[arg-type]
+
+    fleet_module.Fleet._in_runs = fleet_module.Fleet._across = spy  # type: ignore[method-assign]
+    try:
+        f._deliverable(demand.copy(), w)
+    finally:
+        fleet_module.Fleet._in_runs = before[0]  # type: ignore[method-assign]
+        fleet_module.Fleet._across = before[1]  # type: ignore[method-assign]
+    assert seen and 0 < seen[0] < 100  # of about 170 on a bound
+
+
+@pytest.mark.parametrize("n", [1, 2, 129, 257, 300])
+def test_chunked_and_within_sample_advances_book_as_before_bit_for_bit(n: int) -> None:
+    """:meth:`Fleet.advance` in column chunks (a last chunk of one GER merged into the one
+    before it) and within one sample books what the integration as it was books, to the
+    bit: energy, ledger and averages, through bound crossings and GERs held on a bound."""
+    rng = np.random.default_rng(n)
+    f, _ = _held_fleet(n, n)
+    m = max(n - 1, 0)
+    edges = np.array([[i, i + 1] for i in range(m)], dtype=int).reshape(-1, 2)
+    kw = {k: getattr(f, k) for k in ("e_min", "e_max", "p_bn", "eta_ch", "eta_dis")}
+    pair = []
+    for _ in range(2):
+        g = Fleet(e_b=f.e_b.copy(), edges=edges, sample_ms=1_000, **kw)
+        g.port_sched = np.random.default_rng(1).normal(0, 20, m)
+        g.p_u_plan = np.where(f.e_b == f.e_min, -60.0, np.where(f.e_b == f.e_max, 60.0, 0.0))
+        g.new_block(0, np.random.default_rng(2).normal(0, 20, (180, n)))
+        pair.append(g)
+    got, ref = pair
+    times = [1, 999, 1_000, 1_500, 1_501, 2_345, 60_000, 60_999, 61_000, 179_999, 180_000,
+             180_500, 190_000]  # fmt: skip
+    for t in times:
+        if t == 60_000:  # a compensation changes between events
+            got.port_comp = ref.port_comp = rng.normal(0, 5, m)
+        got.advance(t)
+        _advance_as_before(ref, t)
+        for a, b in ((got.e_b, ref.e_b), (got.acc_p_b, ref.acc_p_b), (got.acc_dp, ref.acc_dp),
+                     *((getattr(got.ledger, k), getattr(ref.ledger, k))
+                       for k in ("u_in", "port_in", "ext_in", "losses", "curtailed"))):  # fmt: skip
+            np.testing.assert_array_equal(a.view(np.int64), b.view(np.int64), err_msg=f"t={t}")
+    assert got.acc_ms == ref.acc_ms
+
+
+def test_row_by_row_cumsum_and_chunks() -> None:
+    """``_cumrows`` is ``np.cumsum(axis=0)`` to the bit (signed zeros, NaN, infinities);
+    ``_chunks`` covers every column once, with no chunk of one column unless n is 1."""
+    from ger_abm.engine.fleet import _CHUNK, _chunks, _cumrows
+
+    rng = np.random.default_rng(5)
+    x = rng.normal(0, 10, (37, 50))
+    x[:, ::5] = -0.0
+    x[::3, 1::7] = np.nan
+    x[::4, 2::9] = np.inf
+    x[::5, 3::9] = -np.inf
+    with np.errstate(invalid="ignore"):
+        assert _cumrows(x).tobytes() == np.cumsum(x, axis=0).tobytes()
+    assert _cumrows(np.zeros((0, 3))).shape == (0, 3)
+    for n in (1, 2, _CHUNK - 1, _CHUNK, _CHUNK + 1, _CHUNK + 2, 3 * _CHUNK + 1, 1000):
+        parts = _chunks(n)
+        cover = np.concatenate([np.arange(n)[p] for p in parts])
+        assert cover.tolist() == list(range(n))
+        assert n == 1 or min(p.stop - p.start for p in parts) >= 2

@@ -32,6 +32,10 @@ _ROUTE: str | None = None
 #: Runs a GER's crossings may take in :meth:`Fleet._in_runs` before the rest of its
 #: block is stepped in Python floats (a demand that flips across a bound every sample).
 _MAX_RUNS = 12
+#: GERs per column chunk of a multi-sample :meth:`Fleet.advance`: its (samples, GERs)
+#: temporaries stay in a core's cache (a 3-min block of 1,000 GERs: 180 x 256 x 8 bytes
+#: a temporary, against 1.4 MB unchunked).
+_CHUNK = 256
 
 
 def _route(samples: int, gers: int) -> str:
@@ -57,6 +61,68 @@ def _wsum(w: FloatArray, x: FloatArray) -> FloatArray:
     """``(w[:, None] * x).sum(axis=0)``: each GER's samples weighted by their spans, summed
     (:func:`_colsum`)."""
     return w[0] * x[0] + 0.0 if w.size == 1 else np.asarray((w[:, None] * x).sum(axis=0))
+
+
+def _cumrows(x: FloatArray) -> FloatArray:
+    """``np.cumsum(x, axis=0)`` of (S, n), to the bit: the running sum down the rows, one
+    row added at a time (numpy's accumulation is that recurrence; along the strided axis
+    it runs about three times slower than a row at a time, measured at (180, 1,000))."""
+    out = np.empty_like(x)
+    if x.shape[0]:
+        out[0] = x[0]
+    for s in range(1, x.shape[0]):
+        np.add(out[s - 1], x[s], out=out[s])
+    return out
+
+
+def _chunks(n: int) -> list[slice]:
+    """Column chunks of :data:`_CHUNK` GERs covering ``0..n``; none of a single column
+    unless ``n`` is 1 (numpy sums a single column's rows pairwise, another order than the
+    row by row of wider arrays: :func:`_colsum`)."""
+    starts = list(range(0, n, _CHUNK))
+    if len(starts) > 1 and n - starts[-1] < 2:
+        starts.pop()
+    return [slice(a, b) for a, b in zip(starts, [*starts[1:], n], strict=True)]
+
+
+def _parked(p_b: FloatArray, cols: np.ndarray, w: FloatArray, d: FloatArray,
+            par: tuple[FloatArray, ...]) -> np.ndarray:  # fmt: skip
+    """The crossing GERs ``cols`` that start on a bound and stay on it the whole span
+    (a buffer full or empty that the bus keeps pushing past it): their powers as
+    :meth:`Fleet._in_runs` steps them, for all of them at once, in place; returns the
+    others.  ``d`` (S, len(cols)): each sample's drain at its power as it stands, kWh.
+
+    A run on a bound (as in :meth:`Fleet._in_runs`): every sample would either cross it,
+    and then delivers ``(e - bound) ...``, or leave the energy on it; the same tests and
+    the same arithmetic per element, so the same bits.  A zero energy counts as on its
+    bound only as +0.0 on a +0.0 bound, as there."""
+    e, lo, hi = par[0][cols], par[1][cols], par[2][cols]
+    plus = ~np.signbit(e)
+    on_lo = (e == lo) & ((e != 0.0) | (plus & ~np.signbit(lo)))
+    on_hi = (e != lo) & (e == hi) & ((e != 0.0) | (plus & ~np.signbit(hi)))
+    if not (on_lo.any() or on_hi.any()):
+        return cols
+    x = e - d  # (S, k) the energy each sample would leave
+    below, above = x < lo, x > hi
+    cut_lo = below
+    stay_lo = cut_lo | ((x == lo) & ~above)
+    cut_hi = ~below & above
+    stay_hi = cut_hi | ((x == hi) & ~below)
+    held_lo = on_lo & stay_lo.all(axis=0)
+    held_hi = on_hi & stay_hi.all(axis=0)
+    held = held_lo | held_hi
+    if not held.any():
+        return cols
+    for mask, cut, bound, scale in ((held_lo, cut_lo, lo, par[5]), (held_hi, cut_hi, hi, None)):
+        k = np.flatnonzero(mask)
+        if not k.size:
+            continue
+        rows, at = np.nonzero(cut[:, k])  # (samples, position in k) of every cut
+        j = k[at]
+        g = cols[j]
+        base = (e[j] - bound[j]) * KWMS_PER_KWH / w[rows]
+        p_b[rows, g] = base * scale[g] if scale is not None else base / par[4][g]
+    return cols[~held]
 
 
 def ar1_filter(x: FloatArray, a: FloatArray, y_prev: FloatArray) -> FloatArray:
@@ -208,28 +274,80 @@ class Fleet:
         return np.asarray(self.block_dp[s])
 
     def advance(self, t_ms: int) -> None:
-        """Integrate from the last time to ``t_ms`` with the powers in force, exactly."""
+        """Integrate from the last time to ``t_ms`` with the powers in force, exactly.
+
+        A span within one variation sample (an event between two samples) is one row of
+        arithmetic across the fleet (:meth:`_advance_within`); a longer one is integrated
+        in chunks of :data:`_CHUNK` GERs, whose (samples, GERs) temporaries stay in a
+        core's cache (the same operations on every element: the same bits)."""
         if not self._moves_to(t_ms):
+            return
+        dt = self.sample_ms
+        s0 = (self.t_last - self.block_t0) // dt
+        if (t_ms - self.block_t0 - 1) // dt == s0:  # the span lies within sample s0
+            self._advance_within(t_ms, s0)
             return
         _, _, w, dp = self._pieces(t_ms)
         ports = self.port_in()
-        u = self.p_u_plan + dp  # (S, n) the U-layer's power
-        demand = self._demand(u, ports)
-        p_b, drain, drain_w = self._deliver(demand, w)
-        self.e_b = np.clip(
-            self.e_b - _colsum(drain_w) / KWMS_PER_KWH, self.e_min, self.e_max
-        )
+        n = self.n
+        e_new = np.empty(n)
+        for sl in _chunks(n):
+            self._advance_cols(sl, w, dp, ports, e_new)
+        self.e_b = e_new
         led = self.ledger
-        led.u_in += _wsum(w, u) / KWMS_PER_KWH
-        span = float(w[0]) if w.size == 1 else float(w.sum())
+        span = float(w.sum())
         led.port_in += span * ports / KWMS_PER_KWH
         led.ext_in += span * self.ext / KWMS_PER_KWH
-        led.losses += _wsum(w, drain - p_b) / KWMS_PER_KWH
-        led.curtailed += _wsum(w, p_b - demand) / KWMS_PER_KWH
-        self.acc_p_b += _wsum(w, p_b)
-        self.acc_dp += _wsum(w, dp)
         self.acc_ms += int(span)
         self.t_last = t_ms
+
+    def _advance_cols(self, sl: slice, w: FloatArray, dp: FloatArray, ports: FloatArray,
+                      e_new: FloatArray) -> None:  # fmt: skip
+        """:meth:`advance` of the GERs ``sl`` over the samples ``dp`` (S, n) with spans
+        ``w`` (S,): their energy into ``e_new``, their ledger and averages booked."""
+        u = self.p_u_plan[sl] + dp[:, sl]  # (S, C) the U-layer's power
+        demand = -(u + ports[sl] + self.ext[sl])  # (:meth:`_demand`)
+        par = self._params(sl)
+        p_b, drain, drain_w = self._deliver(demand, w, par)
+        e_new[sl] = np.clip(par[0] - _colsum(drain_w) / KWMS_PER_KWH, par[1], par[2])
+        led = self.ledger
+        led.u_in[sl] += _wsum(w, u) / KWMS_PER_KWH
+        led.losses[sl] += _wsum(w, drain - p_b) / KWMS_PER_KWH
+        led.curtailed[sl] += _wsum(w, p_b - demand) / KWMS_PER_KWH
+        self.acc_p_b[sl] += _wsum(w, p_b)
+        self.acc_dp[sl] += _wsum(w, dp[:, sl])
+
+    def _advance_within(self, t_ms: int, s0: int) -> None:
+        """:meth:`advance` over a span within variation sample ``s0``: the multi-sample
+        route's operations on its one row (the same bits), without its pieces."""
+        rows = self.block_dp.shape[0]
+        dp = self.block_dp[s0 if s0 < rows else rows - 1]  # (past its last sample: held)
+        span = float(t_ms - self.t_last)
+        w = np.array([span])
+        ports = self.port_in()
+        u = self.p_u_plan + dp
+        demand = -(u + ports + self.ext)  # (:meth:`_demand`)
+        par = self._params(slice(None))
+        p_b, drain, drain_w = self._deliver(demand[None, :], w, par)
+        p_b, drain = p_b[0], drain[0]
+        self.e_b = np.clip(self.e_b - (drain_w[0] + 0.0) / KWMS_PER_KWH, self.e_min,
+                           self.e_max)  # fmt: skip
+        led = self.ledger
+        led.u_in += (span * u + 0.0) / KWMS_PER_KWH  # (:func:`_wsum` of one row)
+        led.port_in += span * ports / KWMS_PER_KWH
+        led.ext_in += span * self.ext / KWMS_PER_KWH
+        led.losses += (span * (drain - p_b) + 0.0) / KWMS_PER_KWH
+        led.curtailed += (span * (p_b - demand) + 0.0) / KWMS_PER_KWH
+        self.acc_p_b += span * p_b + 0.0
+        self.acc_dp += span * dp + 0.0
+        self.acc_ms += int(span)
+        self.t_last = t_ms
+
+    def _params(self, sl: slice) -> tuple[FloatArray, ...]:
+        """The GERs ``sl``'s energy, bounds, ratings and efficiencies (views):
+        ``(e_b, e_min, e_max, p_bn, eta_ch, eta_dis)``, as :meth:`_deliver` reads them."""
+        return (self.e_b[sl], self.e_min[sl], self.e_max[sl], self.p_bn[sl], self.eta_ch[sl],
+                self.eta_dis[sl])  # fmt: skip
 
     def _moves_to(self, t_ms: int) -> bool:
         """Whether ``t_ms`` lies ahead (an error if it lies behind)."""
@@ -260,29 +378,31 @@ class Fleet:
         sample's power is reduced so that the energy lands on the bound (the same energy,
         and so the same losses, as full power until the bound and zero after).
         """
-        return self._deliver(demand, w)[0]
+        return self._deliver(demand, w, self._params(slice(None)))[0]
 
-    def _deliver(self, demand: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray,
-                                                                   FloatArray]:  # fmt: skip
-        """:meth:`_deliverable`'s powers (S, n) kW, and with them their drain on the
-        buffers (S, n) kW and the drain times each sample's span ``w`` (S, n) kW ms, as
-        :meth:`advance` reads them."""
-        p_b = np.clip(demand, -self.p_bn, self.p_bn)
+    def _deliver(
+        self, demand: FloatArray, w: FloatArray, par: tuple[FloatArray, ...]
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`_deliverable`'s powers (S, C) kW, and with them their drain on the
+        buffers (S, C) kW and the drain times each sample's span ``w`` (S, C) kW ms, as
+        :meth:`advance` reads them; for the GERs whose :meth:`_params` are ``par``."""
+        e_b, e_min, e_max, p_bn, eta_ch, eta_dis = par
+        p_b = np.clip(demand, -p_bn, p_bn)
         # np.where(p_b > 0, p_b / eta_dis, p_b * eta_ch), the division only where it is kept
-        drain = p_b * self.eta_ch
-        np.divide(p_b, self.eta_dis, out=drain, where=p_b > 0)
+        drain = p_b * eta_ch
+        np.divide(p_b, eta_dis, out=drain, where=p_b > 0)
         drain_w = drain * w[:, None]
         # Whether any sample's energy ``e_b - cumsum / K`` leaves the bounds, per GER: that
         # of its lowest and highest.  The energy is monotone in the cumulative drain (each
         # operation rounds monotonically), so the lowest is the one of the largest drain,
         # to the bit; fmin / fmax pass over NaN as the comparisons do.
         if w.size == 1:
-            low = high = self.e_b - drain_w[0] / KWMS_PER_KWH
+            low = high = e_b - drain_w[0] / KWMS_PER_KWH
         else:
-            drained = np.cumsum(drain_w, axis=0)
-            low = self.e_b - np.fmax.reduce(drained, axis=0) / KWMS_PER_KWH
-            high = self.e_b - np.fmin.reduce(drained, axis=0) / KWMS_PER_KWH
-        cols = np.flatnonzero((low < self.e_min - 1e-12) | (high > self.e_max + 1e-12))
+            drained = _cumrows(drain_w)
+            low = e_b - np.fmax.reduce(drained, axis=0) / KWMS_PER_KWH
+            high = e_b - np.fmin.reduce(drained, axis=0) / KWMS_PER_KWH
+        cols = np.flatnonzero((low < e_min - 1e-12) | (high > e_max + 1e-12))
         if not cols.size:
             return p_b, drain, drain_w
         # The GERs whose path leaves the bounds, sample by sample.  Three routes, chosen by
@@ -291,25 +411,31 @@ class Fleet:
         # within its bounds, or stays on a bound).  All do the same operations in the same
         # order per GER (IEEE doubles either way): the powers are bit for bit those of the
         # sequential route (a differential test holds it).
-        route = _ROUTE or _route(w.size, cols.size)
-        if route == "across":
-            self._across(p_b, cols, w)
+        rest = cols
+        if w.size > 1 and _ROUTE is None:  # those held on a bound all along: at once
+            rest = _parked(p_b, cols, w, drain_w[:, cols] / KWMS_PER_KWH, par)
+        route = _ROUTE or _route(w.size, rest.size)
+        if not rest.size:
+            pass
+        elif route == "across":
+            self._across(p_b, rest, w, par)
         elif route == "runs":
-            self._in_runs(p_b, cols, w, drain_w[:, cols] / KWMS_PER_KWH)
+            self._in_runs(p_b, rest, w, drain_w[:, rest] / KWMS_PER_KWH, par)
         else:
-            self._one_at_a_time(p_b, cols, w)
+            self._one_at_a_time(p_b, rest, w, par)
         sub = p_b[:, cols]
-        d = np.where(sub > 0, sub / self.eta_dis[cols], sub * self.eta_ch[cols])
+        d = np.where(sub > 0, sub / eta_dis[cols], sub * eta_ch[cols])
         drain[:, cols] = d
         drain_w[:, cols] = d * w[:, None]
         return p_b, drain, drain_w
 
-    def _across(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray) -> None:
+    def _across(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray,
+                par: tuple[FloatArray, ...]) -> None:  # fmt: skip
         """:meth:`_deliverable`'s bound crossings of GERs ``cols``, in place, one sample at
         a time across all of them."""
-        e = self.e_b[cols].copy()
-        lo, hi = self.e_min[cols], self.e_max[cols]
-        e_dis, e_ch = self.eta_dis[cols], self.eta_ch[cols]
+        e = par[0][cols].copy()
+        lo, hi = par[1][cols], par[2][cols]
+        e_dis, e_ch = par[5][cols], par[4][cols]
         for s in range(p_b.shape[0]):
             p = p_b[s, cols]
             d = np.where(p > 0, p / e_dis, p * e_ch) * w[s] / KWMS_PER_KWH
@@ -325,13 +451,15 @@ class Fleet:
         """The buffers' ratings now, kW (a B-layer converter fault lowers one)."""
         self.p_bn = np.asarray(p_bn, dtype=float).copy()
 
-    def _one_at_a_time(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray) -> None:
+    def _one_at_a_time(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray,
+                       par: tuple[FloatArray, ...]) -> None:  # fmt: skip
         """:meth:`_deliverable`'s bound crossings of GERs ``cols``, in place, one GER and
         one sample at a time, in Python floats."""
         ws = w.tolist()
+        e_b, e_min, e_max, _, eta_ch, eta_dis = par
         for i in cols.tolist():
-            e, lo, hi = float(self.e_b[i]), float(self.e_min[i]), float(self.e_max[i])
-            e_dis, e_ch = float(self.eta_dis[i]), float(self.eta_ch[i])
+            e, lo, hi = float(e_b[i]), float(e_min[i]), float(e_max[i])
+            e_dis, e_ch = float(eta_dis[i]), float(eta_ch[i])
             col = p_b[:, i].tolist()
             for s, p in enumerate(col):
                 d = (p / e_dis if p > 0 else p * e_ch) * ws[s] / KWMS_PER_KWH
@@ -345,7 +473,7 @@ class Fleet:
             p_b[:, i] = col
 
     def _in_runs(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray,
-                 d_all: FloatArray) -> None:  # fmt: skip
+                 d_all: FloatArray, par: tuple[FloatArray, ...]) -> None:  # fmt: skip
         """:meth:`_deliverable`'s bound crossings of GERs ``cols``, in place, one GER at a
         time in runs of samples; ``d_all`` (S, len(cols)) is each sample's drain at its
         power as it stands, kWh (the sequential route's ``d`` where nothing crosses).
@@ -357,9 +485,10 @@ class Fleet:
         is); the sample that ends a run is stepped as the sequential route steps it."""
         ws = w.tolist()
         n_s = w.size
+        e_b, e_min, e_max, _, eta_ch, eta_dis = par
         for j, i in enumerate(cols.tolist()):
-            e, lo, hi = float(self.e_b[i]), float(self.e_min[i]), float(self.e_max[i])
-            e_dis, e_ch = float(self.eta_dis[i]), float(self.eta_ch[i])
+            e, lo, hi = float(e_b[i]), float(e_min[i]), float(e_max[i])
+            e_dis, e_ch = float(eta_dis[i]), float(eta_ch[i])
             col = p_b[:, i].copy()
             d = d_all[:, j]
             s = runs = 0
