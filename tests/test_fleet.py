@@ -282,7 +282,7 @@ def test_the_crossing_test_is_the_paths_elementwise(seed: int, samples: int, n: 
     fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE = spy, "python"  # type: ignore[method-assign]
     try:
         with np.errstate(invalid="ignore"):
-            f._deliver(demand, w, f._params(slice(None)))
+            f._deliver(demand, w, f._params())
     finally:
         fleet_module.Fleet._one_at_a_time, fleet_module._ROUTE = before  # type: ignore[method-assign]
     got = np.zeros(n, bool)
@@ -408,7 +408,9 @@ def test_chunked_and_within_sample_advances_book_as_before_bit_for_bit(n: int) -
 def test_row_by_row_cumsum_and_chunks() -> None:
     """``_cumrows`` is ``np.cumsum(axis=0)`` to the bit (signed zeros, NaN, infinities);
     ``_chunks`` covers every column once, with no chunk of one column unless n is 1."""
-    from ger_abm.engine.fleet import _CHUNK, _chunks, _cumrows
+    from ger_abm.engine.fleet import _CHUNK, _ROWS_FROM, _chunks, _cumrows
+
+    assert 50 < _ROWS_FROM <= 250
 
     rng = np.random.default_rng(5)
     x = rng.normal(0, 10, (37, 50))
@@ -416,8 +418,10 @@ def test_row_by_row_cumsum_and_chunks() -> None:
     x[::3, 1::7] = np.nan
     x[::4, 2::9] = np.inf
     x[::5, 3::9] = -np.inf
+    wide = np.tile(x, (1, 5))  # (37, 250): the row by row route
     with np.errstate(invalid="ignore"):
         assert _cumrows(x).tobytes() == np.cumsum(x, axis=0).tobytes()
+        assert _cumrows(wide).tobytes() == np.cumsum(wide, axis=0).tobytes()
     assert _cumrows(np.zeros((0, 3))).shape == (0, 3)
     for n in (1, 2, _CHUNK - 1, _CHUNK, _CHUNK + 1, _CHUNK + 2, 3 * _CHUNK + 1, 1000):
         parts = _chunks(n)

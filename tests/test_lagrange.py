@@ -743,3 +743,59 @@ def test_a_master_s_tree_closes_a_child_that_holds_no_plan() -> None:
     best = _enumerated_tie_break(prob)
     assert best == pytest.approx(3749.1794, rel=1e-7)
     assert out[3] <= best + 1e-6 * best and out[2] <= best + max(1e-4 * best, 1e-3)
+
+
+def _master_sides_one_at_a_time(ports, p_u, lam, problem):  # type: ignore[no-untyped-def]
+    """The reference: ``_master_sides`` as it was, one side per pass."""
+    from ger_abm.control.problem import buffer_drain
+
+    bn, ec, ed = problem.p_bn, problem.eta_ch, problem.eta_dis
+    s_min, s_max = ports.s_kinks[:, :1], ports.s_kinks[:, -1:]
+    p_lo = np.maximum(-bn, -p_u[:, None] - s_max)
+    p_hi = np.minimum(bn, -p_u[:, None] - s_min)
+    out = []
+    for c, lo, hi in ((lam * ec, p_lo, np.minimum(0.0, p_hi)),
+                      (lam / ed, np.maximum(0.0, p_lo), p_hi)):  # fmt: skip
+        p = np.clip(-p_u[:, None] - ports.supply(c), lo, hi)
+        p_r = ports.take(ports.price(-p_u[:, None] - p))
+        q = ports.cost(p_r) + lam * buffer_drain(p, ec, ed)
+        out.append((p, np.where(lo <= hi, q, np.inf), p_r))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_master_s_sides_side_by_side_are_one_side_at_a_time_bit_for_bit(seed: int) -> None:
+    """``_master_sides`` takes both sides in one pass (side by side along the last axis):
+    the same bits as one side per pass, at the kinks (with 0 beside them, as master_plan
+    and the tree ask), at zero and at a sweep's multipliers; and master_plan, its tree
+    and the decoupled plans give what they gave with the reference in its place."""
+    from ger_abm.control import lagrange
+    from ger_abm.control.problem import u_layer_power
+
+    for prob in (_busy_master(seed), _busy_master(seed, drain=-5.0, e_init=38.0), _quiet_master(seed)):
+        ports = lagrange._Ports(prob)
+        p_u = u_layer_power(prob.p_u_var, prob.p_ref)
+        t = prob.horizon
+        kinks = lagrange._master_kinks(prob, ports, p_u)
+        rng = np.random.default_rng(seed)
+        for lam in (np.concatenate([kinks, np.zeros((t, 1))], axis=1), np.zeros((t, 1)),
+                    rng.normal(0, 5, (t, 1)), np.full((t, 3), -0.0)):  # fmt: skip
+            got = lagrange._master_sides(ports, p_u, lam, prob)
+            want = _master_sides_one_at_a_time(ports, p_u, lam, prob)
+            for g, w in zip(got, want, strict=True):
+                for a, b in zip(g, w, strict=True):
+                    assert a.shape == b.shape and a.tobytes() == b.tobytes()
+        plan = lagrange.master_plan(prob)
+        tree = lagrange.master_branch_and_bound(prob, 1e-4, 1e-3)
+        before = lagrange._master_sides
+        lagrange._master_sides = _master_sides_one_at_a_time  # type: ignore[assignment]
+        try:
+            plan_ref = lagrange.master_plan(prob)
+            tree_ref = lagrange.master_branch_and_bound(prob, 1e-4, 1e-3)
+        finally:
+            lagrange._master_sides = before  # type: ignore[assignment]
+        for x, y in ((plan, plan_ref), (tree, tree_ref)):
+            assert (x is None) == (y is None)
+            if x is not None and y is not None:
+                for a, b in zip(x, y, strict=True):
+                    assert np.asarray(a).tobytes() == np.asarray(b).tobytes()

@@ -573,15 +573,19 @@ def _master_sides(
     s_min, s_max = ports.s_kinks[:, :1], ports.s_kinks[:, -1:]  # (T, 1)
     p_lo = np.maximum(-bn, -p_u[:, None] - s_max)
     p_hi = np.minimum(bn, -p_u[:, None] - s_min)
-    out = []
-    for c, lo, hi in ((lam * ec, p_lo, np.minimum(0.0, p_hi)),
-                      (lam / ed, np.maximum(0.0, p_lo), p_hi)):  # fmt: skip
-        p = np.clip(-p_u[:, None] - ports.supply(c), lo, hi)
-        p_r = ports.take(ports.price(-p_u[:, None] - p))
-        q = ports.cost(p_r) + lam * buffer_drain(p, ec, ed)
-        q = np.where(lo <= hi, q, np.inf)  # an empty side
-        out.append((p, q, p_r))
-    return out
+    # Both sides at once, side by side along the last axis (the same operations on each
+    # element as one side at a time: the same bits, in half the calls).
+    x = lam.shape[1]
+    shape = lam.shape
+    lo = np.concatenate([np.broadcast_to(p_lo, shape),
+                         np.broadcast_to(np.maximum(0.0, p_lo), shape)], axis=1)  # fmt: skip
+    hi = np.concatenate([np.broadcast_to(np.minimum(0.0, p_hi), shape),
+                         np.broadcast_to(p_hi, shape)], axis=1)  # fmt: skip
+    p = np.clip(-p_u[:, None] - ports.supply(np.concatenate([lam * ec, lam / ed], axis=1)), lo, hi)
+    p_r = ports.take(ports.price(-p_u[:, None] - p))
+    q = ports.cost(p_r) + np.concatenate([lam, lam], axis=1) * buffer_drain(p, ec, ed)
+    q = np.where(lo <= hi, q, np.inf)  # an empty side
+    return [(p[:, :x], q[:, :x], p_r[:, :, :x]), (p[:, x:], q[:, x:], p_r[:, :, x:])]
 
 
 def _master_response(
@@ -640,12 +644,15 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
     ec, ed, dt = problem.eta_ch, problem.eta_dis, problem.dt_h
     t = problem.horizon
     kinks = _master_kinks(problem, ports, p_u)
-    own = buffer_drain(_master_response(ports, p_u, kinks, problem)[0], ec, ed)  # (T, K)
+    # (T, K + 1) the response at every kink and at lam = 0, in one call (columnwise: the
+    # same bits as two calls)
+    at = np.concatenate([kinks, np.zeros((t, 1))], axis=1)
+    both = buffer_drain(_master_response(ports, p_u, at, problem)[0], ec, ed)
+    own, free = both[:, :-1], both[:, -1]
     grid = np.unique(kinks)
     drains = np.empty((t, grid.size))
     for k in range(t):  # each interval's response is linear between its own kinks
         drains[k] = np.interp(grid, kinks[k], own[k])
-    free = buffer_drain(_master_response(ports, p_u, np.zeros((t, 1)), problem)[0][:, 0], ec, ed)
     lam = _sweep(grid, drains, free, (problem.e_init - problem.e_min) / dt,
                  (problem.e_init - problem.e_max) / dt)  # fmt: skip
     if lam is None:
@@ -691,7 +698,11 @@ class _MasterTree:
         # an interval whose buffer range lies on one side of 0 takes that side only
         self.start = np.where(p_hi < 0.0, 0, np.where(p_lo > 0.0, 1, -1))
         kinks = _master_kinks(problem, ports, p_u)  # (T, K)
-        (pc, qc, _), (pd, qd, _) = _master_sides(ports, p_u, kinks, problem)
+        # the sides at every kink and at lam = 0, in one call (columnwise: the same bits)
+        (pc, qc, _), (pd, qd, _) = _master_sides(ports, p_u, np.concatenate(
+            [kinks, np.zeros((problem.horizon, 1))], axis=1), problem)  # fmt: skip
+        zero_c, zero_d = pc[:, -1], pd[:, -1]
+        pc, qc, pd, qd = pc[:, :-1], qc[:, :-1], pd[:, :-1], qd[:, :-1]
         dc, dd = buffer_drain(pc, ec, ed), buffer_drain(pd, ec, ed)
         self.grid = grid = np.unique(kinks)
         t = problem.horizon
@@ -727,9 +738,8 @@ class _MasterTree:
         self.jump = jump
         self.eps = _JUMP_WINDOW * np.maximum(np.abs(np.nan_to_num(jump, posinf=0.0,
                                                                   neginf=0.0)), 1.0)  # fmt: skip
-        zero = _master_sides(ports, p_u, np.zeros((t, 1)), problem)
-        self.free_c = buffer_drain(zero[0][0][:, 0], ec, ed)
-        self.free_d = buffer_drain(zero[1][0][:, 0], ec, ed)
+        self.free_c = buffer_drain(zero_c, ec, ed)
+        self.free_d = buffer_drain(zero_d, ec, ed)
         self.sweeps = 0
 
     def _string(self, side: np.ndarray) -> np.ndarray | None:

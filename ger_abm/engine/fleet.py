@@ -36,6 +36,11 @@ _MAX_RUNS = 12
 #: temporaries stay in a core's cache (a 3-min block of 1,000 GERs: 180 x 256 x 8 bytes
 #: a temporary, against 1.4 MB unchunked).
 _CHUNK = 256
+#: Crossing GERs from which :func:`_parked` takes those held on a bound first (fewer go
+#: straight to their route: the test costs more than it saves them).
+_PARK_FROM = 4
+#: Columns from which :func:`_cumrows` adds a row at a time rather than calling np.cumsum.
+_ROWS_FROM = 192
 
 
 def _route(samples: int, gers: int) -> str:
@@ -64,9 +69,12 @@ def _wsum(w: FloatArray, x: FloatArray) -> FloatArray:
 
 
 def _cumrows(x: FloatArray) -> FloatArray:
-    """``np.cumsum(x, axis=0)`` of (S, n), to the bit: the running sum down the rows, one
-    row added at a time (numpy's accumulation is that recurrence; along the strided axis
-    it runs about three times slower than a row at a time, measured at (180, 1,000))."""
+    """``np.cumsum(x, axis=0)`` of (S, n), to the bit: from :data:`_ROWS_FROM` columns on,
+    the running sum down the rows one row added at a time (numpy's accumulation is that
+    recurrence; along the strided axis it ran about three times slower than a row at a
+    time at (180, 1,000), and faster below about 200 columns)."""
+    if x.shape[1] < _ROWS_FROM:
+        return np.cumsum(x, axis=0)
     out = np.empty_like(x)
     if x.shape[0]:
         out[0] = x[0]
@@ -327,7 +335,7 @@ class Fleet:
         ports = self.port_in()
         u = self.p_u_plan + dp
         demand = -(u + ports + self.ext)  # (:meth:`_demand`)
-        par = self._params(slice(None))
+        par = self._params()
         p_b, drain, drain_w = self._deliver(demand[None, :], w, par)
         p_b, drain = p_b[0], drain[0]
         self.e_b = np.clip(self.e_b - (drain_w[0] + 0.0) / KWMS_PER_KWH, self.e_min,
@@ -343,9 +351,12 @@ class Fleet:
         self.acc_ms += int(span)
         self.t_last = t_ms
 
-    def _params(self, sl: slice) -> tuple[FloatArray, ...]:
-        """The GERs ``sl``'s energy, bounds, ratings and efficiencies (views):
-        ``(e_b, e_min, e_max, p_bn, eta_ch, eta_dis)``, as :meth:`_deliver` reads them."""
+    def _params(self, sl: slice | None = None) -> tuple[FloatArray, ...]:
+        """The GERs ``sl``'s energy, bounds, ratings and efficiencies (views; None: all,
+        the arrays themselves): ``(e_b, e_min, e_max, p_bn, eta_ch, eta_dis)``, as
+        :meth:`_deliver` reads them."""
+        if sl is None:
+            return self.e_b, self.e_min, self.e_max, self.p_bn, self.eta_ch, self.eta_dis
         return (self.e_b[sl], self.e_min[sl], self.e_max[sl], self.p_bn[sl], self.eta_ch[sl],
                 self.eta_dis[sl])  # fmt: skip
 
@@ -378,7 +389,7 @@ class Fleet:
         sample's power is reduced so that the energy lands on the bound (the same energy,
         and so the same losses, as full power until the bound and zero after).
         """
-        return self._deliver(demand, w, self._params(slice(None)))[0]
+        return self._deliver(demand, w, self._params())[0]
 
     def _deliver(
         self, demand: FloatArray, w: FloatArray, par: tuple[FloatArray, ...]
@@ -412,7 +423,7 @@ class Fleet:
         # order per GER (IEEE doubles either way): the powers are bit for bit those of the
         # sequential route (a differential test holds it).
         rest = cols
-        if w.size > 1 and _ROUTE is None:  # those held on a bound all along: at once
+        if w.size > 1 and cols.size >= _PARK_FROM and _ROUTE is None:  # held all along: at once
             rest = _parked(p_b, cols, w, drain_w[:, cols] / KWMS_PER_KWH, par)
         route = _ROUTE or _route(w.size, rest.size)
         if not rest.size:
