@@ -33,6 +33,12 @@ def test_integer_clock_and_priorities() -> None:
     assert isinstance(k.env.now, int)
     with pytest.raises(ValueError, match=r"delay_ms = 0\.5"):
         k.timeout(0.5)  # type: ignore[arg-type]
+    # a NumPy integer is refused with the same error, not the compiled build's TypeError
+    import numpy as np
+
+    with pytest.raises(ValueError, match=r"delay_ms = np\.int64\(5\)|delay_ms = 5"):
+        k.timeout(np.int64(5))
+    assert k.timeout(5, 30) is not None  # a priority as a plain int, as call_at takes one
 
 
 def test_process_periods() -> None:

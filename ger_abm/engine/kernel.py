@@ -109,10 +109,11 @@ class Kernel:
         now = self.env._now
         return now if type(now) is int else int(now)
 
-    # (``int | float``: the compiled build checks annotated types at the call, so that a
-    # float would raise its TypeError before the ValueError naming the value below)
-    def timeout(self, delay_ms: int | float, priority: Priority = Priority.INTEGRATION) -> Event:
-        """An event ``delay_ms`` (an int >= 0) from now, ordered by ``priority`` at its instant."""
+    # (``object``: the compiled build checks annotated types at the call, so that a float
+    # or a NumPy integer would raise its TypeError before the ValueError naming the value)
+    def timeout(self, delay_ms: object, priority: int = Priority.INTEGRATION) -> Event:
+        """An event ``delay_ms`` (an int >= 0) from now, ordered by ``priority`` at its
+        instant (a :class:`Priority`, or its int)."""
         if not isinstance(delay_ms, int) or delay_ms < 0:
             raise ValueError(f"delay_ms = {delay_ms!r} must be a non-negative int (ms)")
         self._scheduled += 1
