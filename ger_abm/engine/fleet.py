@@ -334,7 +334,7 @@ class Fleet:
         w = np.array([span])
         ports = self.port_in()
         u = self.p_u_plan + dp
-        demand = -(u + ports + self.ext)  # (:meth:`_demand`)
+        demand = self._demand(u, ports)
         par = self._params()
         p_b, drain, drain_w = self._deliver(demand[None, :], w, par)
         p_b, drain = p_b[0], drain[0]
@@ -426,14 +426,13 @@ class Fleet:
         if w.size > 1 and cols.size >= _PARK_FROM and _ROUTE is None:  # held all along: at once
             rest = _parked(p_b, cols, w, drain_w[:, cols] / KWMS_PER_KWH, par)
         route = _ROUTE or _route(w.size, rest.size)
-        if not rest.size:
-            pass
-        elif route == "across":
-            self._across(p_b, rest, w, par)
-        elif route == "runs":
-            self._in_runs(p_b, rest, w, drain_w[:, rest] / KWMS_PER_KWH, par)
-        else:
-            self._one_at_a_time(p_b, rest, w, par)
+        if rest.size:
+            if route == "across":
+                self._across(p_b, rest, w, par)
+            elif route == "runs":
+                self._in_runs(p_b, rest, w, drain_w[:, rest] / KWMS_PER_KWH, par)
+            else:
+                self._one_at_a_time(p_b, rest, w, par)
         sub = p_b[:, cols]
         d = np.where(sub > 0, sub / eta_dis[cols], sub * eta_ch[cols])
         drain[:, cols] = d
