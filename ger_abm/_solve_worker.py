@@ -215,7 +215,7 @@ def serve(pipe: Frames) -> None:
     import numpy as np
 
     import ger_abm
-    from ger_abm.control.mmpc import solve_closed_form
+    from ger_abm.control.mmpc import solve_closed_form, solve_closed_forms
 
     pipe.send(("hello", {"ger_abm": ger_abm.__file__, "numpy": np.__version__,
                          "python": sys.version}))  # fmt: skip
@@ -248,19 +248,48 @@ def serve(pipe: Frames) -> None:
                 through = items[-1][0] + 1
                 pipe.send(("dropped", items[0][0], through))
                 continue
-            batch[1] = at - 1
-            seq, problem = items[at]
-            pipe.send(("start", seq))
+            # A chunk: up to CHUNK items from there towards the front, up to one claimed,
+            # solved together (solve_closed_forms: the same results as one by one)
+            lo = at
+            while lo > 0 and at - lo + 1 < CHUNK and items[lo - 1][0] not in claimed:
+                lo -= 1
+            chunk = items[lo : at + 1]
+            batch[1] = lo - 1
+            for seq, _ in reversed(chunk):
+                pipe.send(("start", seq))
             t0 = time.process_time()
-            try:
-                result: Any = solve_closed_form(unpack(problem), batch[2], batch[3])
-                if result is not None:
-                    result = pack(result)
-            except Exception as exc:  # the engine's own solve of it will meet it (or not)
-                result = f"{type(exc).__name__}: {exc}"
-            pipe.send(("done", seq, result, time.process_time() - t0))
+            results = _solve_chunk([problem for _, problem in chunk], batch[2], batch[3],
+                                   solve_closed_form, solve_closed_forms)  # fmt: skip
+            cpu = (time.process_time() - t0) / len(chunk)
+            for (seq, _), result in zip(reversed(chunk), reversed(results), strict=True):
+                pipe.send(("done", seq, result, cpu))
     except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the engine has gone
         return
+
+
+#: problems the worker solves together (from a batch's end towards its front)
+CHUNK = 16
+
+
+def _solve_chunk(packed: list[Any], gap_rel: float, gap_abs: float, one: Any,
+                 many: Any) -> list[Any]:  # fmt: skip
+    """Each packed problem's result, packed (None: the QPs must solve it; a string: the
+    exception its solve raised): ``many`` (solve_closed_forms) on the chunk, or, where that
+    raises, ``one`` (solve_closed_form) on each, so that one problem's exception is its
+    own."""
+    try:
+        return [None if r is None else pack(r)
+                for r in many([unpack(p) for p in packed], gap_rel, gap_abs)]  # fmt: skip
+    except Exception:
+        pass
+    out: list[Any] = []
+    for p in packed:
+        try:
+            r = one(unpack(p), gap_rel, gap_abs)
+            out.append(None if r is None else pack(r))
+        except Exception as exc:  # the engine's own solve of it will meet it (or not)
+            out.append(f"{type(exc).__name__}: {exc}")
+    return out
 
 
 def _peak_rss_mb() -> float:

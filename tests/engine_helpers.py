@@ -68,3 +68,51 @@ def random_scenario(
         seed=seed,
         timings=FcsTimings(),
     )
+
+
+def captured_problems(seed: int, n: int = 12, hours: float = 2.0) -> list[object]:
+    """Every MMPC problem a run of :func:`random_scenario` (seed, n GERs, ``hours``) poses,
+    in the order the engine solves them (no solve worker: each reaches GerAgent.solve)."""
+    from ger_abm.engine import model as engine
+
+    seen: list[object] = []
+    solve = engine.GerAgent.solve
+
+    def spy(self, problem, method, options, seed_, since):  # type: ignore[no-untyped-def]
+        seen.append(problem)
+        return solve(self, problem, method, options, seed_, since)
+
+    engine.GerAgent.solve = spy  # type: ignore[method-assign]
+    try:
+        engine.GridModel(random_scenario(seed, n=n, duration_ms=int(hours * 3_600_000)),
+                         solve_workers=0).run()  # fmt: skip
+    finally:
+        engine.GerAgent.solve = solve  # type: ignore[method-assign]
+    return seen
+
+
+def assert_same_result(got: object, want: object, skip: tuple[str, ...] = ()) -> None:
+    """Two MMPC results (or None) the same, field by field and bit for bit (floats by their
+    hex: -0.0 is not 0.0; NaN is NaN), of the same types, but the fields ``skip``; the
+    got one's arrays read-only."""
+    import dataclasses
+
+    from ger_abm.control.problem import MmpcResult
+
+    assert (got is None) == (want is None)
+    if got is None:
+        return
+    assert type(got) is MmpcResult
+    assert set(vars(got)) == {f.name for f in dataclasses.fields(MmpcResult)}
+    for f in dataclasses.fields(MmpcResult):
+        if f.name in skip:
+            continue
+        a, b = getattr(got, f.name), getattr(want, f.name)
+        assert type(a) is type(b), f.name
+        if isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), f.name
+            assert not a.flags.writeable, f.name
+        elif isinstance(b, float):
+            assert a.hex() == b.hex() or (np.isnan(a) and np.isnan(b)), f.name
+        else:
+            assert a == b, f.name

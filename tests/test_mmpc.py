@@ -169,3 +169,40 @@ def test_unknown_method() -> None:
     prob = MmpcProblem(**GOOD)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="method"):
         solve_mmpc(prob, "simplex")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", [3, 7, 11])
+def test_solve_closed_forms_equals_one_by_one(seed: int) -> None:
+    """The batched closed forms give each problem solve_closed_form's result, bit for bit
+    (but solve_time_s), in chunks of every size a worker or the engine uses, on a run's
+    problems (masters and slaves of several port counts, decoupled plans and taut strings
+    and trees) and on problems changed to need the QPs or to fail the decoupled test."""
+    import dataclasses
+
+    from ger_abm.control.mmpc import solve_closed_form, solve_closed_forms
+    from tests.engine_helpers import assert_same_result, captured_problems
+
+    probs: list[MmpcProblem] = captured_problems(seed)  # type: ignore[assignment]
+    rng = np.random.default_rng(seed)
+    extra = []
+    for p in probs[:: 7]:  # squeezed bounds (taut strings, trees, QPs) and no tie-break
+        span = p.e_max - p.e_min
+        e_min = p.e_min + float(rng.uniform(0.3, 0.48)) * span
+        e_max = p.e_max - float(rng.uniform(0.3, 0.48)) * span
+        e0 = float(np.clip(p.e_init, e_min, e_max))
+        extra.append(dataclasses.replace(p, e_min=e_min, e_max=e_max, e_init=e0))
+        if p.role == "master":
+            extra.append(dataclasses.replace(p, tie_break=0.0))
+    probs = probs + extra
+    order = rng.permutation(len(probs))  # roles and shapes mixed in each chunk
+    probs = [probs[i] for i in order]
+    want = [solve_closed_form(p) for p in probs]
+    routes = {None if w is None else w.extras["closed_form"] for w in want}
+    assert {"decoupled", "taut string", None} <= routes
+    assert len({p.p_ref.shape[0] for p in probs}) >= 3 and {p.role for p in probs} == {"master", "slave"}
+    for k in (1, 3, 16, len(probs)):
+        got = []
+        for s in range(0, len(probs), k):
+            got += solve_closed_forms(probs[s : s + k])
+        for a, b in zip(got, want, strict=True):
+            assert_same_result(a, b, skip=("solve_time_s",))

@@ -15,7 +15,7 @@ from ger_abm.control.problem import _FIELDS
 from ger_abm.engine import GridModel
 from ger_abm.engine.spec import MIN_RATING
 from ger_abm.errors import ConfigError
-from tests.engine_helpers import random_scenario
+from tests.engine_helpers import assert_same_result, random_scenario
 
 
 def _random_fields(seed: int) -> dict[str, Any]:
@@ -168,3 +168,213 @@ def test_engine_problems_equal_the_validated_ones(seed: int) -> None:
                        if kind == "edge" and rng.random() < 0.7}  # fmt: skip
             _assert_same_problem(agent.mmpc_problem(slots, e_now, masters),
                                  _reference_problem(agent, slots, e_now, masters))  # fmt: skip
+
+
+# ------------------------------------------------------------------ finish_plan
+
+def _finish_as_before(problem: MmpcProblem, p_r: Any, p_b: Any, *, method: str,
+                      solver_ok: bool, solver_message: str, solve_time_s: float,
+                      n_evaluations: int, extras: dict[str, object] | None = None) -> Any:  # fmt: skip
+    """``finish_plan`` as it was before the problem's terms were kept (and its helpers as
+    they were: the band, J, E_ref, the shift and UC computed in full every time)."""
+    from ger_abm.control.problem import MmpcResult
+    from ger_abm.control.shift import ShiftResult
+
+    def band(p_ref: Any, alpha: Any) -> tuple[Any, Any]:
+        a = np.asarray(alpha, dtype=float)[:, None]
+        b1, b2 = (1.0 - a) * p_ref, (1.0 + a) * p_ref
+        return np.minimum(b1, b2), np.maximum(b1, b2)
+
+    def shift(e_ref: Any, j: Any, *, e_min: float, e_max: float, dt_h: float,
+              eta_ch: float, eta_dis: float, tol_kwh: float) -> ShiftResult:  # fmt: skip
+        at_min = e_ref <= e_min + tol_kwh
+        at_max = e_ref >= e_max - tol_kwh
+        hit = at_min | at_max
+        if not hit.any():
+            return ShiftResult(None, None, None, 0.0, 0.0, e_ref.copy())
+        t_a = int(hit.argmax())
+        window = e_ref[: t_a + 1]
+        j_sum = float(j[:, : t_a + 1].sum())
+        if at_min[t_a]:
+            branch, t_b = "min", int(np.argmax(window))
+            delta_e_res = e_max - float(e_ref[t_b])
+            delta_e_sh = max(0.0, min(dt_h * j_sum / eta_dis, delta_e_res))
+        else:
+            branch, t_b = "max", int(np.argmin(window))
+            delta_e_res = e_min - float(e_ref[t_b])
+            delta_e_sh = min(0.0, max(eta_ch * dt_h * j_sum, delta_e_res))
+        me_ref = e_ref.copy()
+        me_ref[: t_a + 1] += delta_e_sh
+        return ShiftResult(t_a, t_b, branch, delta_e_res, delta_e_sh, me_ref)
+
+    p_r = np.array(p_r, dtype=float)
+    p_b = np.array(p_b, dtype=float)
+    p_u = np.asarray(problem.p_u_var, dtype=float) - np.asarray(problem.p_ref).sum(axis=0)
+    drain = np.maximum(p_b, 0.0) / problem.eta_dis + np.minimum(p_b, 0.0) * problem.eta_ch
+    e_ref = np.asarray(problem.e_init, dtype=float)[..., None] - problem.dt_h * drain.cumsum(axis=-1)
+    lo, hi = band(problem.p_ref, problem.alpha)
+    j = p_r - p_r.clip(lo, hi)
+    residual = p_r.sum(axis=0) + p_b + p_u
+    if problem.role == "slave":
+        obj, tie = float((residual**2).sum()), 0.0
+    else:
+        w = problem.omega[:, None]
+        dev = p_r - problem.p_ref
+        obj, tie = float((w * j**2).sum()), float(problem.tie_break * (w * dev**2).sum())
+    violations = [
+        float((e_ref - problem.e_max).max(initial=0.0)),
+        float((problem.e_min - e_ref).max(initial=0.0)),
+        float((np.abs(p_b) - problem.p_bn).max(initial=0.0)),
+    ]
+    if problem.role == "master":
+        violations.append(float((np.abs(p_r) - problem.p_rn[:, None]).max(initial=0.0)))
+        violations.append(float(np.abs(residual).max(initial=0.0)))
+    max_violation = max(violations)
+    feas_tol = 1e-6 * max(problem.p_bn, float(problem.p_rn.max()), problem.e_max)
+    feasible = max_violation <= feas_tol
+    if feasible:
+        e_ref = e_ref.clip(problem.e_min, problem.e_max)
+    message = solver_message
+    if not feasible:
+        message += f"; plan infeasible: worst violation {max_violation:.3g}"
+    s = shift(e_ref, j, e_min=problem.e_min, e_max=problem.e_max, dt_h=problem.dt_h,
+              eta_ch=problem.eta_ch, eta_dis=problem.eta_dis, tol_kwh=problem.bound_tol)  # fmt: skip
+    p_ref = problem.p_ref
+    base = np.where(p_ref != 0.0, np.abs(p_ref), np.asarray(problem.p_rn, dtype=float)[:, None])
+    uc = np.asarray(((j / base) ** 2).sum(axis=1))
+    arrays = {"p_r": p_r, "p_b": p_b, "e_ref": e_ref, "j": j, "uc": uc, "p_u": p_u}
+    for a in (*arrays.values(), residual, s.me_ref):
+        a.setflags(write=False)
+    return MmpcResult(objective=obj, objective_tie_break=tie, t_a=s.t_a, t_b=s.t_b,
+                      branch=s.branch, delta_e_res=s.delta_e_res, delta_e_sh=s.delta_e_sh,
+                      me_ref=s.me_ref, balance_residual=residual, max_violation=max_violation,
+                      success=bool(solver_ok and feasible), message=message, method=method,
+                      solve_time_s=solve_time_s, n_evaluations=n_evaluations,
+                      extras=dict(extras or {}), **arrays)  # fmt: skip
+
+
+def _plans(problem: MmpcProblem, rng: np.random.Generator) -> list[tuple[Any, Any]]:
+    """Plans to finish: the solver's, the nominal one, random ones (some past every bound),
+    ones with -0.0 and exact zeros, and one that drains the buffer to a bound."""
+    from ger_abm.control.mmpc import solve_mmpc
+
+    ns, t = problem.p_ref.shape
+    out = []
+    res = solve_mmpc(problem, "exact")
+    out.append((res.p_r, res.p_b))
+    given = problem.p_ref if problem.p_r_given is None else problem.p_r_given
+    out.append((np.clip(given, -problem.p_rn[:, None], problem.p_rn[:, None]),
+                np.zeros(t)))  # fmt: skip
+    for scale in (1.0, 30.0, 300.0):
+        out.append((rng.normal(0, scale, (ns, t)), rng.normal(0, scale, t)))
+    z = rng.normal(0, 10, (ns, t))
+    z[rng.random((ns, t)) < 0.5] = -0.0
+    out.append((z, np.where(rng.random(t) < 0.5, -0.0, 0.0)))
+    span = problem.e_max - problem.e_min
+    drain = (problem.e_init - problem.e_min + rng.uniform(-0.1, 0.1) * span) / (t * problem.dt_h)
+    out.append((given, np.full(t, drain * problem.eta_dis)))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_finish_plan_equals_the_full_computation(seed: int) -> None:
+    """finish_plan with the problem's kept terms against the computation in full (the code
+    it replaced), bit for bit, on random problems and plans, twice on one problem (the
+    terms kept from the first), on a copy of the problem (its own terms) and on a pickled
+    and unpickled one (terms not carried, made anew)."""
+    import pickle
+
+    from ger_abm.control.problem import finish_plan
+
+    rng = np.random.default_rng(seed)
+    problem = MmpcProblem(**_random_fields(seed))
+    kw = dict(method="exact", solver_ok=bool(seed % 3), solver_message="m", solve_time_s=0.5,
+              n_evaluations=3, extras={"route": "x"})  # fmt: skip
+    for p_r, p_b in _plans(problem, rng):
+        want = _finish_as_before(problem, p_r, p_b, **kw)
+        for prob in (problem, problem, dataclasses.replace(problem),
+                     pickle.loads(pickle.dumps(problem))):  # fmt: skip
+            assert_same_result(finish_plan(prob, p_r, p_b, **kw), want)
+    assert "_terms" in vars(problem) and "_terms" not in pickle.loads(pickle.dumps(problem)).__dict__
+
+
+def test_finish_plan_equals_the_full_computation_on_a_run() -> None:
+    """The same on every plan a 12-GER, 2 h run finishes (its solvers' and the engine's)."""
+    from ger_abm.control import problem as prob_mod
+
+    seen: list[tuple[Any, ...]] = []
+    real = prob_mod.finish_plan
+
+    def spy(problem: MmpcProblem, p_r: Any, p_b: Any, **kw: Any) -> Any:
+        seen.append((problem, np.array(p_r), np.array(p_b), kw))
+        return real(problem, p_r, p_b, **kw)
+
+    sc = random_scenario(7, n=12, duration_ms=2 * 3_600_000)
+    with pytest.MonkeyPatch.context() as mp:
+        import ger_abm.control.mmpc as mmpc_mod
+
+        mp.setattr(mmpc_mod, "finish_plan", spy)
+        GridModel(sc, solve_workers=0).run()
+    assert len(seen) >= 12 * 8
+    hits = 0
+    for problem, p_r, p_b, kw in seen:
+        want = _finish_as_before(problem, p_r, p_b, **kw)
+        assert_same_result(real(problem, p_r, p_b, **kw), want)
+        hits += want.t_a is not None
+    assert 0 < hits < len(seen)  # plans that reach a bound, and plans that do not
+
+
+def test_buffer_shift_with_nan_and_empty() -> None:
+    """The shift's no-bound test on its extremes passes over NaN as the comparisons did,
+    and an empty reference reaches nothing."""
+    from ger_abm.control import buffer_shift
+
+    kw = dict(e_min=10.0, e_max=40.0, dt_h=0.25, eta_ch=0.9, eta_dis=0.9, tol_kwh=0.15)
+    s = buffer_shift(np.array([np.nan, 10.05, 20.0]), np.ones((1, 3)), **kw)
+    assert (s.t_a, s.branch) == (1, "min")
+    s = buffer_shift(np.array([np.nan, 20.0]), np.ones((1, 2)), **kw)
+    assert s.t_a is None and np.isnan(s.me_ref[0])
+    assert buffer_shift(np.array([np.nan]), np.ones((1, 1)), **kw).t_a is None
+    assert buffer_shift(np.zeros(0), np.ones((1, 0)), **kw).t_a is None
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_finish_plans_equals_finish_plan(seed: int) -> None:
+    """finish_plans against finish_plan, bit for bit (but solve_time_s), on mixed batches:
+    masters and slaves of 1 to 9 ports, arrays in C and in Fortran order (the engine's
+    problems are Fortran), plans with J = 0 and with J != 0, feasible and not, reaching a
+    bound and not; and a row's arrays read-only."""
+    from ger_abm.control.problem import finish_plan, finish_plans
+
+    rng = np.random.default_rng(seed)
+    probs, plans = [], []
+    for k in range(60):
+        kw = _random_fields(1000 * seed + k)
+        ns = int(rng.integers(1, 10))
+        t = kw["p_ref"].shape[1] if seed % 2 else 24
+        f = {**kw, "p_ref": rng.uniform(-100, 120, (ns, t)), "alpha": rng.uniform(1e-3, 0.5, ns),
+             "p_rn": rng.uniform(50, 200, ns), "p_u_var": rng.normal(0, 40, t)}  # fmt: skip
+        if kw["role"] == "slave":
+            f["p_r_given"] = f["p_ref"] + rng.normal(0, 20, (ns, t)) * (rng.random() < 0.5)
+        if rng.random() < 0.5:  # the engine's layout
+            f = {k_: np.asfortranarray(v) if isinstance(v, np.ndarray) and v.ndim == 2 else v
+                 for k_, v in f.items()}  # fmt: skip
+        prob = MmpcProblem.prechecked(**f)
+        probs.append(prob)
+        given = prob.p_ref if prob.p_r_given is None else prob.p_r_given
+        p_r = given if rng.random() < 0.7 else given + rng.normal(0, 5, given.shape)
+        if rng.random() < 0.5:
+            p_r = np.asfortranarray(p_r)
+        p_b = rng.normal(0, float(rng.choice([1.0, 40.0, 400.0])), t)
+        plans.append((p_r, p_b))
+    msgs = [f"m{k}" for k in range(len(probs))]
+    infos = [{"k": k} for k in range(len(probs))]
+    got = finish_plans(probs, plans, method="exact", messages=msgs, infos=infos, solve_time_s=0.25)
+    zero_j = 0
+    for k, (prob, (p_r, p_b), res) in enumerate(zip(probs, plans, got, strict=True)):
+        want = finish_plan(prob, p_r, p_b, method="exact", solver_ok=True, solver_message=msgs[k],
+                           solve_time_s=0.25, n_evaluations=0, extras=infos[k])  # fmt: skip
+        assert_same_result(res, want)
+        assert res.p_r.flags.f_contiguous == want.p_r.flags.f_contiguous
+        zero_j += not want.j.any()
+    assert 0 < zero_j < len(probs)

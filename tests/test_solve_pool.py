@@ -389,3 +389,32 @@ def test_a_worker_asked_for_where_it_has_nothing_to_do_is_a_warning(
         with caplog.at_level(logging.WARNING):
             GridModel(other)  # the default asks for nothing: no warning
         assert "solve worker" not in caplog.text
+
+
+def test_a_chunk_whose_batch_raises_is_solved_one_by_one() -> None:
+    """The worker's chunk: solved together, or, where that raises, one by one, each
+    problem's exception its own (the others' results as they would be)."""
+    from ger_abm._solve_worker import _solve_chunk, pack, unpack
+    from ger_abm.control.mmpc import solve_closed_form, solve_closed_forms
+    from tests.engine_helpers import captured_problems
+
+    probs = captured_problems(3, n=8, hours=0.5)[:6]
+    packed = [pack(p) for p in probs]
+    together = _solve_chunk(packed, 1e-4, 1e-3, solve_closed_form, solve_closed_forms)
+    assert all(r is None or unpack(r).success for r in together) and any(together)
+
+    def failing_one(problem, gap_rel, gap_abs):  # type: ignore[no-untyped-def]
+        if problem.e_init == probs[2].e_init:
+            raise ValueError("bad problem")
+        return solve_closed_form(problem, gap_rel, gap_abs)
+
+    def failing_many(problems, gap_rel, gap_abs):  # type: ignore[no-untyped-def]
+        raise ValueError("bad problem")
+
+    alone = _solve_chunk(packed, 1e-4, 1e-3, failing_one, failing_many)
+    assert alone[2] == "ValueError: bad problem"
+    for k in (0, 1, 3, 4, 5):
+        a, b = together[k], alone[k]
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert unpack(a).p_b.tobytes() == unpack(b).p_b.tobytes()

@@ -80,8 +80,6 @@ from ger_abm.control.problem import (
     MmpcProblem,
     band_violation,
     buffer_power_from_balance,
-    port_band,
-    u_layer_power,
 )
 from ger_abm.errors import ConfigError
 
@@ -319,7 +317,7 @@ def _master_model(
     base = _base(problem)
     w = np.repeat(problem.omega, t)
     ref = problem.p_ref.ravel() / base
-    lo, hi = (v.ravel() / base for v in port_band(problem.p_ref, problem.alpha))
+    lo, hi = (v.ravel() / base for v in problem.terms().band)
     rn = np.repeat(problem.p_rn / base, t)
     p_r, y = np.arange(n), np.arange(n, 2 * n)
     d, c, e = (np.arange(2 * n + i * t, 2 * n + (i + 1) * t) for i in range(3))
@@ -337,7 +335,7 @@ def _master_model(
     p_mat = None if like is not None else _csc(rows, cols, vals, (n_vars, n_vars))
 
     eq, ineq = _Rows(like is None), _Rows(like is None)
-    p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
+    p_u = problem.terms().p_u / base
     port_terms = [(p_r[i * t : (i + 1) * t], 1.0) for i in range(ns)]
     eq.add(-p_u, *port_terms, (d, 1.0), (c, -1.0))  # balance (4)
     if j_fixed is not None:
@@ -356,7 +354,7 @@ def _slave_model(problem: MmpcProblem, like: _Model | None = None) -> _Model:
     assert problem.p_r_given is not None
     t = problem.horizon
     base = _base(problem)
-    r = problem.p_r_given.sum(axis=0) / base + u_layer_power(problem.p_u_var, problem.p_ref) / base
+    r = problem.p_r_given.sum(axis=0) / base + problem.terms().p_u / base
     d, c, e = (np.arange(i * t, (i + 1) * t) for i in range(3))
     n_vars = 3 * t
     two = np.full(t, 2.0)
@@ -421,7 +419,7 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     n = ns * t if master else 0
     base = _base(problem)
     bn = problem.p_bn / base
-    p_u = u_layer_power(problem.p_u_var, problem.p_ref) / base
+    p_u = problem.terms().p_u / base
     p_d, y_d, p_c, y_c = (np.arange(i * n, (i + 1) * n) for i in range(4))
     lam, d, c, e, j_d, j_c = (np.arange(4 * n + i * t, 4 * n + (i + 1) * t) for i in range(6))
     n_vars = 4 * n + 6 * t
@@ -430,7 +428,7 @@ def _hull_model(problem: MmpcProblem) -> _Model:
     q[j_d] = q[j_c] = _HULL_SCALE  # the copies' epigraphs of (2)
     eq, ineq = _Rows(), _Rows()
     if master:
-        lo, hi = (v.ravel() / base for v in port_band(problem.p_ref, problem.alpha))
+        lo, hi = (v.ravel() / base for v in problem.terms().band)
         rn = np.repeat(problem.p_rn / base, t)
         lam_n = np.tile(lam, ns)  # the interval's weight for each port-interval
         ports_d = [(p_d[i * t : (i + 1) * t], 1.0) for i in range(ns)]
@@ -626,25 +624,45 @@ def closed_form_solution(
     optimal without a QP, or None (the QPs solve the problem).  A slave's branch and bound
     proves its plan within the gaps ``gap_rel`` / ``gap_abs``, as the QP route's does."""
     decoupled = decoupled_plan(problem)
-    sweeps = 0
     if decoupled is not None:
         p_r, p_b, value = decoupled
-        how = "decoupled"
-        msg = "closed form: the optimum without the energy bounds meets them, proven"
-        bound = value
-    elif problem.role == "slave":
+        return p_r, p_b, True, DECOUPLED_MESSAGE, 0, decoupled_info(problem, value)
+    return closed_form_beyond(problem, gap_rel, gap_abs)
+
+
+#: the message of a plan :func:`~ger_abm.control.lagrange.decoupled_plan` proves
+DECOUPLED_MESSAGE = "closed form: the optimum without the energy bounds meets them, proven"
+
+
+def decoupled_info(problem: MmpcProblem, value: float) -> dict[str, object]:
+    """The solver's information of a plan :func:`~ger_abm.control.lagrange.decoupled_plan`
+    proves (of value ``value``)."""
+    info: dict[str, object] = {"lower_bound": value, "proven_optimal": True, "qp_solves": 0,
+                               "closed_form": "decoupled"}  # fmt: skip
+    if problem.role == "master":
+        info["tie_break_proven"] = True
+    return info
+
+
+def closed_form_beyond(
+    problem: MmpcProblem, gap_rel: float = 1e-4, gap_abs: float = 1e-3
+) -> tuple[FloatArray, FloatArray, bool, str, int, dict[str, object]] | None:
+    """:func:`closed_form_solution` of a problem whose decoupled plan does not meet its
+    energy bounds (the taut strings and the trees)."""
+    sweeps = 0
+    if problem.role == "slave":
         assert problem.p_r_given is not None
         p_r = problem.p_r_given.copy()
         taut = slave_plan(problem)
         if taut is not None:
-            p_b, value, bound = taut
+            p_b, _value, bound = taut
             how = "taut string"
             msg = "closed form: the taut string through the energy bounds, proven by its dual"
         else:
             tree = slave_branch_and_bound(problem, gap_rel, gap_abs)
             if tree is None:
                 return None
-            p_b, value, bound, sweeps = tree
+            p_b, _value, bound, sweeps = tree
             how = "branch and bound"
             msg = (f"closed form: branch and bound on directions, {sweeps} taut strings, "
                    f"optimal within {gap_rel:g} rel / {gap_abs:g} abs")  # fmt: skip
@@ -986,7 +1004,7 @@ def _guess(problem: MmpcProblem) -> np.ndarray:
         ports = problem.p_r_given
     else:
         ports = np.clip(problem.p_ref, -problem.p_rn[:, None], problem.p_rn[:, None])
-    p_b = buffer_power_from_balance(ports, u_layer_power(problem.p_u_var, problem.p_ref))
+    p_b = buffer_power_from_balance(ports, problem.terms().p_u)
     return (p_b >= 0.0).astype(int)
 
 

@@ -60,16 +60,18 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from ger_abm.control.problem import (
     MmpcProblem,
+    _Stacked,
+    batch_groups,
     buffer_drain,
     buffer_power_from_balance,
     energy_trajectory,
-    port_band,
     u_layer_power,
 )
 
@@ -93,13 +95,13 @@ def decoupled_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float]
         rating, the buffer cannot take the balance within its rating, or there is no
         tie-break to make the optimum unique.
     """
-    p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    p_u = problem.terms().p_u
     if problem.role == "slave":
         assert problem.p_r_given is not None
         p_r = problem.p_r_given
         tau = buffer_power_from_balance(p_r, p_u)
         p_b = np.clip(tau, -problem.p_bn, problem.p_bn)
-        value = float(np.sum((p_b - tau) ** 2))
+        value = float(np.add.reduce((p_b - tau) ** 2))  # (np.sum's, without its wrapper)
     else:
         if problem.tie_break == 0.0:  # (2) alone: every in-band plan is optimal
             return None
@@ -111,9 +113,48 @@ def decoupled_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float]
             return None
         value = 0.0  # every port on its reference: J = 0 and the tie-break term 0
     e = energy_trajectory(p_b, problem.e_init, problem.dt_h, problem.eta_ch, problem.eta_dis)
-    if e.min() < problem.e_min or e.max() > problem.e_max:
+    if np.minimum.reduce(e) < problem.e_min or np.maximum.reduce(e) > problem.e_max:
         return None
     return np.array(p_r, dtype=float), p_b, value
+
+
+def decoupled_plans(
+    problems: Sequence[MmpcProblem],
+) -> list[tuple[np.ndarray, np.ndarray, float] | None]:
+    """:func:`decoupled_plan` of each problem, bit for bit, the problems of one role and
+    horizon (:func:`~ger_abm.control.problem.batch_groups`) in one pass of numpy calls on
+    their stacked arrays (the same formulas with a leading batch axis; a row's sums are
+    its own, in the same order: over fewer than 8 ports, or along its (T,) vectors).  A
+    plan's P_R is a copy of its own, as decoupled_plan's; its P_B a view of its batch's."""
+    out: list[tuple[np.ndarray, np.ndarray, float] | None] = [None] * len(problems)
+    for key, rows in batch_groups(problems).items():
+        if key[0] == "alone":
+            out[rows[0]] = decoupled_plan(problems[rows[0]])
+            continue
+        probs = [problems[i] for i in rows]
+        st = _Stacked(probs)
+        p_u = u_layer_power(st.p_u_var, st.p_ref)
+        if key[0] == "slave":
+            assert st.given is not None
+            tau = buffer_power_from_balance(st.given, p_u)
+            p_b = np.clip(tau, -st.p_bn, st.p_bn)
+            value = np.add.reduce((p_b - tau) ** 2, axis=-1).tolist()
+            ok = np.ones(len(rows), dtype=bool)
+        else:
+            p_b = buffer_power_from_balance(st.p_ref, p_u)
+            ok = ((st.tie_break[:, 0] != 0.0)
+                  & ~np.any(np.abs(st.p_ref) > st.p_rn[..., None], axis=(-2, -1))
+                  & ~np.any(np.abs(p_b) > st.p_bn, axis=-1))  # fmt: skip
+            value = [0.0] * len(rows)
+        e = energy_trajectory(p_b, st.e_init, st.dt_h, st.eta_ch, st.eta_dis)
+        # (decoupled_plan's test as it is written: not (min < E_min or max > E_max))
+        ok &= ~((np.minimum.reduce(e, axis=-1) < st.e_min[:, 0])
+                | (np.maximum.reduce(e, axis=-1) > st.e_max[:, 0]))  # fmt: skip
+        for b in np.flatnonzero(ok).tolist():
+            pr = probs[b]
+            own = pr.p_r_given if key[0] == "slave" else pr.p_ref
+            out[rows[b]] = (np.array(own, dtype=float), p_b[b], value[b])
+    return out
 
 
 def _response(
@@ -275,7 +316,7 @@ def slave_plan(problem: MmpcProblem) -> tuple[np.ndarray, float, float] | None:
     if problem.horizon > _SWEEP_MAX_T:
         return None
     bn, ec, ed, dt = problem.p_bn, problem.eta_ch, problem.eta_dis, problem.dt_h
-    tau = buffer_power_from_balance(problem.p_r_given, u_layer_power(problem.p_u_var, problem.p_ref))
+    tau = buffer_power_from_balance(problem.p_r_given, problem.terms().p_u)
     grid = _slave_kinks(tau, bn, ec, ed)
     drains = buffer_drain(_response(tau[:, None], grid, bn, ec, ed)[0], ec, ed)  # (T, G)
     free = buffer_drain(tau.clip(-bn, bn), ec, ed)  # lam = 0: each interval's own optimum
@@ -346,7 +387,7 @@ class _SlaveTree:
         assert problem.p_r_given is not None
         self.bn, self.ec, self.ed = problem.p_bn, problem.eta_ch, problem.eta_dis
         self.tau = buffer_power_from_balance(problem.p_r_given,
-                                             u_layer_power(problem.p_u_var, problem.p_ref))  # fmt: skip
+                                             problem.terms().p_u)  # fmt: skip
         self.hi_s = (problem.e_init - problem.e_min) / problem.dt_h
         self.lo_s = (problem.e_init - problem.e_max) / problem.dt_h
         tau, bn, ec, ed = self.tau, self.bn, self.ec, self.ed
@@ -524,7 +565,7 @@ class _Ports:
     where a port reaches an end of D (:attr:`kinks`, per interval)."""
 
     def __init__(self, problem: MmpcProblem) -> None:
-        lo, hi = port_band(problem.p_ref, problem.alpha)
+        lo, hi = problem.terms().band
         rn = problem.p_rn[:, None]
         self.d_lo, self.d_hi = np.maximum(lo, -rn), np.minimum(hi, rn)  # (Ns, T)
         self.ref = problem.p_ref
@@ -637,7 +678,7 @@ def master_plan(problem: MmpcProblem) -> tuple[np.ndarray, np.ndarray, float] | 
     ports = _Ports(problem)
     if np.any(ports.d_lo > ports.d_hi):
         return None
-    p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    p_u = problem.terms().p_u
     s_min, s_max = ports.s_kinks[:, 0], ports.s_kinks[:, -1]
     if np.any(np.maximum(-problem.p_bn, -p_u - s_max) > np.minimum(problem.p_bn, -p_u - s_min)):
         return None  # an interval whose balance no buffer power within its rating can take
@@ -838,7 +879,7 @@ def master_branch_and_bound(
     ports = _Ports(problem)
     if np.any(ports.d_lo > ports.d_hi):
         return None
-    p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    p_u = problem.terms().p_u
     s_min, s_max = ports.s_kinks[:, 0], ports.s_kinks[:, -1]
     if np.any(np.maximum(-problem.p_bn, -p_u - s_max) > np.minimum(problem.p_bn, -p_u - s_min)):
         return None

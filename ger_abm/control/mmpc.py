@@ -8,6 +8,8 @@ facade imports its solvers (lazily: pymoo is slow to import) without a cycle.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -21,6 +23,7 @@ from ger_abm.control.problem import (
     buffer_power_from_balance,
     energy_trajectory,
     finish_plan,
+    finish_plans,
     nominal_plan,
     objective_terms,
     port_band,
@@ -43,6 +46,7 @@ __all__ = [
     "port_band",
     "shifted_plan",
     "solve_closed_form",
+    "solve_closed_forms",
     "solve_mmpc",
     "u_layer_power",
 ]
@@ -115,6 +119,42 @@ def solve_closed_form(
     t0 = time.perf_counter()
     out = closed_form_solution(problem, gap_rel, gap_abs)
     return None if out is None else _finished(problem, "exact", t0, out)
+
+
+def solve_closed_forms(
+    problems: Sequence[MmpcProblem], gap_rel: float = 1e-4, gap_abs: float = 1e-3
+) -> list[MmpcResult | None]:
+    """``[solve_closed_form(p, gap_rel, gap_abs) for p in problems]``, the same results bit
+    for bit (but ``solve_time_s``: a batch's time shared among its plans), with the
+    decoupled plans (about 70 % of a network's problems) found and finished in batches
+    (:func:`~ger_abm.control.lagrange.decoupled_plans`,
+    :func:`~ger_abm.control.problem.finish_plans`): one pass of numpy calls for the
+    problems of one role and shape, not one per problem."""
+    from ger_abm.control.exact import DECOUPLED_MESSAGE, closed_form_beyond, decoupled_info
+    from ger_abm.control.lagrange import decoupled_plans
+
+    t0 = time.perf_counter()
+    plans = decoupled_plans(problems)
+    found: list[int] = []
+    outs: list[tuple[Any, ...]] = []
+    for i, (problem, plan) in enumerate(zip(problems, plans, strict=True)):
+        if plan is not None:
+            found.append(i)
+            outs.append((plan[0], plan[1], DECOUPLED_MESSAGE, decoupled_info(problem, plan[2])))
+        else:
+            got = closed_form_beyond(problem, gap_rel, gap_abs)  # (ok, no evaluations)
+            if got is not None:
+                found.append(i)
+                outs.append((got[0], got[1], got[3], got[5]))
+    out: list[MmpcResult | None] = [None] * len(problems)
+    if found:
+        share = (time.perf_counter() - t0) / len(problems)
+        done = finish_plans([problems[i] for i in found], [(o[0], o[1]) for o in outs],
+                            method="exact", messages=[o[2] for o in outs],
+                            infos=[o[3] for o in outs], solve_time_s=share)  # fmt: skip
+        for i, res in zip(found, done, strict=True):
+            out[i] = res
+    return out
 
 
 def _finished(problem: MmpcProblem, method: str, t0: float, out: tuple) -> MmpcResult:

@@ -18,6 +18,7 @@ imports through an R-port, ``P_B > 0`` discharges the buffer, ``P_U > 0`` is a U
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -229,6 +230,32 @@ class MmpcProblem:
         """kWh, the tolerance of (14)."""
         return self.bound_tol_frac * (self.e_max - self.e_min)
 
+    def terms(self) -> ProblemTerms:
+        """What the solvers and :func:`finish_plan` read of the problem alone, the same for
+        every plan of it: P_U (5), the ports' bands (3), the divisor of UC (15) and the
+        feasibility tolerance; computed at the first call and kept (the arrays are
+        read-only and the problem frozen; not pickled, not packed)."""
+        got = self.__dict__.get("_terms")
+        if got is None:
+            p_ref = self.p_ref
+            # uncomfortable_index's divisor: |P_ref|, or P_RN where P_ref = 0 (15)
+            base = np.where(p_ref != 0.0, np.abs(p_ref), self.p_rn[:, None])
+            got = ProblemTerms(
+                p_u=u_layer_power(self.p_u_var, p_ref),
+                band=port_band(p_ref, self.alpha),
+                uc_base=base,
+                feas_tol=1e-6 * max(self.p_bn, float(self.p_rn.max()), self.e_max),
+            )
+            for a in (got.p_u, *got.band, base):
+                a.setflags(write=False)
+            object.__setattr__(self, "_terms", got)
+        return got
+
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        state.pop("_terms", None)  # (derived: recomputed where it is needed)
+        return state
+
     def rolled(
         self, p_ref: ArrayLike, p_u_var: ArrayLike, e_init: float, **changes: object
     ) -> MmpcProblem:
@@ -255,6 +282,24 @@ _FIELDS = (
     "tie_break",
     "bound_tol_frac",
 )
+
+
+@dataclass(frozen=True, eq=False)
+class ProblemTerms:
+    """A problem's own terms of the post-processing (:meth:`MmpcProblem.terms`).
+
+    Attributes:
+        p_u: (T,) kW, (5).
+        band: (lo, hi), each (Ns, T) kW, the ports' bands (3).
+        uc_base: (Ns, T) kW, the divisor of (15): ``|P_ref|``, or P_RN where P_ref = 0.
+        feas_tol: the tolerance of a plan's feasibility (its worst violation of (4), (8),
+            (9)): ``1e-6 * max(P_BN, max P_RN, E_max)``.
+    """
+
+    p_u: FloatArray
+    band: tuple[FloatArray, FloatArray]
+    uc_base: FloatArray
+    feas_tol: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,26 +369,33 @@ def port_band(p_ref: ArrayLike, alpha: ArrayLike) -> tuple[FloatArray, FloatArra
     """The permitted band of each port, (3): ``[(1-alpha) P_ref, (1+alpha) P_ref]`` sorted.
 
     Args:
-        p_ref: (Ns, T) kW.
+        p_ref: (Ns, T) kW (leading axes: batches).
         alpha: (Ns,).
 
     Returns:
         (lo, hi), each (Ns, T) kW.
     """
     p_ref = np.asarray(p_ref, dtype=float)
-    a = np.asarray(alpha, dtype=float)[:, None]
+    a = np.asarray(alpha, dtype=float)[..., None]  # (leading axes: batches of problems)
     b1, b2 = (1.0 - a) * p_ref, (1.0 + a) * p_ref
     return np.minimum(b1, b2), np.maximum(b1, b2)
 
 
-def band_violation(p_r: ArrayLike, p_ref: ArrayLike, alpha: ArrayLike) -> FloatArray:
+def band_violation(
+    p_r: ArrayLike, p_ref: ArrayLike, alpha: ArrayLike,
+    band: tuple[FloatArray, FloatArray] | None = None,
+) -> FloatArray:  # fmt: skip
     """J of (3): how far each port power lies outside its band; > 0 is a shortage.
+
+    Args:
+        band: the band :func:`port_band` gives for ``p_ref`` and ``alpha``, where the
+            caller has it already (:meth:`MmpcProblem.terms`).
 
     Returns:
         (Ns, T) kW, ``P_R - clip(P_R, lo, hi)``.
     """
     p_r = np.asarray(p_r, dtype=float)
-    lo, hi = port_band(p_ref, alpha)
+    lo, hi = port_band(p_ref, alpha) if band is None else band
     return p_r - p_r.clip(lo, hi)
 
 
@@ -351,8 +403,9 @@ def u_layer_power(p_u_var: ArrayLike, p_ref: ArrayLike) -> FloatArray:
     """P_U of (5), corrected (SPEC-NOTES): ``p_u_var - sum_i P_Ri^ref``.
 
     With a perfect forecast and ``P_R = P_ref`` the balance (4) gives ``P_B = 0``.
+    Leading axes of ``p_ref`` (..., Ns, T) and ``p_u_var`` (..., T) are batches.
     """
-    return np.asarray(p_u_var, dtype=float) - np.asarray(p_ref, dtype=float).sum(axis=0)
+    return np.asarray(p_u_var, dtype=float) - np.asarray(p_ref, dtype=float).sum(axis=-2)
 
 
 def buffer_power_from_balance(p_r: ArrayLike, p_u: ArrayLike) -> FloatArray:
@@ -382,6 +435,8 @@ def energy_trajectory(
         (..., T) kWh.
     """
     drain = buffer_drain(p_b, eta_ch, eta_dis)
+    if type(e_init) is float:  # (the same subtraction, without the scalar's array)
+        return e_init - dt_h * drain.cumsum(axis=-1)
     return np.asarray(e_init, dtype=float)[..., None] - dt_h * drain.cumsum(axis=-1)
 
 
@@ -422,31 +477,33 @@ def finish_plan(
     """Everything that follows a plan, computed once for either method.
 
     Energy by (6)-(7), J by (3), (2), feasibility of (4), (8), (9), the shift (11)-(14) and
-    UC (15).
+    UC (15).  What depends on the problem alone (P_U, the bands, UC's divisor, the
+    feasibility tolerance) is the problem's :meth:`~MmpcProblem.terms`, computed once.
     """
     p_r = np.array(p_r, dtype=float)
     p_b = np.array(p_b, dtype=float)
-    p_u = u_layer_power(problem.p_u_var, problem.p_ref)
+    terms = problem.terms()
+    p_u = terms.p_u
     e_ref = energy_trajectory(p_b, problem.e_init, problem.dt_h, problem.eta_ch, problem.eta_dis)
-    j = band_violation(p_r, problem.p_ref, problem.alpha)
+    j = band_violation(p_r, problem.p_ref, problem.alpha, band=terms.band)
     residual = p_r.sum(axis=0) + p_b + p_u
     # objective_terms(problem, p_r, p_b), from the J and the balance just computed
     obj, tie = (
-        (float((residual**2).sum()), 0.0) if problem.role == "slave"
+        (float(_sum(residual**2)), 0.0) if problem.role == "slave"
         else _master_terms(problem, p_r, j)
     )  # fmt: skip
-    # (the arrays' own reductions: np.max's and np.sum's, without their wrappers)
+    # The worst violations: max(x - c) is x.max() - c (a rounded subtraction never
+    # reverses an order), floored at 0 as max(..., initial=0.0) would.
     violations = [
-        float((e_ref - problem.e_max).max(initial=0.0)),
-        float((problem.e_min - e_ref).max(initial=0.0)),
-        float((np.abs(p_b) - problem.p_bn).max(initial=0.0)),
+        max(float(_max(e_ref)) - problem.e_max, 0.0),
+        max(problem.e_min - float(_min(e_ref)), 0.0),
+        max(float(_max(np.abs(p_b))) - problem.p_bn, 0.0),
     ]
     if problem.role == "master":
         violations.append(float((np.abs(p_r) - problem.p_rn[:, None]).max(initial=0.0)))
-        violations.append(float(np.abs(residual).max(initial=0.0)))
+        violations.append(float(_max(np.abs(residual))))
     max_violation = max(violations)
-    feas_tol = 1e-6 * max(problem.p_bn, float(problem.p_rn.max()), problem.e_max)
-    feasible = max_violation <= feas_tol
+    feasible = max_violation <= terms.feas_tol
     if feasible:
         # Solver round-off (about 1e-8 kWh) can leave E_ref a hair outside (8); snap it, so
         # that E_ref(0) is always a valid next period's E_init.
@@ -464,29 +521,194 @@ def finish_plan(
         eta_dis=problem.eta_dis,
         tol_kwh=problem.bound_tol,
     )
-    uc = uncomfortable_index(j, problem.p_ref, problem.p_rn)
-    arrays = {"p_r": p_r, "p_b": p_b, "e_ref": e_ref, "j": j, "uc": uc, "p_u": p_u}
-    for a in (*arrays.values(), residual, shift.me_ref):
+    uc = uncomfortable_index(j, problem.p_ref, problem.p_rn, base=terms.uc_base)
+    for a in (p_r, p_b, e_ref, j, uc, residual, shift.me_ref):  # (p_u: read-only already)
         a.setflags(write=False)
-    return MmpcResult(
-        objective=obj,
-        objective_tie_break=tie,
-        t_a=shift.t_a,
-        t_b=shift.t_b,
-        branch=shift.branch,
-        delta_e_res=shift.delta_e_res,
-        delta_e_sh=shift.delta_e_sh,
-        me_ref=shift.me_ref,
-        balance_residual=residual,
-        max_violation=max_violation,
-        success=bool(solver_ok and feasible),
-        message=message,
-        method=method,
-        solve_time_s=solve_time_s,
-        n_evaluations=n_evaluations,
-        extras=dict(extras or {}),
-        **arrays,
-    )
+    return _result({
+        "p_r": p_r, "p_b": p_b, "e_ref": e_ref, "j": j, "objective": obj,
+        "objective_tie_break": tie, "uc": uc, "t_a": shift.t_a, "t_b": shift.t_b,
+        "branch": shift.branch, "delta_e_res": shift.delta_e_res,
+        "delta_e_sh": shift.delta_e_sh, "me_ref": shift.me_ref, "p_u": p_u,
+        "balance_residual": residual, "max_violation": max_violation,
+        "success": bool(solver_ok and feasible), "message": message, "method": method,
+        "solve_time_s": solve_time_s, "n_evaluations": n_evaluations,
+        "extras": dict(extras or {}),
+    })  # fmt: skip
+
+
+# (the reductions themselves, without the array methods' Python wrappers: the same bits)
+_sum, _max, _min = np.add.reduce, np.maximum.reduce, np.minimum.reduce
+
+
+def _result(values: dict[str, object]) -> MmpcResult:
+    """An :class:`MmpcResult` of every field's value, as its constructor would make it (a
+    frozen dataclass's ``__init__`` sets its 22 fields one call each)."""
+    res = object.__new__(MmpcResult)
+    res.__dict__.update(values)
+    return res
+
+
+def finish_plans(
+    problems: Sequence[MmpcProblem],
+    plans: Sequence[tuple[ArrayLike, ArrayLike]],
+    *,
+    method: str,
+    messages: Sequence[str],
+    infos: Sequence[dict[str, object]],
+    solve_time_s: float = 0.0,
+) -> list[MmpcResult]:
+    """:func:`finish_plan` of each problem's plan ``(p_r, p_b)`` (each solver-ok, with no
+    evaluations), bit for bit: slaves' plans in batches (:func:`batch_groups`), one pass of
+    numpy calls on their stacked arrays, the same formulas called with a leading batch
+    axis; the others one by one.
+
+    Where the stacked arrays' memory layout could change a sum's order (NumPy sums a
+    contiguous run of 8 or more values pairwise, others one after the other), a batch
+    holds only what cannot: sums over fewer than 8 ports, and a row's own (T,) vectors.
+    A plan whose J (3) is not 0 everywhere (its UC (15) and shift (12) sum J over (Ns, T)
+    in its own layout) and a master's plan (its tie-break term sums over (Ns, T)) are
+    finished one by one (of a 1,000-GER run's plans, about 0.1 % and 10 %).  The plan's P_R
+    is a copy of its own, as finish_plan's; a row's other arrays are views of its batch's,
+    read-only."""
+    out: list[MmpcResult | None] = [None] * len(problems)
+
+    def alone(i: int) -> None:
+        out[i] = finish_plan(problems[i], plans[i][0], plans[i][1], method=method,
+                             solver_ok=True, solver_message=messages[i],
+                             solve_time_s=solve_time_s, n_evaluations=0, extras=infos[i])  # fmt: skip
+
+    for key, rows in batch_groups(problems).items():
+        if key[0] != "slave":
+            for i in rows:
+                alone(i)
+            continue
+        probs = [problems[i] for i in rows]
+        st = _Stacked(probs)
+        p_r = st.pad([plans[i][0] for i in rows])  # (B, Ns, T)
+        p_b = np.array([plans[i][1] for i in rows], dtype=float)  # (B, T)
+        p_u = u_layer_power(st.p_u_var, st.p_ref)
+        e_ref = energy_trajectory(p_b, st.e_init, st.dt_h, st.eta_ch, st.eta_dis)
+        j = band_violation(p_r, st.p_ref, st.alpha, band=port_band(st.p_ref, st.alpha))
+        j_zero = ~np.any(j != 0.0, axis=(-2, -1))  # (a padded port's J is +0.0)
+        residual = p_r.sum(axis=-2) + p_b + p_u
+        obj = _sum(residual**2, axis=-1)
+        # the worst violations of each row, as finish_plan takes them
+        viol = [_max(e_ref, axis=-1) - st.e_max[:, 0], st.e_min[:, 0] - _min(e_ref, axis=-1),
+                _max(np.abs(p_b), axis=-1) - st.p_bn[:, 0]]  # fmt: skip
+        worst = [max(max(a, 0.0), max(b, 0.0), max(c, 0.0))
+                 for a, b, c in zip(*(v.tolist() for v in viol), strict=True)]  # fmt: skip
+        # each row's terms().feas_tol: 1e-6 * max(P_BN, max P_RN, E_max)
+        rn_max = [float(_max(p.p_rn)) for p in probs]
+        feasible = np.array([w_ <= 1e-6 * max(p.p_bn, r, p.e_max)
+                             for w_, r, p in zip(worst, rn_max, probs, strict=True)])  # fmt: skip
+        e_ref = np.where(feasible[:, None], e_ref.clip(st.e_min, st.e_max), e_ref)
+        # the shift: no row reaches a bound but those whose extremes do (buffer_shift's
+        # test); those go through buffer_shift itself
+        tol = st.bound_tol
+        hit = (np.fmin.reduce(e_ref, axis=-1) <= (st.e_min + tol)[:, 0]) | (
+            np.fmax.reduce(e_ref, axis=-1) >= (st.e_max - tol)[:, 0])
+        me_ref = e_ref.copy()
+        for a in (p_b, e_ref, j, residual, me_ref, p_u):
+            a.setflags(write=False)
+        objs = obj.tolist()
+        for b, (i, pr) in enumerate(zip(rows, probs, strict=True)):
+            if not j_zero[b]:
+                alone(i)
+                continue
+            n = st.ns[b]  # (its own ports: a padded slave's first n)
+            j_b = j[b, :n]
+            if hit[b]:
+                sh = buffer_shift(e_ref[b], j_b, e_min=pr.e_min, e_max=pr.e_max, dt_h=pr.dt_h,
+                                  eta_ch=pr.eta_ch, eta_dis=pr.eta_dis, tol_kwh=pr.bound_tol)  # fmt: skip
+                sh.me_ref.setflags(write=False)
+                t_a, t_b, branch, res_, sh_, me = (sh.t_a, sh.t_b, sh.branch, sh.delta_e_res,
+                                                    sh.delta_e_sh, sh.me_ref)  # fmt: skip
+            else:
+                t_a, t_b, branch, res_, sh_, me = None, None, None, 0.0, 0.0, me_ref[b]
+            message = messages[i]
+            if not feasible[b]:
+                message += f"; plan infeasible: worst violation {worst[b]:.3g}"
+            p_r_b = np.array(plans[i][0], dtype=float)  # finish_plan's copy, its layout
+            p_r_b.setflags(write=False)
+            uc = np.zeros(n)  # (15) of J = 0
+            uc.setflags(write=False)
+            out[i] = _result({
+                "p_r": p_r_b, "p_b": p_b[b], "e_ref": e_ref[b], "j": j_b,
+                "objective": objs[b], "objective_tie_break": 0.0, "uc": uc,
+                "t_a": t_a, "t_b": t_b, "branch": branch, "delta_e_res": res_,
+                "delta_e_sh": sh_, "me_ref": me, "p_u": p_u[b],
+                "balance_residual": residual[b], "max_violation": worst[b],
+                "success": bool(feasible[b]), "message": message, "method": method,
+                "solve_time_s": solve_time_s, "n_evaluations": 0, "extras": dict(infos[i]),
+            })  # fmt: skip
+    return out  # type: ignore[return-value]
+
+
+class _Stacked:
+    """The fields of problems of one role and horizon, stacked: arrays (B, ...) and
+    scalars (B, 1), so that each broadcasts against its row's (B, T) as the scalar against
+    (T,).  Slaves of fewer ports than the most are padded with ports of -0.0 (P_ref and the
+    given powers; alpha 0, P_RN 1): adding -0.0 leaves every sum over the ports as it was,
+    to the bit, and the padded ports' own values are not read.  Masters are not padded
+    (:func:`batch_groups`: their (Ns, T) sums run over all Ns * T values at once)."""
+
+    def __init__(self, probs: Sequence[MmpcProblem]) -> None:
+        ns = max(p.p_ref.shape[0] for p in probs)
+        t = probs[0].p_ref.shape[1]
+        b = len(probs)
+        self.ns = [p.p_ref.shape[0] for p in probs]
+        if all(n == ns for n in self.ns):
+            self.p_ref = np.array([p.p_ref for p in probs])
+            self.alpha = np.array([p.alpha for p in probs])
+            self.p_rn = np.array([p.p_rn for p in probs])
+            given = [p.p_r_given for p in probs]
+            self.given = None if given[0] is None else np.array(given)
+        else:
+            self.p_ref = np.full((b, ns, t), -0.0)
+            self.alpha = np.zeros((b, ns))
+            self.p_rn = np.ones((b, ns))
+            self.given = np.full((b, ns, t), -0.0)
+            for k, p in enumerate(probs):
+                n = self.ns[k]
+                self.p_ref[k, :n] = p.p_ref
+                self.alpha[k, :n] = p.alpha
+                self.p_rn[k, :n] = p.p_rn
+                self.given[k, :n] = p.p_r_given
+        self.p_u_var = np.array([p.p_u_var for p in probs])
+        col = np.array([(p.e_init, p.e_min, p.e_max, p.p_bn, p.eta_ch, p.eta_dis, p.dt_h,
+                         p.tie_break, p.bound_tol) for p in probs], dtype=float).T[:, :, None]  # fmt: skip
+        (self.e_init, self.e_min, self.e_max, self.p_bn, self.eta_ch, self.eta_dis, self.dt_h,
+         self.tie_break, self.bound_tol) = col  # fmt: skip
+        self.e_init = self.e_init[:, 0]  # (B,): energy_trajectory adds its axis
+
+    def pad(self, arrays: Sequence[ArrayLike]) -> FloatArray:
+        """(B, Ns, T) of one (n_b, T) array per problem, padded as the ports are."""
+        if all(n == self.p_ref.shape[1] for n in self.ns):
+            return np.array(arrays, dtype=float)
+        out = np.full(self.p_ref.shape, -0.0)
+        for k, a in enumerate(arrays):
+            out[k, : self.ns[k]] = a
+        return out
+
+
+#: ports from which NumPy may sum a problem's ports pairwise, in an order its memory
+#: layout decides (8 values: its pairwise summation's block); batches hold fewer
+_PAIRWISE_FROM = 8
+
+
+def batch_groups(problems: Sequence[MmpcProblem]) -> dict[tuple[object, ...], list[int]]:
+    """The problems' indices by what a batch of them shares: a slave's role and horizon (its
+    ports padded), a master's role and shape; a problem of 8 ports or more alone (key
+    ``("alone", index)``: its sums over the ports follow its own memory layout)."""
+    groups: dict[tuple[object, ...], list[int]] = {}
+    for i, pr in enumerate(problems):
+        ns, t = pr.p_ref.shape
+        if ns >= _PAIRWISE_FROM:
+            key: tuple[object, ...] = ("alone", i)
+        else:
+            key = ("slave", t) if pr.role == "slave" else ("master", ns, t)
+        groups.setdefault(key, []).append(i)
+    return groups
 
 
 def nominal_plan(problem: MmpcProblem, message: str = "nominal plan") -> MmpcResult:

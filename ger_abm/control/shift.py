@@ -66,6 +66,13 @@ def buffer_shift(
     """
     e_ref = np.asarray(e_ref, dtype=float)
     j = np.asarray(j, dtype=float)
+    # No interval reaches a bound: its lowest and highest energies tell (fmin / fmax pass
+    # over NaN, which reaches nothing), without the comparisons' arrays.
+    if e_ref.ndim == 1 and e_ref.size and not (
+        float(np.fmin.reduce(e_ref)) <= e_min + tol_kwh
+        or float(np.fmax.reduce(e_ref)) >= e_max - tol_kwh
+    ):
+        return ShiftResult(None, None, None, 0.0, 0.0, e_ref.copy())
     at_min = e_ref <= e_min + tol_kwh
     at_max = e_ref >= e_max - tol_kwh
     hit = at_min | at_max
@@ -89,18 +96,22 @@ def buffer_shift(
     return ShiftResult(t_a, t_b, branch, delta_e_res, delta_e_sh, me_ref)
 
 
-def uncomfortable_index(j: ArrayLike, p_ref: ArrayLike, p_rn: ArrayLike) -> FloatArray:
+def uncomfortable_index(j: ArrayLike, p_ref: ArrayLike, p_rn: ArrayLike,
+                        base: FloatArray | None = None) -> FloatArray:  # fmt: skip
     """UC of (15): ``sum_k (J_i(k) / P_Ri^ref(k))^2``; where ``P_ref = 0``, divide by ``P_RN``.
 
     Args:
         j: (Ns, T) kW.
         p_ref: (Ns, T) kW.
         p_rn: (Ns,) kW.
+        base: the divisor of ``p_ref`` and ``p_rn``, where the caller has it already
+            (:meth:`~ger_abm.control.problem.MmpcProblem.terms`).
 
     Returns:
         (Ns,) dimensionless.
     """
     j = np.asarray(j, dtype=float)
-    p_ref = np.asarray(p_ref, dtype=float)
-    base = np.where(p_ref != 0.0, np.abs(p_ref), np.asarray(p_rn, dtype=float)[:, None])
-    return np.asarray(((j / base) ** 2).sum(axis=1))
+    if base is None:
+        p_ref = np.asarray(p_ref, dtype=float)
+        base = np.where(p_ref != 0.0, np.abs(p_ref), np.asarray(p_rn, dtype=float)[:, None])
+    return np.asarray(np.add.reduce((j / base) ** 2, axis=-1))  # (leading axes: batches)
