@@ -248,10 +248,13 @@ def serve(pipe: Frames) -> None:
                 through = items[-1][0] + 1
                 pipe.send(("dropped", items[0][0], through))
                 continue
-            # A chunk: up to CHUNK items from there towards the front, up to one claimed,
+            # A chunk: up to SOLVE_CHUNK items from there towards the front, up to one claimed,
             # solved together (solve_closed_forms: the same results as one by one)
+            # (at most half of what is left, so that the engine, working from the front,
+            # never waits on the whole of a small batch: it solves its half meanwhile)
+            size = max(1, min(SOLVE_CHUNK, (at + 1) // 2))
             lo = at
-            while lo > 0 and at - lo + 1 < CHUNK and items[lo - 1][0] not in claimed:
+            while lo > 0 and at - lo + 1 < size and items[lo - 1][0] not in claimed:
                 lo -= 1
             chunk = items[lo : at + 1]
             batch[1] = lo - 1
@@ -267,8 +270,9 @@ def serve(pipe: Frames) -> None:
         return
 
 
-#: problems the worker solves together (from a batch's end towards its front)
-CHUNK = 16
+#: problems the worker solves together (from a batch's end towards its front): each of
+#: them is reported started before, and done after, the whole chunk
+SOLVE_CHUNK = 16
 
 
 def _solve_chunk(packed: list[Any], gap_rel: float, gap_abs: float, one: Any,
@@ -276,7 +280,8 @@ def _solve_chunk(packed: list[Any], gap_rel: float, gap_abs: float, one: Any,
     """Each packed problem's result, packed (None: the QPs must solve it; a string: the
     exception its solve raised): ``many`` (solve_closed_forms) on the chunk, or, where that
     raises, ``one`` (solve_closed_form) on each, so that one problem's exception is its
-    own."""
+    own (the batch's exception is not reported: the problems' own solves meet it, or
+    not)."""
     try:
         return [None if r is None else pack(r)
                 for r in many([unpack(p) for p in packed], gap_rel, gap_abs)]  # fmt: skip

@@ -378,3 +378,59 @@ def test_finish_plans_equals_finish_plan(seed: int) -> None:
         assert res.p_r.flags.f_contiguous == want.p_r.flags.f_contiguous
         zero_j += not want.j.any()
     assert 0 < zero_j < len(probs)
+
+
+def test_finish_plans_clips_a_zero_as_finish_plan_does() -> None:
+    """A review's finding: NumPy's clip picks the sign of a zero against a zero bound of the
+    other sign by its loop (bounds as arrays or as scalars, the batch's shape), so each row
+    is clipped with its own scalar bounds, as finish_plan clips.  An energy that reaches
+    0.0 exactly under a bound of -0.0, and an energy of -0.0 under a bound of 0.0, in batches
+    of 1 to 16."""
+    from ger_abm.control.mmpc import solve_closed_form, solve_closed_forms
+
+    common = dict(p_ref=np.zeros((1, 3)), alpha=np.zeros(1), p_rn=np.ones(1) * 100, p_bn=50.0,
+                  eta_ch=1.0, eta_dis=1.0, dt_h=0.25, role="slave", p_r_given=np.zeros((1, 3)))  # fmt: skip
+    probs = [
+        MmpcProblem(**common, p_u_var=np.array([-40.0, 0.0, 0.0]), e_init=10.0, e_min=-0.0,
+                    e_max=20.0),
+        MmpcProblem.prechecked(**{**common, "p_ref": np.zeros((1, 3)),
+                                  "p_r_given": np.zeros((1, 3))},
+                               p_u_var=np.zeros(3), e_init=-0.0, e_min=0.0, e_max=20.0),
+    ]
+    for p in probs:
+        want = solve_closed_form(p)
+        assert want is not None and want.extras["closed_form"] == "decoupled"
+        for k in (1, 2, 3, 7, 16):
+            for got in solve_closed_forms([p] * k):
+                assert_same_result(got, want, skip=("solve_time_s",))
+
+
+def test_terms_are_kept_only_for_read_only_arrays_and_p_u_stays_read_only() -> None:
+    """A review's findings: a problem whose arrays are writable (a deep copy's) keeps no
+    terms, so an in-place change is seen; a result's P_U cannot be made writable (a view of
+    the problem's kept array), so it cannot change the problem's terms or another
+    result's."""
+    import copy
+
+    from ger_abm.control.mmpc import solve_closed_form
+
+    prob = MmpcProblem(**_random_fields(3))
+    res = solve_closed_form(prob) or solve_mmpc_exact(prob)
+    with pytest.raises(ValueError):
+        res.p_u.setflags(write=True)
+    assert "_terms" in vars(prob)
+    twin = copy.deepcopy(prob)
+    assert twin.p_ref.flags.writeable
+    before = twin.terms().p_u.copy()
+    twin.p_ref[0, 0] += 99.0
+    assert "_terms" not in vars(twin)
+    from ger_abm.control.problem import u_layer_power
+
+    assert np.array_equal(twin.terms().p_u, u_layer_power(twin.p_u_var, twin.p_ref))
+    assert twin.terms().p_u[0] != before[0]
+
+
+def solve_mmpc_exact(prob: MmpcProblem) -> Any:
+    from ger_abm.control.mmpc import solve_mmpc
+
+    return solve_mmpc(prob, "exact")

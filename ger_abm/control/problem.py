@@ -233,10 +233,14 @@ class MmpcProblem:
     def terms(self) -> ProblemTerms:
         """What the solvers and :func:`finish_plan` read of the problem alone, the same for
         every plan of it: P_U (5), the ports' bands (3), the divisor of UC (15) and the
-        feasibility tolerance; computed at the first call and kept (the arrays are
-        read-only and the problem frozen; not pickled, not packed)."""
+        feasibility tolerance.  Computed at the first call and kept where the arrays it
+        is computed from are read-only (as both constructors leave them; a copy's, say
+        ``copy.deepcopy``'s, are not: then computed anew at each call); not pickled, not
+        packed.  Its arrays are read-only; a result's P_U is a view of its own."""
         got = self.__dict__.get("_terms")
         if got is None:
+            keep = not (self.p_ref.flags.writeable or self.alpha.flags.writeable
+                        or self.p_rn.flags.writeable or self.p_u_var.flags.writeable)  # fmt: skip
             p_ref = self.p_ref
             # uncomfortable_index's divisor: |P_ref|, or P_RN where P_ref = 0 (15)
             base = np.where(p_ref != 0.0, np.abs(p_ref), self.p_rn[:, None])
@@ -248,7 +252,8 @@ class MmpcProblem:
             )
             for a in (got.p_u, *got.band, base):
                 a.setflags(write=False)
-            object.__setattr__(self, "_terms", got)
+            if keep:
+                object.__setattr__(self, "_terms", got)
         return got
 
     def __getstate__(self) -> dict[str, object]:
@@ -483,7 +488,7 @@ def finish_plan(
     p_r = np.array(p_r, dtype=float)
     p_b = np.array(p_b, dtype=float)
     terms = problem.terms()
-    p_u = terms.p_u
+    p_u = terms.p_u.view()  # (a view of the kept array: read-only for good)
     e_ref = energy_trajectory(p_b, problem.e_init, problem.dt_h, problem.eta_ch, problem.eta_dis)
     j = band_violation(p_r, problem.p_ref, problem.alpha, band=terms.band)
     residual = p_r.sum(axis=0) + p_b + p_u
@@ -522,7 +527,7 @@ def finish_plan(
         tol_kwh=problem.bound_tol,
     )
     uc = uncomfortable_index(j, problem.p_ref, problem.p_rn, base=terms.uc_base)
-    for a in (p_r, p_b, e_ref, j, uc, residual, shift.me_ref):  # (p_u: read-only already)
+    for a in (p_r, p_b, e_ref, j, uc, residual, shift.me_ref, p_u):
         a.setflags(write=False)
     return _result({
         "p_r": p_r, "p_b": p_b, "e_ref": e_ref, "j": j, "objective": obj,
@@ -601,7 +606,9 @@ def finish_plans(
         rn_max = [float(_max(p.p_rn)) for p in probs]
         feasible = np.array([w_ <= 1e-6 * max(p.p_bn, r, p.e_max)
                              for w_, r, p in zip(worst, rn_max, probs, strict=True)])  # fmt: skip
-        e_ref = np.where(feasible[:, None], e_ref.clip(st.e_min, st.e_max), e_ref)
+        for b in np.flatnonzero(feasible).tolist():  # each row's clip with its own scalars:
+            pr = probs[b]  # (NumPy's clip picks a zero's sign by its loop, not its bounds')
+            e_ref[b] = e_ref[b].clip(pr.e_min, pr.e_max)
         # the shift: no row reaches a bound but those whose extremes do (buffer_shift's
         # test); those go through buffer_shift itself
         tol = st.bound_tol

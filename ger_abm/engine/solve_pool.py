@@ -12,8 +12,10 @@ The worker's result is the engine's own, bit for bit (but ``solve_time_s``), so 
 the same with or without the worker; what the closed forms cannot prove goes to the
 engine's own QPs and solver caches, as it would without the worker.
 
-Nothing waits on the worker but a problem it has started: the engine claims what it
-reaches first, and the worker drops the rest of a batch there.  Messages to the worker are
+Nothing waits on the worker but a problem it has started (which it solves together with
+the others of its chunk, up to :data:`~ger_abm._solve_worker.SOLVE_CHUNK` closed forms,
+never more than half of what is left of a batch): the engine claims what it reaches
+first, and the worker drops the rest of a batch there.  Messages to the worker are
 written without waiting (what a full pipe cannot take goes with the engine's next call to
 the pool), so the engine never blocks on a pipe; a worker that fails or does not answer is
 given up (the engine solves everything, with a warning).
@@ -44,7 +46,7 @@ _F_SETPIPE_SZ = 1031
 #: s: a worker that has not answered this long, with work handed over, is given up
 STUCK_S = 30.0
 #: s: the engine waits this long at most for a problem the worker has started, then solves
-#: it itself (a closed form takes milliseconds)
+#: it itself (a chunk of closed forms takes milliseconds)
 WAIT_S = 1.0
 #: bytes: a worker that leaves this much unread is given up (it does not read its pipe)
 UNREAD_BYTES = 64 << 20
