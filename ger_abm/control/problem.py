@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ger_abm.control._checks import FloatArray, as_float_array, check_efficiency, check_scalar
-from ger_abm.control.shift import buffer_shift, uncomfortable_index
+from ger_abm.control.shift import buffer_shift, uc_divisor, uncomfortable_index
 from ger_abm.errors import Problems
 
 Role = Literal["master", "slave"]
@@ -242,13 +242,12 @@ class MmpcProblem:
             keep = not (self.p_ref.flags.writeable or self.alpha.flags.writeable
                         or self.p_rn.flags.writeable or self.p_u_var.flags.writeable)  # fmt: skip
             p_ref = self.p_ref
-            # uncomfortable_index's divisor: |P_ref|, or P_RN where P_ref = 0 (15)
-            base = np.where(p_ref != 0.0, np.abs(p_ref), self.p_rn[:, None])
+            base = uc_divisor(p_ref, self.p_rn)
             got = ProblemTerms(
                 p_u=u_layer_power(self.p_u_var, p_ref),
                 band=port_band(p_ref, self.alpha),
                 uc_base=base,
-                feas_tol=1e-6 * max(self.p_bn, float(self.p_rn.max()), self.e_max),
+                feas_tol=_feasibility_tol(self.p_bn, float(_max(self.p_rn)), self.e_max),
             )
             for a in (got.p_u, *got.band, base):
                 a.setflags(write=False)
@@ -545,6 +544,12 @@ def finish_plan(
 _sum, _max, _min = np.add.reduce, np.maximum.reduce, np.minimum.reduce
 
 
+def _feasibility_tol(p_bn: float, p_rn_max: float, e_max: float) -> float:
+    """How far a plan may violate (4), (8), (9) and still count as feasible (round-off):
+    ``1e-6 * max(P_BN, max P_RN, E_max)``."""
+    return 1e-6 * max(p_bn, p_rn_max, e_max)
+
+
 def _result(values: dict[str, object]) -> MmpcResult:
     """An :class:`MmpcResult` of every field's value, as its constructor would make it (a
     frozen dataclass's ``__init__`` sets its 22 fields one call each)."""
@@ -602,10 +607,9 @@ def finish_plans(
                 _max(np.abs(p_b), axis=-1) - st.p_bn[:, 0]]  # fmt: skip
         worst = [max(max(a, 0.0), max(b, 0.0), max(c, 0.0))
                  for a, b, c in zip(*(v.tolist() for v in viol), strict=True)]  # fmt: skip
-        # each row's terms().feas_tol: 1e-6 * max(P_BN, max P_RN, E_max)
-        rn_max = [float(_max(p.p_rn)) for p in probs]
-        feasible = np.array([w_ <= 1e-6 * max(p.p_bn, r, p.e_max)
-                             for w_, r, p in zip(worst, rn_max, probs, strict=True)])  # fmt: skip
+        # each row's terms().feas_tol, without the rest of its terms
+        feasible = np.array([w_ <= _feasibility_tol(p.p_bn, float(_max(p.p_rn)), p.e_max)
+                             for w_, p in zip(worst, probs, strict=True)])  # fmt: skip
         for b in np.flatnonzero(feasible).tolist():  # each row's clip with its own scalars:
             pr = probs[b]  # (NumPy's clip picks a zero's sign by its loop, not its bounds')
             e_ref[b] = e_ref[b].clip(pr.e_min, pr.e_max)

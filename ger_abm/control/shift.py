@@ -112,6 +112,12 @@ def uncomfortable_index(j: ArrayLike, p_ref: ArrayLike, p_rn: ArrayLike,
     """
     j = np.asarray(j, dtype=float)
     if base is None:
-        p_ref = np.asarray(p_ref, dtype=float)
-        base = np.where(p_ref != 0.0, np.abs(p_ref), np.asarray(p_rn, dtype=float)[:, None])
+        base = uc_divisor(p_ref, p_rn)
     return np.asarray(np.add.reduce((j / base) ** 2, axis=-1))  # (leading axes: batches)
+
+
+def uc_divisor(p_ref: ArrayLike, p_rn: ArrayLike) -> FloatArray:
+    """The divisor of (15) per port and interval: ``|P_ref|``, or ``P_RN`` where ``P_ref =
+    0``; (Ns, T) kW."""
+    p_ref = np.asarray(p_ref, dtype=float)
+    return np.where(p_ref != 0.0, np.abs(p_ref), np.asarray(p_rn, dtype=float)[:, None])
