@@ -12,12 +12,16 @@ From the engine:
     ``("stop",)``: it answers ``("bye", peak_rss_mb)`` (its own peak, ``VmHWM``) and ends.
 To the engine:
     ``("hello", info)`` once, at the start (its ``ger_abm`` and numpy, so the engine can
-    check they are its own: the results must be the same bits);
+    check they are its own: the results must be the same bits; its Python; its
+    collector's thresholds, ``gc_threshold``, as :mod:`ger_abm._gc` set them from
+    ``gc_from``, and ``gc_frozen``, the objects it froze);
     ``("start", seq)`` before it solves ``seq``; ``("done", seq, result, cpu_s)`` after
     (``result``: the :class:`~ger_abm.control.problem.MmpcResult` packed, None where the closed
     forms do not prove a plan and the QPs must, or the text of an exception the solve
     raised); ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
-    ``range(lo, hi)``, and so with every ``seq < hi``.
+    ``range(lo, hi)``, and so with every ``seq < hi``; ``("batch_failed", text, n)`` when
+    the batched path (:func:`_solve_chunk`) raised on a chunk of ``n`` problems, solved
+    one by one then (the same results): ``text`` its exception.
 
 Order: the oldest batch first, each from its end (the engine works from its front), and a
 batch is dropped at its first item the engine has claimed: the engine has come that far.
@@ -25,6 +29,7 @@ batch is dropped at its first item the engine has claimed: the engine has come t
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import select
@@ -215,10 +220,14 @@ def serve(pipe: Frames) -> None:
     import numpy as np
 
     import ger_abm
+    from ger_abm._gc import QuietCollector
     from ger_abm.control.mmpc import solve_closed_form, solve_closed_forms
 
+    collector = QuietCollector().enter()  # its imports frozen, its passes rare
     pipe.send(("hello", {"ger_abm": ger_abm.__file__, "numpy": np.__version__,
-                         "python": sys.version}))  # fmt: skip
+                         "python": sys.version,
+                         "gc_threshold": gc.get_threshold(), "gc_from": collector.threshold,
+                         "gc_frozen": gc.get_freeze_count()}))  # fmt: skip
     batches: deque[list[Any]] = deque()  # [items, next index from the end, gaps]
     claimed: set[int] = set()
     through = 0  # every seq below it is done with (batches are handed over and dropped in order)
@@ -261,13 +270,17 @@ def serve(pipe: Frames) -> None:
             for seq, _ in reversed(chunk):
                 pipe.send(("start", seq))
             t0 = time.process_time()
-            results = _solve_chunk([problem for _, problem in chunk], batch[2], batch[3],
-                                   solve_closed_form, solve_closed_forms)  # fmt: skip
+            results, failed = _solve_chunk([problem for _, problem in chunk], batch[2],
+                                           batch[3], solve_closed_form, solve_closed_forms)  # fmt: skip
             cpu = (time.process_time() - t0) / len(chunk)
+            if failed is not None:  # (the results stand: solved one by one)
+                pipe.send(("batch_failed", failed, len(chunk)))
             for (seq, _), result in zip(reversed(chunk), reversed(results), strict=True):
                 pipe.send(("done", seq, result, cpu))
     except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the engine has gone
         return
+    finally:
+        collector.restore()  # (the process ends; in a thread of a test, it goes on)
 
 
 #: problems the worker solves together (from a batch's end towards its front): each of
@@ -276,17 +289,17 @@ SOLVE_CHUNK = 16
 
 
 def _solve_chunk(packed: list[Any], gap_rel: float, gap_abs: float, one: Any,
-                 many: Any) -> list[Any]:  # fmt: skip
+                 many: Any) -> tuple[list[Any], str | None]:  # fmt: skip
     """Each packed problem's result, packed (None: the QPs must solve it; a string: the
     exception its solve raised): ``many`` (solve_closed_forms) on the chunk, or, where that
     raises, ``one`` (solve_closed_form) on each, so that one problem's exception is its
-    own (the batch's exception is not reported: the problems' own solves meet it, or
-    not)."""
+    own; and the batch's exception (None: it did not raise), which the worker reports (a
+    fault of the batched path would otherwise show only as slowness)."""
     try:
         return [None if r is None else pack(r)
-                for r in many([unpack(p) for p in packed], gap_rel, gap_abs)]  # fmt: skip
-    except Exception:
-        pass
+                for r in many([unpack(p) for p in packed], gap_rel, gap_abs)], None  # fmt: skip
+    except Exception as exc:
+        failed = f"{type(exc).__name__}: {exc}"
     out: list[Any] = []
     for p in packed:
         try:
@@ -294,7 +307,7 @@ def _solve_chunk(packed: list[Any], gap_rel: float, gap_abs: float, one: Any,
             out.append(None if r is None else pack(r))
         except Exception as exc:  # the engine's own solve of it will meet it (or not)
             out.append(f"{type(exc).__name__}: {exc}")
-    return out
+    return out, failed
 
 
 def _peak_rss_mb() -> float:

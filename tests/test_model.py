@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import ger_abm._gc as gc_mod
 import ger_abm.engine.model as model_mod
 from ger_abm.control import fast_compensation
 from ger_abm.engine import GridModel, LinkSpec, NetworkScenario
@@ -807,3 +808,177 @@ def test_an_agent_s_problem_is_built_again_only_from_other_inputs() -> None:
         assert a is not b and not a.identical(b)
     assert changed[1].e_init == np.nextafter(20.0, 21.0)
     assert changed[3].p_rn[0] == 5.0 and changed[4].p_bn == 10.0
+
+
+class _GcWatch(GridModel):
+    """Records, at every tracking tick, the collector's thresholds, whether it is on and
+    how many objects are frozen; with ``cycles``, makes that many cyclic lists there
+    (garbage at once)."""
+
+    def __init__(self, *a: Any, cycles: int = 0, **k: Any) -> None:
+        super().__init__(*a, **k)
+        self.cycles = cycles
+        self.seen: list[tuple[tuple[int, int, int], bool, int]] = []
+
+    def _tracking_step(self, agents: np.ndarray, ks: np.ndarray) -> None:
+        import gc
+
+        self.seen.append((gc.get_threshold(), gc.isenabled(), gc.get_freeze_count()))
+        for _ in range(self.cycles):
+            loop: list[Any] = []
+            loop.append(loop)
+        super()._tracking_step(agents, ks)
+
+
+def _passes_during(model: GridModel, monkeypatch: pytest.MonkeyPatch) -> list[dict[str, int]]:
+    """The collector's automatic passes while ``model``'s kernel runs: from when its run
+    has set the collector up (after the full collection it begins with) to its end, but
+    the young passes it makes itself at each 3-min boundary."""
+    import gc
+
+    assert gc.get_freeze_count() == 0  # (nothing frozen before: a run of its own)
+    passes: list[dict[str, int]] = []
+    state = {"on": False, "own": False}
+    enter, young = gc_mod.QuietCollector.enter, gc_mod.young_pass
+
+    def entered(self: Any) -> Any:
+        out = enter(self)
+        state["on"] = True
+        return out
+
+    def own_pass() -> None:
+        state["own"] = True
+        young()
+        state["own"] = False
+
+    monkeypatch.setattr(gc_mod.QuietCollector, "enter", entered)
+    monkeypatch.setattr(model_mod, "young_pass", own_pass)
+
+    def watch(phase: str, info: dict[str, int]) -> None:
+        if phase == "stop" and state["on"] and not state["own"] and gc.get_freeze_count():
+            passes.append(dict(info))
+
+    gc.callbacks.append(watch)
+    try:
+        model.run()
+    finally:
+        gc.callbacks.remove(watch)
+    return passes
+
+
+def test_the_collector_does_not_pass_at_every_burst_of_a_run(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A run raises the young generation's threshold (its passes found nothing, at
+    Python's 700 thousands an hour: 18 % of a 10,000-GER hour) and puts the thresholds
+    back after it, the model frozen meanwhile and not after."""
+    import gc
+
+    before = gc.get_threshold()
+    gc.set_threshold(700, 10, 10)  # Python's default, whatever the session set
+    try:
+        model = _GcWatch(random_scenario(3, n=40, p_edge=0.1, duration_ms=3_600_000))
+        passes = _passes_during(model, monkeypatch)
+        assert gc.get_threshold() == (700, 10, 10)
+        assert gc.get_freeze_count() == 0
+    finally:
+        gc.set_threshold(*before)
+    assert passes == []  # at 700: 24 passes in this run (seen before the change)
+    assert model.seen and all(t == (gc_mod.YOUNG_THRESHOLD, 10, 10) and on and frozen > 0
+                              for t, on, frozen in model.seen)  # fmt: skip
+
+
+def test_a_run_collects_the_cycles_it_makes_at_each_boundary() -> None:
+    """The young pass at every 3-min boundary collects an interval's cyclic garbage
+    there (a policy's that makes 4,000 cycles a tick: far below the raised threshold)."""
+    import gc
+
+    collected: list[int] = []
+
+    def watch(phase: str, info: dict[str, int]) -> None:
+        if phase == "stop" and info["generation"] == 0 and gc.get_freeze_count():
+            collected.append(info["collected"])
+
+    model = _GcWatch(random_scenario(3, n=6, duration_ms=3_600_000), cycles=4_000)
+    gc.callbacks.append(watch)
+    try:
+        model.run()
+    finally:
+        gc.callbacks.remove(watch)
+    ticks = len(model.seen)
+    assert ticks == 20 and len(collected) >= ticks
+    assert sum(collected) >= 4_000 * ticks  # every cycle, within its own interval
+    assert max(collected) < 2 * 4_000 + 1_000
+
+
+def test_the_collector_changes_no_bit_of_a_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run at Python's threshold (and no young passes) and one as the engine sets it
+    up: the same results, field by field, bit for bit."""
+    from tests.test_track_fast import assert_same_run
+
+    sc = random_scenario(5, n=8, duration_ms=2 * 3_600_000)
+    quiet = GridModel(sc).run()
+    monkeypatch.setattr(gc_mod, "YOUNG_THRESHOLD", 700)
+    monkeypatch.setattr(model_mod, "young_pass", lambda: None)
+    assert_same_run(GridModel(sc).run(), quiet)
+
+
+def test_a_collector_turned_off_stays_off_and_an_error_puts_the_thresholds_back() -> None:
+    import gc
+
+    before = gc.get_threshold()
+    try:
+        gc.set_threshold(0, 10, 10)  # off by its threshold
+        model = _GcWatch(random_scenario(3, n=4, duration_ms=900_000))
+        model.run()
+        assert {t for t, _, _ in model.seen} == {(0, 10, 10)}
+        gc.set_threshold(700, 10, 10)
+        gc.disable()  # off by gc.disable()
+        try:
+            model = _GcWatch(random_scenario(3, n=4, duration_ms=900_000))
+            model.run()
+            assert not any(on for _, on, _ in model.seen) and not gc.isenabled()
+        finally:
+            gc.enable()
+
+        class Fails(_GcWatch):
+            def _tracking_step(self, agents: np.ndarray, ks: np.ndarray) -> None:
+                super()._tracking_step(agents, ks)
+                raise RuntimeError("a policy's bug")
+
+        gc.set_threshold(900, 11, 12)
+        failing = Fails(random_scenario(3, n=4, duration_ms=900_000))
+        with pytest.raises(RuntimeError, match="a policy's bug"):
+            failing.run()
+        assert failing.seen[0][0] == (gc_mod.YOUNG_THRESHOLD, 11, 12)  # raised meanwhile
+        assert gc.get_threshold() == (900, 11, 12) and gc.get_freeze_count() == 0
+    finally:
+        gc.set_threshold(*before)
+
+
+def test_overlapping_runs_share_the_collector_s_set_up() -> None:
+    """A run inside another's callback (or in another thread): the inner run's end does
+    not undo the outer's set-up; the last to end puts the thresholds back."""
+    import gc
+
+    inner_seen: list[tuple[tuple[int, int, int], int]] = []
+
+    class Outer(_GcWatch):
+        def _tracking_step(self, agents: np.ndarray, ks: np.ndarray) -> None:
+            super()._tracking_step(agents, ks)
+            if len(self.seen) == 2:
+                GridModel(random_scenario(4, n=3, duration_ms=900_000)).run()
+                inner_seen.append((gc.get_threshold(), gc.get_freeze_count()))
+
+    before = gc.get_threshold()
+    gc.set_threshold(700, 10, 10)
+    try:
+        outer = Outer(random_scenario(3, n=4, duration_ms=1_800_000))
+        outer.run()
+        assert inner_seen and inner_seen[0][0] == (gc_mod.YOUNG_THRESHOLD, 10, 10)
+        assert inner_seen[0][1] > 0  # still frozen for the outer run
+        assert all(t == (gc_mod.YOUNG_THRESHOLD, 10, 10) and frozen > 0
+                   for t, _, frozen in outer.seen)  # fmt: skip
+        assert gc.get_threshold() == (700, 10, 10) and gc.get_freeze_count() == 0
+    finally:
+        gc.set_threshold(*before)

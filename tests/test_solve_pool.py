@@ -148,6 +148,24 @@ def test_the_worker_s_results_are_the_engine_s_bit_for_bit(pool: SolvePool) -> N
     assert st["worker_cpu_s"] > 0
 
 
+def test_the_worker_s_collector_passes_rarely(pool: SolvePool) -> None:
+    """The worker's collector as a model's run has it (``ger_abm._gc``): its imports
+    frozen, the young generation's threshold raised from the one it started with (a
+    fresh interpreter's)."""
+    import subprocess
+    import sys
+
+    from ger_abm import _gc
+
+    fresh = subprocess.run([sys.executable, "-c", "import gc; print(*gc.get_threshold())"],
+                           capture_output=True, text=True, check=True).stdout.split()  # fmt: skip
+    info = pool.worker_info
+    assert list(info["gc_from"]) == [int(x) for x in fresh]
+    assert tuple(info["gc_threshold"]) == (max(info["gc_from"][0], _gc.YOUNG_THRESHOLD),
+                                           *info["gc_from"][1:])  # fmt: skip
+    assert info["gc_frozen"] > 1_000  # numpy's, the control layer's
+
+
 def test_a_result_that_does_not_unpack_is_the_engine_s_to_solve(
         pool: SolvePool, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:  # fmt: skip
     from ger_abm.engine import solve_pool as sp
@@ -400,7 +418,8 @@ def test_a_chunk_whose_batch_raises_is_solved_one_by_one() -> None:
 
     probs = captured_problems(3, n=8, hours=0.5)[:6]
     packed = [pack(p) for p in probs]
-    together = _solve_chunk(packed, 1e-4, 1e-3, solve_closed_form, solve_closed_forms)
+    together, failed = _solve_chunk(packed, 1e-4, 1e-3, solve_closed_form, solve_closed_forms)
+    assert failed is None
     assert all(r is None or unpack(r).success for r in together) and any(together)
 
     def failing_one(problem, gap_rel, gap_abs):  # type: ignore[no-untyped-def]
@@ -411,10 +430,85 @@ def test_a_chunk_whose_batch_raises_is_solved_one_by_one() -> None:
     def failing_many(problems, gap_rel, gap_abs):  # type: ignore[no-untyped-def]
         raise ValueError("bad problem")
 
-    alone = _solve_chunk(packed, 1e-4, 1e-3, failing_one, failing_many)
+    alone, failed = _solve_chunk(packed, 1e-4, 1e-3, failing_one, failing_many)
+    assert failed == "ValueError: bad problem"  # the batch's, reported
     assert alone[2] == "ValueError: bad problem"
     for k in (0, 1, 3, 4, 5):
         a, b = together[k], alone[k]
         assert (a is None) == (b is None)
         if a is not None:
             assert unpack(a).p_b.tobytes() == unpack(b).p_b.tobytes()
+
+
+def test_a_batch_that_raises_in_the_worker_is_reported(pool: SolvePool,
+                                                       caplog: pytest.LogCaptureFixture) -> None:  # fmt: skip
+    """The worker says when a chunk's batched solve raised (its problems solved one by
+    one): counted, the first exception kept and warned of once; the results stand."""
+    with caplog.at_level(logging.WARNING, logger="ger_abm.engine.solve_pool"):
+        pool._handle(("batch_failed", "ValueError: a bug in the batch", 16))
+        pool._handle(("batch_failed", "ValueError: another", 3))
+    assert pool.stats["batch_failed"] == 19
+    assert pool.batch_failure == "ValueError: a bug in the batch"
+    assert caplog.text.count("batched path raised") == 1
+    assert "a bug in the batch" in caplog.text and "another" not in caplog.text
+    probs = problems()
+    pool.submit([(i, ("k", i), p) for i, p in enumerate(probs)])
+    assert pool.settle(60.0)
+    assert pool.stats["batch_failed"] == 19  # the real batches did not raise
+
+
+def test_the_worker_reports_a_batch_that_raised(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The worker's loop (in a thread here, its batched solve made to raise, its
+    collector left alone): every problem still done, one by one, and the batch's
+    exception sent to the engine."""
+    import os
+    import threading
+    import time
+
+    from ger_abm import _gc
+    from ger_abm import _solve_worker as worker
+    from ger_abm.control import mmpc
+
+    def failing_many(problems, gap_rel, gap_abs):  # type: ignore[no-untyped-def]
+        raise ValueError("a bug in the batch")
+
+    class Untouched:  # (the collector is this process's here: not the test's subject)
+        threshold = (0, 0, 0)
+
+        def enter(self) -> Untouched:
+            return self
+
+        def restore(self) -> None:
+            pass
+
+    monkeypatch.setattr(mmpc, "solve_closed_forms", failing_many)
+    monkeypatch.setattr(_gc, "QuietCollector", Untouched)
+    to_worker, from_worker = os.pipe(), os.pipe()
+    engine_side = worker.Frames(from_worker[0], to_worker[1])
+    thread = threading.Thread(target=worker.serve, daemon=True,
+                              args=(worker.Frames(to_worker[0], from_worker[1]),))  # fmt: skip
+    thread.start()
+    probs = problems()[:8]
+    got: list[tuple[object, ...]] = []
+    try:
+        engine_side.send(("batch", [(seq, worker.pack(p)) for seq, p in enumerate(probs)],
+                          1e-4, 1e-3))  # fmt: skip
+        deadline = time.monotonic() + 60.0
+        while sum(m[0] == "done" for m in got) < len(probs):
+            assert thread.is_alive() and time.monotonic() < deadline, got
+            got += engine_side.read(block=True, timeout=1.0)
+        engine_side.send(("stop",))
+        thread.join(30.0)
+        assert not thread.is_alive()
+    finally:
+        os.close(to_worker[1])  # (the worker sees its end of the pipe close, if still there)
+        thread.join(30.0)
+        for fd in (to_worker[0], *from_worker):
+            os.close(fd)
+    failed = [m for m in got if m[0] == "batch_failed"]
+    assert failed and all(m[1] == "ValueError: a bug in the batch" for m in failed)
+    assert sum(m[2] for m in failed) == len(probs)  # type: ignore[misc]
+    for m in got:
+        if m[0] == "done":
+            r = m[2]
+            assert r is None or worker.unpack(r).success  # solved one by one

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import gc
 import logging
 import math
 import os
@@ -45,6 +44,7 @@ import networkx as nx
 import numpy as np
 from mesa.discrete_space import FixedAgent, Network
 
+from ger_abm._gc import QuietCollector, young_pass
 from ger_abm.control import (
     FuzzyTracker,
     MmpcProblem,
@@ -1288,21 +1288,19 @@ class GridModel(mesa.Model):
 
             self.kernel.process(tick())
         end = 0
-        # The model built (agents, specs, solvers, arrays: long-lived) is moved out of the
-        # cyclic GC's sight for the run, so that its collections scan only what the run
-        # makes (1,000 GERs x 1 h: full collections 1.39 -> 0.30 s).
-        gc.collect()
-        gc.freeze()
+        collector = QuietCollector()  # the model frozen, passes rare (ger_abm/_gc.py)
         try:
+            collector.enter()
             if self.solve_pool is not None:
                 self.solve_pool.start()  # (a no-op if started already)
             while end < until:  # in 3-min steps, so that a stop lands on an interval's end
                 end = min(end + TRACKING_PERIOD_MS, until)
                 self.kernel.run(end)
+                young_pass()  # a cycle made in this interval is collected at its end
                 if should_stop is not None and end < until and should_stop():
                     break
         finally:
-            gc.unfreeze()
+            collector.restore()
             if self.solve_pool is not None:  # its process ends with the run
                 self.solve_pool.close()
                 self.timings["mmpc worker (cpu, beside the run)"] = self.solve_pool.stats[

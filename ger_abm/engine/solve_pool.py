@@ -83,16 +83,24 @@ class SolvePool:
         self._outbox: Frames | None = None
         self._ready = False
         self.dead = False
+        #: what the worker said of itself in its hello: the ``ger_abm`` and NumPy it runs,
+        #: its Python, its collector (``gc_threshold``; ``gc_from``: before ``ger_abm._gc``
+        #: raised it; ``gc_frozen``: the objects it froze)
+        self.worker_info: dict[str, Any] = {}
         #: counters: problems handed over, taken from the worker, solved by the engine
         #: (claimed before the worker got to them), mismatched (the problem posed was not
         #: the one handed over), left to the QPs, failed in the worker (an exception: the
         #: engine's own solve meets it too), waited out (started but not done in WAIT_S);
         #: the worker's CPU seconds; the engine's seconds waiting on a problem the worker
-        #: had started
+        #: had started; the problems of chunks whose batched solve raised in the worker
+        #: (``batch_failed``: solved there one by one, the same results)
         self.stats: dict[str, float] = {"submitted": 0, "taken": 0, "claimed": 0,
                                         "mismatched": 0, "to_qps": 0, "failed": 0,
                                         "waited_out": 0, "worker_cpu_s": 0.0, "wait_s": 0.0,
-                                        "worker_peak_rss_mb": 0.0}  # fmt: skip
+                                        "worker_peak_rss_mb": 0.0, "batch_failed": 0.0}  # fmt: skip
+        #: the first exception of the worker's batched closed forms (None: none raised);
+        #: ``stats["batch_failed"]`` counts the problems of such batches (solved one by one)
+        self.batch_failure: str | None = None
 
     # ------------------------------------------------------------------ the process
 
@@ -218,6 +226,13 @@ class SolvePool:
                 self._mine.discard(seq)
             else:
                 self._results[seq] = msg[2]
+        elif kind == "batch_failed":  # its problems were solved one by one: results stand
+            self.stats["batch_failed"] += msg[2]
+            if self.batch_failure is None:
+                self.batch_failure = msg[1]
+                log.warning("the solve worker's batched path raised (%s); it solved those "
+                            "problems one by one (the same results, more slowly)",
+                            msg[1])  # fmt: skip
         elif kind == "bye":
             self.stats["worker_peak_rss_mb"] = msg[1]
         elif kind == "dropped":  # the worker is through with that batch, and all before it
@@ -235,6 +250,7 @@ class SolvePool:
             import ger_abm
 
             info = msg[1]
+            self.worker_info = dict(info)
             same = Path(info["ger_abm"]).resolve() == Path(ger_abm.__file__).resolve()
             if not same or info["numpy"] != np.__version__:
                 self._give_up(f"the solve worker runs {info['ger_abm']} with numpy "
