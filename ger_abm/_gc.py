@@ -7,7 +7,7 @@ comes after (1,000 GERs x 1 h: full collections 1.39 -> 0.30 s).  And a run make
 cyclic garbage (measured with the collector off: a 1,000-GER run of 3 h, with and
 without the solve worker, the ten-GER day, its device-level day, the faults day and the
 LTE feeder leave no unreachable object): what it allocates is freed by reference
-counting, so the passes find nothing.  At CPython's threshold of 700 (3.11 to 3.13) they
+counting, so the passes find nothing.  At CPython 3.11's threshold of 700 (the default) they
 ran thousands of times an hour, set off by each tick's burst of messages, events and
 problems (a 10,000-GER hour: 6,199 passes, 46 of them full, 10.5 s of a 57.6 s run).  So
 the young generation's threshold is raised to :data:`YOUNG_THRESHOLD` meanwhile, and
@@ -31,7 +31,7 @@ from __future__ import annotations
 import gc
 import threading
 
-#: The young generation's threshold while the engine runs (CPython's default: 700).
+#: The young generation's threshold while the engine runs (CPython 3.11's default: 700).
 YOUNG_THRESHOLD = 1_000_000
 
 _lock = threading.Lock()
