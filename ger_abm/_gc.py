@@ -41,8 +41,8 @@ _unfreeze = True  # whether the last to end unfreezes (nothing was frozen before
 
 
 class QuietCollector:
-    """The collector as the module's docstring says, while the context is entered (or
-    from :meth:`enter` until :meth:`restore`)."""
+    """The collector as the module's docstring says, from :meth:`enter` until
+    :meth:`restore`."""
 
     def __init__(self) -> None:
         self._entered = False
@@ -81,12 +81,6 @@ class QuietCollector:
             gc.set_threshold(*_saved)
             if _unfreeze:
                 gc.unfreeze()
-
-    def __enter__(self) -> QuietCollector:
-        return self.enter()
-
-    def __exit__(self, *exc: object) -> None:
-        self.restore()
 
 
 def young_pass() -> None:
