@@ -116,3 +116,48 @@ def assert_same_result(got: object, want: object, skip: tuple[str, ...] = ()) ->
             assert a.hex() == b.hex() or (np.isnan(a) and np.isnan(b)), f.name
         else:
             assert a == b, f.name
+
+
+def _same(a: object, b: object, where: str) -> None:
+    """``a`` and ``b`` equal to the bit: arrays by dtype, shape and bytes, floats by their
+    hex (-0.0 is not 0.0; NaN is NaN), containers element by element."""
+    assert type(a) is type(b), f"{where}: {type(a).__name__} != {type(b).__name__}"
+    if isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray)
+        assert a.dtype == b.dtype and a.shape == b.shape, where
+        if a.dtype.kind in "OU":
+            assert a.tolist() == b.tolist(), where
+        else:
+            assert a.tobytes() == b.tobytes(), where
+    elif isinstance(a, float):
+        assert isinstance(b, float)
+        assert a.hex() == b.hex() or (a != a and b != b), f"{where}: {a!r} != {b!r}"
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and list(a) == list(b), f"{where}: keys differ"
+        for k in a:
+            _same(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, list | tuple):
+        assert isinstance(b, list | tuple) and len(a) == len(b), f"{where}: lengths differ"
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{where}[{k}]")
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+def assert_same_run(a: object, b: object) -> None:
+    """Two runs' :class:`SimulationResult` the same, every field to the bit (the arrays, the
+    ledger, the message log, the counters, the reports), but the wall times
+    (``wall_s``, the values of ``timings_s``)."""
+    import dataclasses
+
+    assert dataclasses.is_dataclass(a) and type(a) is type(b)
+    for f in dataclasses.fields(a):  # type: ignore[arg-type]
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "wall_s":
+            continue
+        if f.name == "timings_s":
+            x, y = sorted(k for k in x if not k.startswith("mmpc worker")), sorted(
+                k for k in y if not k.startswith("mmpc worker"))
+        _same(x, y, f.name)
+    for name, x in a.arrays().items():  # type: ignore[attr-defined]
+        _same(x, b.arrays()[name], f"arrays()[{name!r}]")  # type: ignore[attr-defined]

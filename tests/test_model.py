@@ -914,7 +914,7 @@ def test_a_run_collects_the_cycles_it_makes_at_each_boundary() -> None:
 def test_the_collector_changes_no_bit_of_a_run(monkeypatch: pytest.MonkeyPatch) -> None:
     """A run at Python's threshold (and no young passes) and one as the engine sets it
     up: the same results, field by field, bit for bit."""
-    from tests.test_track_fast import assert_same_run
+    from tests.engine_helpers import assert_same_run
 
     sc = random_scenario(5, n=8, duration_ms=2 * 3_600_000)
     quiet = GridModel(sc).run()

@@ -20,11 +20,12 @@ import pytest
 
 import ger_abm.engine.model as model_module
 from ger_abm.control import FuzzyTracker, delta_e_ref
-from ger_abm.engine import GridModel, SimulationResult
+from ger_abm.engine import GridModel
 from ger_abm.engine.fleet import ar1_filter
 from ger_abm.engine.kernel import MMPC_PERIOD_MS, TRACKING_PERIOD_MS, Priority
 from ger_abm.engine.protocol import FlcTracking, TrackingInputs
 from ger_abm.io.network_toml import load_network
+from tests.engine_helpers import assert_same_run
 
 ROOT = Path(__file__).resolve().parents[1]
 H = 3_600_000
@@ -112,22 +113,6 @@ class ReferenceModel(GridModel):
             else:
                 self.kernel.call_at(now + c, Priority.TRACKING, functools.partial(
                     self._start_exchange, int(i), int(k), float(p_c[pos])))  # fmt: skip
-
-
-def assert_same_run(a: SimulationResult, b: SimulationResult) -> None:
-    """Every recorded column, the ledger, the message log and the counters, to the bit."""
-    for name, x in a.arrays().items():
-        y = b.arrays()[name]
-        assert x.dtype == y.dtype and x.shape == y.shape, name
-        assert x.tobytes() == y.tobytes(), name
-    for name in a.ledger:
-        assert a.ledger[name].tobytes() == b.ledger[name].tobytes(), name
-    assert a.message_log is not None and b.message_log is not None
-    for name, x in a.message_log.items():
-        assert np.array_equal(x, b.message_log[name]), name
-    assert a.events == b.events and a.messages == b.messages
-    assert a.energy_residual_kwh == b.energy_residual_kwh
-    assert a.network == b.network and a.invariants == b.invariants
 
 
 def _day(hours: float = 1.0) -> Any:

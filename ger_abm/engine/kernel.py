@@ -138,6 +138,12 @@ class Kernel:
         due = self._due[key] = [callback]
         self._push(key, due, next(env._eid), 0)
 
+    def count_merged(self, n: int) -> None:
+        """Count ``n`` events that run within a callback already scheduled, as if each had
+        its own (a round's deliveries to one agent, :mod:`ger_abm.engine.rounds`), so that
+        :meth:`events_scheduled` does not depend on how they are grouped."""
+        self._scheduled += n
+
     def _push(self, key: tuple[int, int], due: list[Callable[[], None]], eid: int,
               start: int) -> None:  # fmt: skip
         """An event at ``key`` under sequence number ``eid`` (``Environment.schedule``'s entry)

@@ -79,6 +79,7 @@ from ger_abm.engine.protocol import (
     TrackingPolicy,
 )
 from ger_abm.engine.recorder import COLUMNS, Column, MessageLog, Recorder, message_report
+from ger_abm.engine.rounds import PcBundle, PcRound
 from ger_abm.engine.solve_pool import SolvePool
 from ger_abm.engine.spec import MIN_RATING, GerSpec, NetworkScenario
 from ger_abm.engine.timing import Clock, Delay, Ticker
@@ -528,6 +529,13 @@ class GridModel(mesa.Model):
         self.recorder = Recorder(columns)
         self.messages = MessageLog()
         self.net.log = self.messages
+        #: Round (a) of the FCS in bulk where it gives the message path's results bit for
+        #: bit (:mod:`ger_abm.engine.rounds`); False: every message on its own (the
+        #: differential tests compare the two).
+        self.bulk_rounds = True
+        self._links_plain = all(link.spec.bandwidth_kbps is None
+                                for link in self.net.links.values())  # fmt: skip
+        self._bundles: set[PcBundle] = set()  # round (a)'s deliveries scheduled, not made
         # What the interval being recorded holds of each agent's tracking, (16)-(18): row k
         # its tick k (the latest tick <= k it has reached by the interval's end).  The ticks
         # not recorded yet wait in _tracking_ticks as (agents, their ticks, values).
@@ -1075,6 +1083,9 @@ class GridModel(mesa.Model):
         # A compute time without jitter draws nothing: the same for every agent.
         fixed = type(compute) is Delay and (compute.jitter == "none" or compute.jitter_ms == 0)
         c_all = compute.draw(self.flc_compute_rngs[0]) if fixed and agents.size else None
+        if c_all == 0 and self._bulk_round(agents, ks, off):
+            self._start_round(agents, ks, p_c)
+            return
         start, rngs = self._start_exchange, self.flc_compute_rngs
         for i, k, p, o in zip(agents.tolist(), ks.tolist(), p_c.tolist(), off.tolist(),
                               strict=True):  # fmt: skip
@@ -1137,6 +1148,40 @@ class GridModel(mesa.Model):
         self.recorder.rows[row]["mp_c_kw"] = edge_compensation_balance(
             self.ports.edge_array, base, self.n_agents
         )
+
+    def _bulk_round(self, agents: np.ndarray, ks: np.ndarray, off: np.ndarray) -> bool:
+        """Whether round (a) of the exchanges starting now may go in bulk
+        (:mod:`ger_abm.engine.rounds`): every agent starts the same exchange now, with the
+        paper's protocol itself, no faults, no link with a capacity, no observer."""
+        if not self.bulk_rounds or agents.size != self.n_agents or off.any():
+            return False
+        if self.faults.specs or self.net.observers or not self._links_plain:
+            return False
+        if agents.size and (ks != ks[0]).any():
+            return False
+        return all(type(a.protocol) is SharingProtocol for a in self.ger_agents)
+
+    def _start_round(self, agents: np.ndarray, ks: np.ndarray, p_c: np.ndarray) -> None:
+        """:meth:`_start_exchange` of every agent, in index order, their round (a) sent in
+        bulk (:class:`~ger_abm.engine.rounds.PcRound`)."""
+        ger, started = self.ger_agents, self._flc_started
+        k = int(ks[0]) if ks.size else 0
+        protos = [a.protocol for a in ger]
+        now, clocks = self.kernel.now_ms, self.clocks
+        cutoff = [min(now + min(p.timings.offer_deadline_ms, p.timings.accept_deadline_ms),
+                      clocks[i].tick_ms(int(ks[i]) + 1, TRACKING_PERIOD_MS))
+                  for i, p in enumerate(protos)]  # fmt: skip
+        rnd = PcRound(self.net, protos, cutoff, k, 0, self.timings, self._bundles)
+        for i, p in zip(agents.tolist(), p_c.tolist(), strict=True):
+            if k <= started[i]:  # (as _start_exchange)
+                self.flc_skipped += 1
+                continue
+            started[i] = k
+            proto = protos[i]
+            proto._open(k, p, 0)
+            rnd.send(i, proto.neighbours, p)
+            proto._arm()
+        rnd.flush()
 
     def _start_exchange(self, i: int, k: int, p_c: float) -> None:
         """Agent i's FCS exchange k begins, unless a later one already has (a compute time
@@ -1350,6 +1395,8 @@ class GridModel(mesa.Model):
         }
 
     def _result(self, until: int, wall: float, partial: bool = False) -> SimulationResult:
+        for bundle in self._bundles:  # a stop between a receiver's round-(a) arrivals:
+            bundle.book(before_ms=until)  # those before it were delivered
         stack = self.recorder.stacked()
         stack["t_ms"] = stack["t_ms"].astype(np.int64)
         intervals = len(self.recorder.rows)

@@ -120,6 +120,17 @@ class Link:
         draw = self._jitter_draw()
         return self.spec.latency_ms + (0 if draw is None else round(draw()))
 
+    def draw_fate(self, sent_ms: int) -> tuple[int, bool]:
+        """The next message's delay (whole ms) and whether it is lost, sent at ``sent_ms``:
+        :meth:`draw_delay_ms`, then :meth:`draw_lost` (the stream's order), written out for
+        the common case (no loss burst, no Gilbert-Elliott chain)."""
+        spec = self.spec
+        draw = self._jitter if self._jitter_of is spec else self._jitter_draw()
+        delay = spec.latency_ms + (0 if draw is None else round(draw()))
+        if spec.burst is None and not self.loss_windows:
+            return delay, self.rng.random() < spec.loss
+        return delay, self.draw_lost(sent_ms)
+
     def draw_lost(self, t_ms: int | None = None) -> bool:
         """Whether the next message, sent at ``t_ms``, is lost (one draw per message, even
         at loss 0; with bursty loss, one more for the chain's step first).  In a loss
@@ -202,6 +213,8 @@ class SendLog(Protocol):
     per message as it is sent, completed when it arrives."""
 
     def sent(self, msg: Message, status: str) -> int: ...
+
+    def sent_row(self, kind: str, src: int, dst: int, sent_ms: int, status: str) -> int: ...
 
     def arrived(self, row: int, delay: int, status: str) -> None: ...
 
@@ -290,14 +303,7 @@ class MessageNetwork:
         stats = link.stats
         stats.sent += 1
         spec = link.spec
-        # The delay, then the loss: the stream's order (draw_delay_ms and draw_lost, written
-        # out for the common case: no loss burst, no Gilbert-Elliott chain).
-        draw = link._jitter if link._jitter_of is spec else link._jitter_draw()
-        delay = spec.latency_ms + (0 if draw is None else round(draw()))
-        if spec.burst is None and not link.loss_windows:
-            lost = link.rng.random() < spec.loss
-        else:
-            lost = link.draw_lost(sent)
+        delay, lost = link.draw_fate(sent)
         status = "in_flight"
         prio = self.priorities.get(msg.kind, _MESSAGE)
         on_link_ms = float(sent)  # its time on the link starts

@@ -247,11 +247,24 @@ class SharingProtocol:
     # -- the exchange
     def start(self, period: int, p_c_kw: float, exchange: int = 0) -> None:
         """Round (a): send ``P_c`` to every neighbour and arm the deadlines."""
+        self._open(period, p_c_kw, exchange)
+        for j in self.neighbours:
+            self.send("pc", j, p_c_kw)
+        self._arm()
+
+    def _open(self, period: int, p_c_kw: float, exchange: int) -> None:
+        """:meth:`start` up to its sends: the exchange's state (the engine's round (a) in
+        bulk, :class:`~ger_abm.engine.rounds.PcRound`, sends them itself)."""
         self.state = PeriodState(period=period, p_c=float(p_c_kw))
         self.exchange = exchange
         self.t_exchange = self.host.now_ms()
-        for j in self.neighbours:
-            self.send("pc", j, p_c_kw)
+
+    def _arm(self) -> None:
+        """:meth:`start` after its sends: the deadlines, the messages that came early, and
+        round (b) or (c) where nothing is awaited."""
+        st = self.state
+        assert st is not None
+        period, exchange = st.period, self.exchange
         tag = (period, exchange)
         self.at(self.timings.offer_deadline_ms, _Deadline(self, tag, 0))
         self.at(self.timings.accept_deadline_ms, _Deadline(self, tag, 1))
@@ -267,6 +280,25 @@ class SharingProtocol:
         self._maybe_offer()
         if not self.neighbours:  # a receiver without neighbours has nothing to wait for
             self._maybe_accept()
+
+    def pcs_in(self, period: int, exchange: int, pcs: Sequence[tuple[int, float]]) -> bool:
+        """The ``P_c`` of neighbours ``pcs`` (``(src, value)``, in the order they arrived,
+        the last one now) of exchange ``(period, exchange)``, the same as their messages
+        to :meth:`on_message` one by one, each at its arrival: where they arrived before
+        this agent's first deadline in the exchange it is in, the earlier ones only fill
+        ``pc_of`` (round (b) or (c) waits for every neighbour's), and the last one can
+        complete it.  Returns False, having done nothing, for anything else (another
+        exchange, a round closed at its deadline): the messages then go to
+        :meth:`on_message` one by one."""
+        st = self.state
+        if st is None or st.period != period or self.exchange != exchange or st.by_deadline:
+            return False
+        pc_of = st.pc_of
+        for src, value in pcs:
+            pc_of[src] = value
+        self._maybe_offer()
+        self._maybe_accept()
+        return True
 
     def _current(self, tag: tuple[int, int]) -> bool:
         return self.state is not None and (self.state.period, self.exchange) == tag

@@ -193,13 +193,19 @@ class MessageLog:
         of an arrival it did not see sent); returns the row, for :meth:`arrived`.
         :meth:`observe`'s rows, without its search for the row at delivery: the network
         (its ``log``) keeps the row with the message in flight."""
+        return self.sent_row(msg.kind, msg.src, msg.dst, msg.sent_ms, status, delay)
+
+    def sent_row(self, kind: str, src: int, dst: int, sent_ms: int, status: str,
+                 delay: int = -1) -> int:  # fmt: skip
+        """:meth:`sent` of a message given by its fields (a round sent in bulk has no
+        :class:`Message` objects)."""
         row = len(self._src)
         codes = self._codes["kind"]
-        kind = codes.get(msg.kind)
-        self._kind.append(self._code("kind", msg.kind) if kind is None else kind)
-        self._src.append(msg.src)
-        self._dst.append(msg.dst)
-        self._sent.append(msg.sent_ms)
+        code = codes.get(kind)
+        self._kind.append(self._code("kind", kind) if code is None else code)
+        self._src.append(src)
+        self._dst.append(dst)
+        self._sent.append(sent_ms)
         self._delay.append(delay)
         codes = self._codes["status"]
         code = codes.get(status)

@@ -10,11 +10,11 @@ import importlib.util
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
 from ger_abm.engine import GridModel, LinkSpec, NetworkScenario
 from ger_abm.engine.timing import Delay
+from tests.engine_helpers import assert_same_run
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -39,24 +39,6 @@ def run(sc: NetworkScenario, workers: int) -> tuple[Any, dict[str, float] | None
         assert pool.wait_ready(60.0)
     res = model.run()
     return res, (dict(pool.stats) if pool is not None else None)
-
-
-def assert_same_run(a: Any, b: Any) -> None:
-    ka, kb = a.arrays(), b.arrays()
-    assert ka.keys() == kb.keys()
-    for k in ka:
-        assert ka[k].tobytes() == kb[k].tobytes(), k
-    for k in a.message_log:
-        assert np.asarray(a.message_log[k]).tobytes() == np.asarray(b.message_log[k]).tobytes(), k
-    for f in ("plans", "mmpc_failures", "event_log", "messages", "events", "ledger",
-              "energy_residual_kwh", "success", "network"):  # fmt: skip
-        x, y = getattr(a, f), getattr(b, f)
-        if f == "ledger":
-            assert all(x[k].tobytes() == y[k].tobytes() for k in x), f
-        elif f == "network":
-            assert repr(x) == repr(y), f
-        else:
-            assert x == y, f
 
 
 def test_the_meshed_network_with_and_without_the_worker() -> None:
