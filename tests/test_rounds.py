@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ger_abm import _native
 from ger_abm.engine import GridModel, LinkSpec, NetworkScenario
 from ger_abm.engine.linkspec import BurstSpec
 from ger_abm.engine.network import MessageNetwork
@@ -109,11 +110,13 @@ def test_arrivals_after_the_receivers_next_start_go_one_by_one() -> None:
     long = FcsTimings(offer_deadline_ms=400_000, accept_deadline_ms=500_000, exchange_ms=600_000)
     sc = with_links(random_scenario(6, n=8, p_edge=0.5),
                     LinkSpec(latency_ms=179_990, jitter="uniform", jitter_ms=20.0))  # fmt: skip
-    out = []
+    out, rounds = [], []
     for bulk in (True, False):
         m = GridModel(sc, seed=2, solve_workers=0, protocol=lambda i: SharingProtocol(long))
         m.bulk_rounds = bulk
-        out.append(m.run())
+        rounds.append(rounds_of(m))
+        out.append(m.result)
+    assert rounds == [20, 0]
     assert_same_run(out[0], out[1])
     pc = out[0].network["per_kind"]["pc"]
     assert 0.2 < pc["late"] / pc["delivered"] < 0.8  # half too late, half in time
@@ -139,6 +142,8 @@ def test_where_a_receiver_declines_the_bundle_its_messages_go_one_by_one(
         calls[0] += 1
         return False
 
+    if "ger_abm.engine.protocol" in _native.loaded():
+        pytest.skip("the compiled SharingProtocol's methods cannot be patched")
     want = GridModel(sc, seed=1, solve_workers=0)
     want.bulk_rounds = False
     single = want.run()
@@ -148,34 +153,62 @@ def test_where_a_receiver_declines_the_bundle_its_messages_go_one_by_one(
     assert_same_run(got, single)
 
 
-def test_no_bulk_where_it_could_differ(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A protocol subclass, a link with a capacity, an observer, clocks that do not tick
-    together, a compute time: round (a) goes message by message."""
+def rounds_of(model: GridModel) -> int:
+    """Run ``model`` (its result in ``model.result``); how many rounds went in bulk."""
+    n = [0]
+    start_round = model._start_round
+
+    def counted(*a: Any) -> None:
+        n[0] += 1
+        start_round(*a)
+
+    model._start_round = counted  # type: ignore[method-assign]
+    model.result = model.run()  # type: ignore[attr-defined]
+    return n[0]
+
+
+def test_no_bulk_where_it_could_differ() -> None:
+    """A protocol subclass or an agent's protocol with a method of its own, a link with a
+    capacity, an observer, a handler replaced, faults, clocks that do not tick together,
+    a compute time: round (a) goes message by message (and runs that tick together only at
+    times go in bulk then)."""
+    from ger_abm.engine.faults import FaultSpec
+    from ger_abm.engine.timing import Delay, TimingSpec
 
     class Mine(SharingProtocol):
         pass
 
     base = random_scenario(4, n=6, duration_ms=1_800_000)
-    capacity = with_links(base, LinkSpec(bandwidth_kbps=64.0))
-
-    def rounds_of(model: GridModel) -> int:
-        n = [0]
-        start_round = model._start_round
-
-        def counted(*a: Any) -> None:
-            n[0] += 1
-            start_round(*a)
-
-        model._start_round = counted  # type: ignore[method-assign]
-        model.run()
-        return n[0]
-
     assert rounds_of(GridModel(base, solve_workers=0)) == 10
     assert rounds_of(GridModel(base, solve_workers=0, protocol=lambda i: Mine())) == 0
+
+    def own_method(i: int) -> SharingProtocol:
+        p = SharingProtocol()
+        p.on_message = p.on_message  # type: ignore[method-assign]
+        return p
+
+    assert rounds_of(GridModel(base, solve_workers=0, protocol=own_method)) == 0
+    capacity = with_links(base, LinkSpec(bandwidth_kbps=64.0))
     assert rounds_of(GridModel(capacity, solve_workers=0)) == 0
     watched = GridModel(base, solve_workers=0)
     watched.net.observers.append(lambda msg, delay, status: None)
     assert rounds_of(watched) == 0
+    handled = GridModel(base, solve_workers=0)
+    handled.net.handlers[3] = handled.ger_agents[3].protocol.on_message
+    assert rounds_of(handled) == 0
+    faulted = dataclasses.replace(base, faults=(FaultSpec("ger_offline", 360_000, 540_000,
+                                                          ger=2, hold_ms=0),))  # fmt: skip
+    assert rounds_of(GridModel(faulted, solve_workers=0)) == 0
+    one_late = dataclasses.replace(base, gers=tuple(
+        dataclasses.replace(g, clock_offset_ms=500 if i == 1 else 0)
+        for i, g in enumerate(base.gers)))  # fmt: skip
+    assert rounds_of(GridModel(one_late, solve_workers=0)) == 0
+    drifting = dataclasses.replace(base, gers=tuple(
+        dataclasses.replace(g, clock_drift_ppm=50.0 if i == 1 else 0.0)
+        for i, g in enumerate(base.gers)))  # fmt: skip
+    assert rounds_of(GridModel(drifting, solve_workers=0)) == 1  # the first tick only
+    slow = dataclasses.replace(base, timing=TimingSpec(flc_compute=Delay(ms=5.0)))
+    assert rounds_of(GridModel(slow, solve_workers=0)) == 0
     off = GridModel(base, solve_workers=0)
     off.bulk_rounds = False
     assert rounds_of(off) == 0
@@ -215,12 +248,15 @@ def test_pcs_in_is_on_message_one_by_one() -> None:
         assert a.state == b.state
         assert [(m.kind, m.dst, m.value) for m in host_a.sent] == [
             (m.kind, m.dst, m.value) for m in host_b.sent]
-    c, _ = fresh(5.0)
-    before = dataclasses.replace(c.state)
+    c, host_c = fresh(5.0)
+    assert c.state is not None
+    before, sent = dict(c.state.pc_of), len(host_c.sent)
     assert not c.pcs_in(5, 0, [(1, 1.0)]) and not c.pcs_in(4, 1, [(1, 1.0)])
-    c._deadline_offers((4, 0))  # round (b) closed at its deadline
+    assert c.state.pc_of == before and len(host_c.sent) == sent
+    c._deadline_offers((4, 0))  # round (b) closed at its deadline (its offers go out)
+    before, sent = dict(c.state.pc_of), len(host_c.sent)
     assert not c.pcs_in(4, 0, [(1, 1.0)])
-    assert c.state.pc_of == before.pc_of
+    assert c.state.pc_of == before and len(host_c.sent) == sent
 
 
 def test_the_network_send_and_the_round_draw_alike() -> None:

@@ -240,6 +240,9 @@ class GerAgent(FixedAgent):
         return np.asarray(self.plan.p_r[:, np.minimum(slot + np.arange(t), t - 1)])
 
 
+#: What an agent's own protocol object may not replace for its round (a) to go in bulk.
+_OVERRIDES = frozenset({"start", "on_message", "pcs_in", "_open", "_arm", "send"})
+
 _DEADLINE = int(Priority.DEADLINE)  # (a plain int: the kernel's key without a conversion)
 
 
@@ -517,6 +520,7 @@ class GridModel(mesa.Model):
         self.timings = {"mmpc": 0.0, "tracking": 0.0, "variation": 0.0, "messages": 0.0}
         for i in range(n):
             self.net.handlers[i] = self._handler(self.ger_agents[i].protocol)
+        self._handlers = dict(self.net.handlers)  # (a round in bulk bypasses them: as made)
         self.net.priorities["plan"] = Priority.PLAN
         # Until a GER's first plan is in force, the ports it controls carry their
         # references (the medium-time dispatch).
@@ -533,9 +537,10 @@ class GridModel(mesa.Model):
         #: bit (:mod:`ger_abm.engine.rounds`); False: every message on its own (the
         #: differential tests compare the two).
         self.bulk_rounds = True
-        self._links_plain = all(link.spec.bandwidth_kbps is None
-                                for link in self.net.links.values())  # fmt: skip
-        self._bundles: set[PcBundle] = set()  # round (a)'s deliveries scheduled, not made
+        # round (a)'s deliveries scheduled and not made yet, in the order scheduled
+        self._bundles: dict[PcBundle, None] = {}
+        self._plain_protos: list[SharingProtocol] = []  # the agents' protocols, checked
+        self._links_plain = False  # no link with a capacity (at the run's start)
         # What the interval being recorded holds of each agent's tracking, (16)-(18): row k
         # its tick k (the latest tick <= k it has reached by the interval's end).  The ticks
         # not recorded yet wait in _tracking_ticks as (agents, their ticks, values).
@@ -1152,14 +1157,26 @@ class GridModel(mesa.Model):
     def _bulk_round(self, agents: np.ndarray, ks: np.ndarray, off: np.ndarray) -> bool:
         """Whether round (a) of the exchanges starting now may go in bulk
         (:mod:`ger_abm.engine.rounds`): every agent starts the same exchange now, with the
-        paper's protocol itself, no faults, no link with a capacity, no observer."""
+        paper's protocol itself (not a subclass, nothing of it replaced on the object, no
+        message kept from before), delivered by the handlers the model made, no faults, no
+        link with a capacity, no observer, the model's own message log."""
+        net = self.net
         if not self.bulk_rounds or agents.size != self.n_agents or off.any():
             return False
-        if self.faults.specs or self.net.observers or not self._links_plain:
+        if self.faults.specs or net.observers or not isinstance(net.log, MessageLog | None):
             return False
         if agents.size and (ks != ks[0]).any():
             return False
-        return all(type(a.protocol) is SharingProtocol for a in self.ger_agents)
+        if not self._links_plain or net.handlers != self._handlers:
+            return False
+        protos = [a.protocol for a in self.ger_agents]
+        if protos != self._plain_protos:  # (checked once per protocol object)
+            for p in protos:
+                if type(p) is not SharingProtocol or (vars(p).keys() & _OVERRIDES
+                                                      if hasattr(p, "__dict__") else False):
+                    return False
+            self._plain_protos = protos
+        return not any(p._early for p in protos)
 
     def _start_round(self, agents: np.ndarray, ks: np.ndarray, p_c: np.ndarray) -> None:
         """:meth:`_start_exchange` of every agent, in index order, their round (a) sent in
@@ -1333,6 +1350,8 @@ class GridModel(mesa.Model):
 
             self.kernel.process(tick())
         end = 0
+        self._links_plain = all(link.spec.bandwidth_kbps is None
+                                for link in self.net.links.values())  # fmt: skip
         collector = QuietCollector()  # the model frozen, passes rare (ger_abm/_gc.py)
         try:
             collector.enter()

@@ -214,7 +214,8 @@ class SendLog(Protocol):
 
     def sent(self, msg: Message, status: str) -> int: ...
 
-    def sent_row(self, kind: str, src: int, dst: int, sent_ms: int, status: str) -> int: ...
+    def sent_row(self, kind: str, src: int, dst: int, sent_ms: int, status: str,
+                 delay: int = -1) -> int: ...
 
     def arrived(self, row: int, delay: int, status: str) -> None: ...
 
@@ -280,6 +281,10 @@ class MessageNetwork:
         #: completes its row in the log it was sent under (one set while messages are in
         #: flight has no row for them).
         self.log: SendLog | None = None
+        #: Called as each message is sent and delivered (:data:`Observer`).  Attach them
+        #: before a run: the engine's round (a) in bulk (:mod:`ger_abm.engine.rounds`)
+        #: goes message by message only while there is none, and one attached while such
+        #: a round is in flight hears its messages at their receiver's last arrival.
         self.observers: list[Observer] = []
         #: Delivery priority per message kind (default ``Priority.MESSAGE``).
         self.priorities: dict[str, Priority] = {}

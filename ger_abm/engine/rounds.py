@@ -2,8 +2,8 @@
 instant, without a :class:`~ger_abm.engine.network.Message` object, a kernel callback and
 a dispatch per message.
 
-Round (a) is five in six of all messages (a 1,000-GER run of 3 h: 180,000 ``pc`` against
-14,351 offers, 14,351 acceptances and 3,612 plans), and a ``pc`` that is not a receiver's
+Round (a) is five in six of all messages (a 1,000-GER run of 3 h: 180,000 ``pc``
+against 14,351 offers, 14,351 acceptances and 3,612 plans), and a ``pc`` that is not a receiver's
 last does nothing but fill its ``pc_of`` (:meth:`SharingProtocol.pcs_in`).  So
 :class:`PcRound` sends each message as :meth:`MessageNetwork.send` would, message by
 message in the same order (its link's draws, counters and message-log row), and
@@ -18,7 +18,8 @@ The engine uses it (:meth:`GridModel.run_tracking`) only where the result is tha
 message path bit for bit: every agent ticks at once, with no compute time and the paper's
 :class:`SharingProtocol` itself (a subclass may do more with a message), no faults (no GER
 goes offline, no link changes), no link with a capacity (its FIFO queue) and no observer
-at the send.  ``tests/test_rounds.py`` holds runs with it to runs without it, field by
+at the send.  An observer attached while a round is in flight hears its messages
+delivered at their receiver's last arrival (the results are the same).  ``tests/test_rounds.py`` holds runs with it to runs without it, field by
 field and row by row of the message log.
 """
 
@@ -46,13 +47,13 @@ class PcBundle:
     counters and the log already (:meth:`book`, at a run's end between two arrivals)."""
 
     __slots__ = ("arrivals", "booked", "dst", "exchange", "log", "net", "pending", "period",
-                 "proto", "sent_ms", "timings")  # fmt: skip
+                 "proto", "sent_ms", "walls")  # fmt: skip
 
     def __init__(self, rnd: PcRound, dst: int, arrivals: list[Arrival]) -> None:
         self.net, self.log, self.dst, self.arrivals = rnd.net, rnd.log, dst, arrivals
         self.proto, self.sent_ms = rnd.protos[dst], rnd.sent_ms
         self.period, self.exchange = rnd.period, rnd.exchange
-        self.timings, self.pending = rnd.timings, rnd.pending
+        self.walls, self.pending = rnd.walls, rnd.pending
         self.booked = 0
 
     def _message(self, a: Arrival) -> Message:
@@ -86,14 +87,14 @@ class PcBundle:
 
     def __call__(self) -> None:
         t0 = time.perf_counter()
-        self.pending.discard(self)
+        self.pending.pop(self, None)
         if self.book():
             proto = self.proto
             pcs = [(a[2], a[3]) for a in self.arrivals]
             if not proto.pcs_in(self.period, self.exchange, pcs):
                 for a in self.arrivals:  # its messages, one by one, as the network's
                     proto.on_message(self._message(a))
-        self.timings["messages"] += time.perf_counter() - t0
+        self.walls["messages"] += time.perf_counter() - t0
 
 
 class PcRound:
@@ -105,16 +106,17 @@ class PcRound:
         cutoff_ms: per agent, the instant from which a message to it is delivered on its
             own: its first round deadline in this exchange, or its next exchange's start
             if that comes first (its state then changes).
-        timings: the model's timings (a bundle's wall time counts under ``messages``).
-        pending: the bundles scheduled and not yet called (each removes itself).
+        walls: the model's wall times per part (a bundle's counts under ``messages``).
+        pending: the bundles scheduled and not yet called, in the order scheduled (each
+            removes itself).
     """
 
     def __init__(self, net: MessageNetwork, protos: Sequence[SharingProtocol],
                  cutoff_ms: Sequence[int], period: int, exchange: int,
-                 timings: dict[str, float], pending: set[PcBundle]) -> None:  # fmt: skip
+                 walls: dict[str, float], pending: dict[PcBundle, None]) -> None:  # fmt: skip
         self.net, self.protos, self.cutoff = net, protos, cutoff_ms
         self.period, self.exchange = period, exchange
-        self.timings, self.pending = timings, pending
+        self.walls, self.pending = walls, pending
         self.log = net.log
         self.sent_ms = net.kernel.now_ms
         self.prio = int(net.priorities.get("pc", _MESSAGE))
@@ -170,6 +172,6 @@ class PcRound:
         for t, _, callback in items:
             kernel.call_at(t, prio, callback)
             if type(callback) is PcBundle:
-                self.pending.add(callback)
+                self.pending[callback] = None
         kernel.count_merged(self._seq - len(items))
         self._to = {}
