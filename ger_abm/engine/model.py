@@ -1181,12 +1181,12 @@ class GridModel(mesa.Model):
     def _start_round(self, agents: np.ndarray, ks: np.ndarray, p_c: np.ndarray) -> None:
         """:meth:`_start_exchange` of every agent, in index order, their round (a) sent in
         bulk (:class:`~ger_abm.engine.rounds.PcRound`)."""
-        ger, started = self.ger_agents, self._flc_started
+        started = self._flc_started
         k = int(ks[0]) if ks.size else 0
-        protos = [a.protocol for a in ger]
+        protos = self._plain_protos  # (every agent's, as _bulk_round checked them)
         now, clocks = self.kernel.now_ms, self.clocks
         cutoff = [min(now + min(p.timings.offer_deadline_ms, p.timings.accept_deadline_ms),
-                      clocks[i].tick_ms(int(ks[i]) + 1, TRACKING_PERIOD_MS))
+                      clocks[i].tick_ms(k + 1, TRACKING_PERIOD_MS))
                   for i, p in enumerate(protos)]  # fmt: skip
         rnd = PcRound(self.net, protos, cutoff, k, 0, self.timings, self._bundles)
         for i, p in zip(agents.tolist(), p_c.tolist(), strict=True):

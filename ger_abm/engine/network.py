@@ -131,6 +131,18 @@ class Link:
             return delay, self.rng.random() < spec.loss
         return delay, self.draw_lost(sent_ms)
 
+    def outcome(self, on_link_ms: float, arrival_ms: int, lost: bool) -> str:
+        """A message's fate on the link from ``on_link_ms`` to ``arrival_ms``: ``"down"``
+        (an outage meets its time on the link), ``"lost"`` (its loss draw) or
+        ``"in_flight"``; the first two counted."""
+        if self.spec.down and self.down_during(on_link_ms, arrival_ms):
+            self.stats.dropped_down += 1
+            return "down"
+        if lost:
+            self.stats.lost += 1
+            return "lost"
+        return "in_flight"
+
     def draw_lost(self, t_ms: int | None = None) -> bool:
         """Whether the next message, sent at ``t_ms``, is lost (one draw per message, even
         at loss 0; with bursty loss, one more for the chain's step first).  In a loss
@@ -324,15 +336,9 @@ class MessageNetwork:
                 # millisecond ahead of it, as a kind of an earlier priority would be).
                 t_last, p_last = last
                 delay = max(delay, t_last + int(prio < p_last) - sent)
-        if spec.down and link.down_during(on_link_ms, sent + delay):
-            stats.dropped_down += 1
-            delay_or_none: int | None = None
-            status = "down"
-        elif lost:
-            stats.lost += 1
-            delay_or_none = None
-            status = "lost"
-        else:
+        status = link.outcome(on_link_ms, sent + delay, lost)
+        delay_or_none: int | None = None
+        if status == "in_flight":
             handler = self.handlers[dst]
             if spec.bandwidth_kbps is not None:
                 link.last_arrival[src] = (sent + delay, prio)

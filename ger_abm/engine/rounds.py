@@ -3,24 +3,26 @@ instant, without a :class:`~ger_abm.engine.network.Message` object, a kernel cal
 a dispatch per message.
 
 Round (a) is five in six of all messages (a 1,000-GER run of 3 h: 180,000 ``pc``
-against 14,351 offers, 14,351 acceptances and 3,612 plans), and a ``pc`` that is not a receiver's
-last does nothing but fill its ``pc_of`` (:meth:`SharingProtocol.pcs_in`).  So
+against 14,351 offers, 14,351 acceptances and 3,612 plans), and a ``pc`` that is not a
+receiver's last does nothing but fill its ``pc_of`` (:meth:`SharingProtocol.pcs_in`).  So
 :class:`PcRound` sends each message as :meth:`MessageNetwork.send` would, message by
 message in the same order (its link's draws, counters and message-log row), and
 :meth:`PcRound.flush` then schedules, per receiver, one :class:`PcBundle` at its last
 arrival, at that message's place among the round's deliveries at that instant, which
 delivers all of them (counters, log rows, observers) and hands their values to the
-protocol at once.  A message that arrives at or after the receiver's first deadline, or its
-next exchange's start, keeps its own delivery, as does every message of a bundle whose receiver is then in another
-exchange (:meth:`~ger_abm.engine.protocol.SharingProtocol.pcs_in` says so).
+protocol at once.  A message that arrives at or after the receiver's first deadline, or
+its next exchange's start, keeps its own delivery, as does every message of a bundle whose
+receiver is then in another exchange
+(:meth:`~ger_abm.engine.protocol.SharingProtocol.pcs_in` says so).
 
 The engine uses it (:meth:`GridModel.run_tracking`) only where the result is that of the
 message path bit for bit: every agent ticks at once, with no compute time and the paper's
 :class:`SharingProtocol` itself (a subclass may do more with a message), no faults (no GER
 goes offline, no link changes), no link with a capacity (its FIFO queue) and no observer
 at the send.  An observer attached while a round is in flight hears its messages
-delivered at their receiver's last arrival (the results are the same).  ``tests/test_rounds.py`` holds runs with it to runs without it, field by
-field and row by row of the message log.
+delivered at their receiver's last arrival (the results are the same).
+``tests/test_rounds.py`` holds runs with it to runs without it, field by field and row by
+row of the message log.
 """
 
 from __future__ import annotations
@@ -130,24 +132,15 @@ class PcRound:
         value = float(value)
         for dst in dsts:
             link = links[(src, dst)]
-            stats = link.stats
-            stats.sent += 1
-            spec = link.spec
+            link.stats.sent += 1
             delay, lost = link.draw_fate(sent)
-            if spec.down and link.down_during(float(sent), sent + delay):
-                stats.dropped_down += 1
-                status = "down"
-            elif lost:
-                stats.lost += 1
-                status = "lost"
-            else:
-                status = "in_flight"
+            status = link.outcome(float(sent), sent + delay, lost)
             row = -1 if log is None else log.sent_row("pc", src, dst, sent, status)
             if status == "in_flight":
                 arrivals = to.get(dst)
                 if arrivals is None:
                     arrivals = to[dst] = []
-                arrivals.append((sent + delay, self._seq, src, value, delay, row, stats))
+                arrivals.append((sent + delay, self._seq, src, value, delay, row, link.stats))
                 self._seq += 1
 
     def flush(self) -> None:
