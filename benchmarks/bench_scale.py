@@ -308,6 +308,7 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "worker_rss_mb": round(r.get("worker_rss_mb", 0.0), 1),
             "worker_cpu_s": round(t.get(WORKER_CPU, 0.0), 2),
             "worker_taken": int((r.get("worker") or {}).get("taken", 0)),
+            "engine_ahead": int((r.get("worker") or {}).get("ahead", 0)),
             "rss_imports_mb": round(r["rss_imports_mb"], 1),
             **{f"{p}_s": round(t.get(p, 0.0), 2) for p in PARTS},
             "rest_s": round(rest, 2),
@@ -528,10 +529,12 @@ def main() -> None:
         if med.get("worker"):
             w = med["worker"]
             print(f"  solve worker: {w['taken']:.0f} of {w['submitted']:.0f} problems handed "
-                  f"over taken ({w['claimed']:.0f} claimed by the run first, "
-                  f"{w['mismatched']:.0f} posed otherwise, {w['to_qps']:.0f} to the QPs); its "
-                  f"CPU {w['worker_cpu_s']:.2f} s, peak RSS {med['worker_rss_mb']:.0f} MB; "
-                  f"the run waited {w['wait_s']:.2f} s on it", flush=True)  # fmt: skip
+                  f"over taken from it, {w.get('ahead', 0):.0f} solved ahead by the run while "
+                  f"it waited ({w.get('ahead_s', 0.0):.2f} s), {w['claimed']:.0f} claimed by "
+                  f"the run before it got to them, {w['mismatched']:.0f} posed otherwise, "
+                  f"{w['to_qps']:.0f} to the QPs; its CPU {w['worker_cpu_s']:.2f} s, peak RSS "
+                  f"{med['worker_rss_mb']:.0f} MB; the run waited {w['wait_s']:.2f} s on it "
+                  f"(solving ahead included)", flush=True)  # fmt: skip
         print_big(med["big"])
         if not med["success"]:
             print("  NOTE: the run did not succeed (see the message above)")

@@ -7,7 +7,11 @@ tuples, each framed by its length (:class:`Frames`), on two pipes, and imports o
 
 From the engine:
     ``("batch", [(seq, problem), ...], gap_rel, gap_abs)`` problems to solve (each as
-    :func:`pack` packs it);
+    :func:`pack` packs it, or posed by its agent's source and its problem key);
+    ``("source", agent, source)`` the agent's
+    :class:`~ger_abm.control.source.ProblemSource`, before any problem of it goes as
+    ``("posed", agent, problem key)``, which the worker builds from the source
+    (:meth:`~ger_abm.control.source.ProblemSource.problem_of`: the engine's own build);
     ``("claim", [seq, ...])`` the engine solves these itself: skip them;
     ``("stop",)``: it answers ``("bye", peak_rss_mb)`` (its own peak, ``VmHWM``) and ends.
 To the engine:
@@ -15,16 +19,21 @@ To the engine:
     check they are its own: the results must be the same bits; its Python; its
     collector's thresholds, ``gc_threshold``, as :mod:`ger_abm._gc` set them from
     ``gc_from``, and ``gc_frozen``, the objects it froze);
-    ``("start", seq)`` before it solves ``seq``; ``("done", seq, result, cpu_s)`` after
-    (``result``: the :class:`~ger_abm.control.problem.MmpcResult` packed, None where the closed
-    forms do not prove a plan and the QPs must, or the text of an exception the solve
-    raised); ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
+    ``("start", [seq, ...])`` before it solves a chunk of problems together;
+    ``("done", [(seq, result), ...], cpu_s)`` after (``result``: the
+    :class:`~ger_abm.control.problem.MmpcResult` packed, None where the closed forms do not
+    prove a plan and the QPs must, or the text of an exception the solve raised; ``cpu_s``
+    the chunk's CPU seconds): one message a chunk, not two a problem (the engine unpickles
+    each message it reads); ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
     ``range(lo, hi)``, and so with every ``seq < hi``; ``("batch_failed", text, n)`` when
     the batched path (:func:`_solve_chunk`) raised on a chunk of ``n`` problems, solved
     one by one then (the same results): ``text`` its exception.
 
-Order: the oldest batch first, each from its end (the engine works from its front), and a
-batch is dropped at its first item the engine has claimed: the engine has come that far.
+Order: the oldest batch first, each from its front (the order the engine takes the results
+in), in chunks of up to :data:`SOLVE_CHUNK`, skipping what the engine has claimed (it
+solves those itself: from a batch's end while it waits on the worker, or one the worker
+has not reached when the engine needs it); a batch is dropped when the worker is through
+with it.
 """
 
 from __future__ import annotations
@@ -228,8 +237,16 @@ def serve(pipe: Frames) -> None:
                          "python": sys.version,
                          "gc_threshold": gc.get_threshold(), "gc_from": collector.threshold,
                          "gc_frozen": gc.get_freeze_count()}))  # fmt: skip
-    batches: deque[list[Any]] = deque()  # [items, next index from the end, gaps]
+    batches: deque[list[Any]] = deque()  # [items, next index, gaps]
     claimed: set[int] = set()
+    sources: dict[int, Any] = {}  # agent -> its ProblemSource
+
+    def pose(payload: tuple[Any, ...]) -> Any:
+        """A problem as handed over: packed, or ``("posed", agent, problem key)``."""
+        if payload[0] == "posed":
+            return sources[payload[1]].problem_of(payload[2])
+        return unpack(payload)
+
     through = 0  # every seq below it is done with (batches are handed over and dropped in order)
 
     def take(messages: list[tuple[Any, ...]]) -> bool:
@@ -238,7 +255,9 @@ def serve(pipe: Frames) -> None:
                 pipe.send(("bye", _peak_rss_mb()))
                 return False
             if msg[0] == "batch":
-                batches.append([msg[1], len(msg[1]) - 1, msg[2], msg[3]])
+                batches.append([msg[1], 0, msg[2], msg[3]])
+            elif msg[0] == "source":
+                sources[msg[1]] = msg[2]
             elif msg[0] == "claim":
                 claimed.update(s for s in msg[1] if s >= through)
         return True
@@ -251,32 +270,33 @@ def serve(pipe: Frames) -> None:
                 continue
             batch = batches[0]
             items, at = batch[0], batch[1]
-            if at < 0 or items[at][0] in claimed:  # done, or the engine has come this far
+            while at < len(items) and items[at][0] in claimed:  # the engine solves these
+                at += 1
+            if at == len(items):  # through with it
                 batches.popleft()
                 claimed.difference_update(seq for seq, _ in items)
                 through = items[-1][0] + 1
                 pipe.send(("dropped", items[0][0], through))
                 continue
-            # A chunk: up to SOLVE_CHUNK items from there towards the front, up to one claimed,
-            # solved together (solve_closed_forms: the same results as one by one)
-            # (at most half of what is left, so that the engine, working from the front,
-            # never waits on the whole of a small batch: it solves its half meanwhile)
-            size = max(1, min(SOLVE_CHUNK, (at + 1) // 2))
-            lo = at
-            while lo > 0 and at - lo + 1 < size and items[lo - 1][0] not in claimed:
-                lo -= 1
-            chunk = items[lo : at + 1]
-            batch[1] = lo - 1
-            for seq, _ in reversed(chunk):
-                pipe.send(("start", seq))
+            # A chunk: up to SOLVE_CHUNK items from there towards the end, up to the next
+            # one claimed, solved together (solve_closed_forms: the same results as one by one), at
+            # most half of what is left (the engine solves from the end while it waits)
+            size = max(1, min(SOLVE_CHUNK, (len(items) - at + 1) // 2))
+            hi = at + 1
+            while hi < len(items) and hi - at < size and items[hi][0] not in claimed:
+                hi += 1
+            chunk = items[at:hi]
+            batch[1] = hi
+            pipe.send(("start", [seq for seq, _ in chunk]))
             t0 = time.process_time()
             results, failed = _solve_chunk([problem for _, problem in chunk], batch[2],
-                                           batch[3], solve_closed_form, solve_closed_forms)  # fmt: skip
-            cpu = (time.process_time() - t0) / len(chunk)
+                                           batch[3], solve_closed_form, solve_closed_forms,
+                                           pose)  # fmt: skip
+            cpu = time.process_time() - t0
             if failed is not None:  # (the results stand: solved one by one)
                 pipe.send(("batch_failed", failed, len(chunk)))
-            for (seq, _), result in zip(reversed(chunk), reversed(results), strict=True):
-                pipe.send(("done", seq, result, cpu))
+            pipe.send(("done", [(seq, result) for (seq, _), result
+                                in zip(chunk, results, strict=True)], cpu))
     except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the engine has gone
         return
     finally:
@@ -289,24 +309,35 @@ SOLVE_CHUNK = 16
 
 
 def _solve_chunk(packed: list[Any], gap_rel: float, gap_abs: float, one: Any,
-                 many: Any) -> tuple[list[Any], str | None]:  # fmt: skip
-    """Each packed problem's result, packed (None: the QPs must solve it; a string: the
-    exception its solve raised): ``many`` (solve_closed_forms) on the chunk, or, where that
-    raises, ``one`` (solve_closed_form) on each, so that one problem's exception is its
-    own; and the batch's exception (None: it did not raise), which the worker reports (a
-    fault of the batched path would otherwise show only as slowness)."""
+                 many: Any, pose: Any = None) -> tuple[list[Any], str | None]:  # fmt: skip
+    """Each problem's result, packed (None: the QPs must solve it; a string: the
+    exception its solve, or its building, raised): ``many`` (solve_closed_forms) on the
+    chunk, or, where that raises, ``one`` (solve_closed_form) on each, so that one
+    problem's exception is its own; and the batch's exception (None: it did not raise),
+    which the worker reports (a fault of the batched path would otherwise show only as
+    slowness).  ``pose`` turns what was handed over into the problem (default
+    :func:`unpack`)."""
+    pose = unpack if pose is None else pose
+    out: list[Any] = [None] * len(packed)
+    problems, at = [], []
+    for i, p in enumerate(packed):  # (one that cannot be built is its own exception)
+        try:
+            problems.append(pose(p))
+            at.append(i)
+        except Exception as exc:
+            out[i] = f"{type(exc).__name__}: {exc}"
     try:
-        return [None if r is None else pack(r)
-                for r in many([unpack(p) for p in packed], gap_rel, gap_abs)], None  # fmt: skip
+        for i, r in zip(at, many(problems, gap_rel, gap_abs), strict=True):
+            out[i] = None if r is None else pack(r)
+        return out, None
     except Exception as exc:
         failed = f"{type(exc).__name__}: {exc}"
-    out: list[Any] = []
-    for p in packed:
+    for i, problem in zip(at, problems, strict=True):
         try:
-            r = one(unpack(p), gap_rel, gap_abs)
-            out.append(None if r is None else pack(r))
+            r = one(problem, gap_rel, gap_abs)
+            out[i] = None if r is None else pack(r)
         except Exception as exc:  # the engine's own solve of it will meet it (or not)
-            out.append(f"{type(exc).__name__}: {exc}")
+            out[i] = f"{type(exc).__name__}: {exc}"
     return out, failed
 
 

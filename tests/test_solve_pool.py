@@ -207,15 +207,36 @@ def test_identical_tells_every_bit() -> None:
     assert not random_master(0).identical(dataclasses.replace(random_master(0), tie_break=0.0))
 
 
-def test_what_the_engine_reaches_first_it_solves_itself(pool: SolvePool) -> None:
+def test_what_the_worker_has_not_reached_the_engine_solves_itself(pool: SolvePool) -> None:
     probs = [random_slave(s, drain=-25.0) for s in range(40)]  # trees: milliseconds each
     pool.submit([(i, "k", p) for i, p in enumerate(probs)])
-    first = pool.take(0, "k", probs[0])  # at once: the worker starts from the end
-    assert first is MISS and pool.stats["claimed"] == 1
+    last = pool.take(39, "k", probs[39])  # at once: the worker starts from the front
+    assert last is MISS and pool.stats["claimed"] == 1
     assert pool.settle(60.0)
-    taken = [pool.take(i, "k", p) for i, p in enumerate(probs[1:], 1)]
-    assert all(isinstance(t, MmpcResult) or t is MISS for t in taken)
-    assert pool.stats["taken"] >= 1
+    taken = [pool.take(i, "k", p) for i, p in enumerate(probs[:39])]
+    assert all(isinstance(t, MmpcResult) for t in taken) and pool.stats["taken"] == 39
+    for t, p in zip(taken, probs, strict=False):
+        assert isinstance(t, MmpcResult) and same_bits(t, solve_mmpc(p, "exact"))
+
+
+def test_while_it_waits_the_engine_solves_from_the_back(pool: SolvePool) -> None:
+    """The engine waits on the worker's next problem, and meanwhile claims problems from
+    the queue's back and solves them (the worker skips them): each taken from there is
+    solve_mmpc's, bit for bit, and every problem is taken from one side or the other."""
+    probs = [random_slave(s, drain=-25.0) for s in range(40)]
+    pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+    got = [pool.take(i, "k", p) for i, p in enumerate(probs)]
+    assert pool.stats["ahead"] > 0 and pool.stats["taken"] > 0, pool.stats
+    assert pool.stats["ahead"] + pool.stats["taken"] == 40, pool.stats
+    assert pool.stats["ahead_s"] <= pool.stats["wait_s"]
+    for t, p in zip(got, probs, strict=True):
+        assert isinstance(t, MmpcResult) and same_bits(t, solve_mmpc(p, "exact"))
+    assert not pool._own and not pool._pending
+    for _ in range(60):  # the worker drops the batch: the claims behind leave nothing
+        if pool._through == pool._seq:
+            break
+        pool._drain(block=True)
+    assert pool._through == pool._seq and not pool._mine and not pool._started
 
 
 def test_a_dead_worker_is_given_up_and_the_engine_solves(pool: SolvePool,
@@ -271,16 +292,16 @@ def test_claims_of_what_the_worker_is_done_with_leave_nothing_behind(pool: Solve
     them on either side (a long run's bookkeeping stays bounded)."""
     probs = [random_slave(s) for s in range(40)]
     pool.submit([(i, "k", p) for i, p in enumerate(probs)])
-    assert pool.take(20, "k", probs[20]) is MISS  # claimed at once: the worker stops there
+    assert pool.take(20, "k", probs[20]) is MISS  # claimed at once: the worker skips it
     for _ in range(60):  # until the worker has dropped the batch
         pool._drain(block=True)
         if pool._through == pool._seq:
             break
     assert pool._through == pool._seq
     for i, p in enumerate(probs):
-        if i != 20:  # those below 20 never solved there (claimed now), the rest mismatched
-            assert pool.take(i, "k" if i < 20 else "another solve", p) is MISS
-    assert pool.stats["claimed"] >= 20
+        if i != 20:  # solved there, and posed otherwise now: claims of what it is done with
+            assert pool.take(i, "another solve", p) is MISS
+    assert pool.stats["claimed"] == 1 and pool.stats["mismatched"] == 39
     assert not pool._mine and not pool._results and not pool._started and not pool._pending
     assert pool._outbox is not None and pool._outbox.unwritten == 0
     pool.submit([(99, "k", probs[0])])  # and the worker goes on
@@ -332,7 +353,10 @@ def test_a_worker_that_stops_answering(pool: SolvePool, monkeypatch: pytest.Monk
         t0 = time.perf_counter()
         assert pool.take(agent, "k", probs[agent]) is MISS
         assert pool.stats["waited_out"] == 1 and pool.stats["claimed"] == 0
-        assert time.perf_counter() - t0 < 0.3 + 0.2  # WAIT_S, not a read's second on top
+        # WAIT_S, not a read's second on top (beside solving the rest ahead meanwhile: the
+        # worker is stopped, so the engine solves every other open problem)
+        assert time.perf_counter() - t0 - pool.stats["ahead_s"] < 0.3 + 0.2
+        assert pool.stats["ahead_s"] > 0 and pool._own
         while not pool.dead and time.perf_counter() - t0 < 30:
             pool._drain(block=True)
         assert pool.dead  # silent for STUCK_S with work handed over
@@ -494,7 +518,7 @@ def test_the_worker_reports_a_batch_that_raised(monkeypatch: pytest.MonkeyPatch)
         engine_side.send(("batch", [(seq, worker.pack(p)) for seq, p in enumerate(probs)],
                           1e-4, 1e-3))  # fmt: skip
         deadline = time.monotonic() + 60.0
-        while sum(m[0] == "done" for m in got) < len(probs):
+        while sum(len(m[1]) for m in got if m[0] == "done") < len(probs):
             assert thread.is_alive() and time.monotonic() < deadline, got
             got += engine_side.read(block=True, timeout=1.0)
         engine_side.send(("stop",))
@@ -510,5 +534,74 @@ def test_the_worker_reports_a_batch_that_raised(monkeypatch: pytest.MonkeyPatch)
     assert sum(m[2] for m in failed) == len(probs)  # type: ignore[misc]
     for m in got:
         if m[0] == "done":
-            r = m[2]
-            assert r is None or worker.unpack(r).success  # solved one by one
+            for _seq, r in m[1]:
+                assert r is None or worker.unpack(r).success  # solved one by one
+
+
+def _posed_items() -> tuple[list[tuple[int, str, tuple[object, object]]], list[MmpcProblem]]:
+    """A 40-GER meshed network's agents: each one's (source, problem key), and its problem
+    as the agent builds it (masters and slaves; a slave with its masters' plans given)."""
+    from ger_abm.engine import GridModel
+    from tests.scenarios.test_solve_worker import mesh
+
+    model = GridModel(mesh(40, 0.25), solve_workers=0)
+    slots = np.arange(model.scenario.horizon) + 3
+    rng = np.random.default_rng(1)
+    items, want = [], []
+    for a in model.ger_agents:
+        e = float(model.fleet.e_b[a.index])
+        given = {e_: rng.normal(0.0, 10.0, slots.size) for e_, _ in model._master_ports[a.index]}
+        items.append((a.index, "k", (a.source, a.problem_key(slots, e, given))))
+        want.append(a.mmpc_problem(slots, e, given))
+    return items, want
+
+
+def test_problems_posed_by_source_and_key_are_solved_as_the_agents_own(pool: SolvePool) -> None:
+    """Handed over as (source, key): the worker builds each agent's problem and the results
+    taken (from the worker or solved ahead) are solve_mmpc's of the agent's own problem;
+    each source crosses once; a key that cannot be built is the engine's to meet."""
+    items, want = _posed_items()
+    source, key = items[5][2]
+    bad = (key[0], float(source.e_max + 1.0).hex(), *key[2:])  # type: ignore[index]
+    items[5] = (5, "k", (source, bad))
+    sent = []
+    real = pool._send
+    pool._send = lambda msg: (sent.append(msg[0]), real(msg))  # type: ignore[method-assign]
+    pool.submit(items)
+    got = [pool.take(i, "k", items[i][2][1]) for i in range(len(items))]
+    assert sent.count("source") == len(items) and got[5] is MISS and pool.stats["failed"] == 1
+    for i, (res, problem) in enumerate(zip(got, want, strict=True)):
+        if i != 5:
+            assert isinstance(res, MmpcResult) and same_bits(res, solve_mmpc(problem, "exact"))
+    pool.submit(items[:3])  # the same sources: not sent again
+    assert sent.count("source") == len(items)
+
+
+def test_a_worker_that_dies_while_the_engine_solves_ahead(pool: SolvePool) -> None:
+    """The claim of what it solves ahead finds the worker gone: given up, no exception; the
+    engine then solves everything itself."""
+    import signal
+
+    assert pool._proc is not None
+    os.kill(pool._proc.pid, signal.SIGSTOP)  # (it takes nothing of the batch)
+    probs = [random_slave(s) for s in range(40)]
+    pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+    pool._proc.kill()
+    pool._proc.wait()
+    assert pool._solve_ahead() is False and pool.dead
+    assert all(pool.take(i, "k", p) is MISS for i, p in enumerate(probs))
+
+
+def test_the_queue_stays_bounded_over_a_long_run(pool: SolvePool,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Whoever is ahead, what lies behind the queue's front is dropped as it grows."""
+    import ger_abm.engine.solve_pool as sp
+
+    monkeypatch.setattr(sp, "_TRIM", 50)
+    probs = [random_slave(s) for s in range(40)]
+    for _ in range(20):
+        pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+        assert len(pool._queue) <= 2 * 50 + 40
+        assert pool.settle(60.0)  # the worker ahead: the engine never waits
+        assert all(isinstance(pool.take(i, "k", p), MmpcResult) for i, p in enumerate(probs))
+    assert not pool._own and not pool._pending and not pool._results

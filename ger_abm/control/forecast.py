@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import stats
 
 from ger_abm.control._checks import FloatArray, check_scalar
 from ger_abm.errors import Problems
@@ -57,6 +56,8 @@ class GaussianError:
         f = np.asarray(forecast_kw, dtype=float)
         r = np.broadcast_to(np.asarray(rating_kw, dtype=float), f.shape)
         scale = self.sigma_rel * np.abs(f) + self.sigma_cap * r
+        from scipy import stats  # (here: scipy.stats takes ~0.9 s to import)
+
         noise = stats.norm.rvs(size=f.shape, random_state=rng) * scale
         actual = np.maximum(f + noise, 0.0)
         if self.clip_to_rating:
@@ -87,6 +88,8 @@ class BetaPvError:
         f = np.asarray(forecast_kw, dtype=float)
         r = np.broadcast_to(np.asarray(rating_kw, dtype=float), f.shape)
         mu = np.clip(np.divide(f, r, out=np.zeros_like(f), where=r > 0), 1e-3, 1 - 1e-3)
+        from scipy import stats
+
         draw = stats.beta.rvs(
             mu * self.concentration, (1 - mu) * self.concentration, size=f.shape, random_state=rng
         )

@@ -57,6 +57,7 @@ from ger_abm.control import (
     u_layer_power,
 )
 from ger_abm.control._checks import FloatArray
+from ger_abm.control.source import ProblemKey, ProblemSource, problem_key
 from ger_abm.engine.devices import DeviceLevelFleet
 from ger_abm.engine.faults import FaultRuntime
 from ger_abm.engine.fleet import Fleet, ar1_filter
@@ -129,7 +130,8 @@ class GerAgent(FixedAgent):
         self._edges = model.scenario.edges
         self._ports_cache: tuple[np.ndarray | None, list[np.ndarray], np.ndarray,
                                  np.ndarray] | None = None  # fmt: skip
-        self._problem_memo: tuple[tuple[Any, ...], MmpcProblem] | None = None
+        self._problem_memo: tuple[ProblemKey, MmpcProblem] | None = None
+        self._source: ProblemSource | None = None
         protocol.bind(AgentHost(model, index))
 
     def _port_table(self) -> tuple[np.ndarray | None, list[np.ndarray], np.ndarray, np.ndarray]:
@@ -160,55 +162,52 @@ class GerAgent(FixedAgent):
             self._ports_cache = (stacked, profiles, alpha, rn)
         return self._ports_cache
 
+    @property
+    def source(self) -> ProblemSource:
+        """What its MMPC problems are built from, but a tick's data (built once: the
+        scenario's edges, grid port and its own spec do not change during a run)."""
+        if self._source is None:
+            stacked, profiles, alpha, rn = self._port_table()
+            g = self.spec
+            self._source = ProblemSource(
+                role=g.role, port_keys=tuple(k for _, k, _ in self.ports),
+                edge_ports=tuple(kind == "edge" for kind, _, _ in self.ports),
+                stacked=stacked, profiles=() if stacked is not None else tuple(profiles),
+                alpha=alpha, p_rn=rn,
+                p_u_var=np.asarray(g.p_u_var_kw, dtype=float), e_min=g.e_min_kwh,
+                e_max=g.e_max_kwh, p_bn=g.p_bn_kw, eta_ch=g.eta_ch, eta_dis=g.eta_dis,
+                dt_h=0.25, min_rating=MIN_RATING,
+            )  # fmt: skip
+        return self._source
+
     def port_data(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Its ports' dispatch P_ref over ``slots`` (Ns, len(slots)) kW into the GER, alpha
         (Ns,) and ratings (Ns,) kW (a converter's fault limits its port's).  The P_ref is a
         new array; alpha and the ratings without a fault are shared and read-only."""
-        stacked, profiles, alpha, rns = self._port_table()
-        if stacked is not None:
-            refs = stacked[:, slots % stacked.shape[1]]
-        else:
-            refs = np.array([_cyc(p, slots) for p in profiles])
-        if self.port_limits:  # its converters' faults
-            rns = rns.copy()
-            for row, (_kind, k, _sign) in enumerate(self.ports):
-                if k in self.port_limits:
-                    rns[row] = max(min(rns[row], self.port_limits[k]), MIN_RATING)
-        return refs, alpha, rns
+        return self.source.port_data(slots, self.port_limits)
+
+    def problem_key(self, slots: np.ndarray, e_now_kwh: float,
+                    from_masters: dict[int, np.ndarray]) -> ProblemKey:  # fmt: skip
+        """What tells its problems apart (:func:`~ger_abm.control.source.problem_key`): the
+        slots, the energy's bits, the given ports' bits and its converters' fault limits."""
+        return problem_key(slots, e_now_kwh, from_masters, self.port_limits, self.p_bn_limit)
 
     def mmpc_problem(
         self, slots: np.ndarray, e_now_kwh: float, from_masters: dict[int, np.ndarray]
     ) -> MmpcProblem:
         """Its problem (2)-(10) over ``slots``; ``from_masters`` maps an edge to the power
         its master's plan puts into this GER (a slave's given ports; the others carry their
-        reference within the port's rating).  Built by :meth:`MmpcProblem.prechecked`:
-        everything but ``e_init`` and the given ports comes from the checked scenario.
+        reference within the port's rating): :meth:`ProblemSource.problem
+        <ger_abm.control.source.ProblemSource.problem>` of its :attr:`source`.
 
-        The last problem built is kept with what it was built from (``slots``, the bits
-        of ``e_now_kwh``, the given ports' bits, its converters' fault limits): asked
-        again with the same, it is returned again (the solve worker's and the agent's
-        are then one object)."""
-        key = (slots.tobytes(), float(e_now_kwh).hex(),
-               tuple((e, a.tobytes()) for e, a in sorted(from_masters.items())),
-               tuple(sorted(self.port_limits.items())), self.p_bn_limit)  # fmt: skip
+        The last problem built is kept with its :meth:`problem_key`: asked again with the
+        same, it is returned again."""
+        key = self.problem_key(slots, e_now_kwh, from_masters)
         memo = self._problem_memo
         if memo is not None and memo[0] == key:
             return memo[1]
-        g = self.spec
-        p_ref, alpha, p_rn = self.port_data(slots)
-        given = None
-        if g.role == "slave":
-            given = np.clip(p_ref, -p_rn[:, None], p_rn[:, None])
-            for row, (kind, k, _sign) in enumerate(self.ports):
-                if kind == "edge" and k in from_masters:
-                    given[row] = from_masters[k]
-            alpha = np.maximum(alpha, 0.0)
-        problem = MmpcProblem.prechecked(
-            p_ref=p_ref, alpha=alpha, p_rn=p_rn, p_u_var=_cyc(g.p_u_var_kw, slots),
-            e_init=e_now_kwh, e_min=g.e_min_kwh, e_max=g.e_max_kwh,
-            p_bn=g.p_bn_kw if self.p_bn_limit is None else max(self.p_bn_limit, MIN_RATING),
-            eta_ch=g.eta_ch, eta_dis=g.eta_dis, dt_h=0.25, role=g.role, p_r_given=given,
-        )  # fmt: skip
+        problem = self.source.problem(slots, e_now_kwh, from_masters, self.port_limits,
+                                      self.p_bn_limit)  # fmt: skip
         self._problem_memo = (key, problem)
         return problem
 
@@ -732,21 +731,21 @@ class GridModel(mesa.Model):
                    ks: dict[int, int]) -> None:  # fmt: skip
         """Hand the problems ``agents`` will pose at their tick (``ks``) to the solve
         worker: a master's and a master-less slave's are known now (the slaves' in the
-        index order they solve in).  Built from the back and handed over in batches of 8,
-        16, 32, ... problems as they are built (the list's last 8 first): the worker takes
-        its batches in turn, each from its end, so it starts on the list's end while the
-        engine builds the rest, and works towards the front, where the engine solves (at
-        1,000 GERs a tick's first batch is ~720 problems, ~50 ms to build)."""
+        index order they solve in).  Each goes as its :meth:`GerAgent.problem_key` (the
+        worker holds the agent's :attr:`GerAgent.source` and builds the problem itself:
+        the engine builds only the problems it solves); the worker solves them in this
+        order, and the engine, while it waits, from the list's back (:mod:`.solve_pool`)."""
         pool = self.solve_pool
         assert pool is not None
         horizon = np.arange(self.scenario.horizon)
-        end, size = len(agents), 8
-        while end > 0:
-            start = max(end - size, 0)
-            pool.submit([(i, (ks[i], t0), self.ger_agents[i].mmpc_problem(ks[i] + horizon,
-                                                                          float(e_read[i]), {}))
-                         for i in agents[start:end]])  # fmt: skip
-            end, size = start, 2 * size
+        agents_of = self.ger_agents
+        items = []
+        for i in agents:
+            a = agents_of[i]
+            k = ks[i]
+            items.append((i, (k, t0), (a.source, a.problem_key(k + horizon, float(e_read[i]),
+                                                                {}))))  # fmt: skip
+        pool.submit(items)
 
     def _speculate_slaves(self, slaves: list[int]) -> None:
         """Hand the worker the problems of ``slaves`` (waiting, with masters) whose every
@@ -773,8 +772,8 @@ class GridModel(mesa.Model):
                 assert data is not None
                 given[e] = _plan_for(t0, start, data)
             else:
-                items.append((j, (k, t0), self.ger_agents[j].mmpc_problem(k + horizon, e_init,
-                                                                          given)))  # fmt: skip
+                a = self.ger_agents[j]
+                items.append((j, (k, t0), (a.source, a.problem_key(k + horizon, e_init, given))))
         pool.submit(items)
 
     def _mmpc_step(self, agents: np.ndarray, ks: np.ndarray) -> None:
@@ -853,7 +852,6 @@ class GridModel(mesa.Model):
         after), and the GA's warm start rolls by the ticks since the plan in force."""
         sc = self.scenario
         slots = k + np.arange(sc.horizon)
-        problem = agent.mmpc_problem(slots, e_init, given)
         # The GA's seed, a child of the GER's own stream per solve (the exact solve has no
         # use for one: spawning costs ~20 us, 2 s of a 1,000-GER day).
         seed = (int(self.mmpc_seeds[agent.index].spawn(1)[0].generate_state(1)[0])
@@ -861,14 +859,23 @@ class GridModel(mesa.Model):
         since = max(k - int(self._plan_tick[agent.index]), 0)
         fault = self.faults.solver_fault(agent.index) if self.faults.specs else None
         compute = sc.timing.mmpc_compute.draw(self.mmpc_compute_rngs[agent.index])
+        problem: MmpcProblem | None = None  # built where the engine solves it itself
         if fault is None:
             pool = self.solve_pool
-            got = None if pool is None else pool.take(agent.index, (k, t0), problem)
-            res = (got if isinstance(got, MmpcResult)
-                   else agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since))  # fmt: skip
+            got = None
+            if pool is not None:
+                got = pool.take(agent.index, (k, t0), agent.problem_key(slots, e_init, given))
+            if isinstance(got, MmpcResult):  # the worker's: the same bits as the engine's
+                res = got
+                if not res.success:  # (what _conclude's nominal plan would be built from)
+                    problem = agent.mmpc_problem(slots, e_init, given)
+            else:
+                problem = agent.mmpc_problem(slots, e_init, given)
+                res = agent.solve(problem, sc.mmpc_method, sc.mmpc_options, seed, since)
             self.invariants.finite_parts("the MMPC plan (P_R, P_B)", (res.p_r, res.p_b),
                                          self.kernel.now_ms, ger=agent.index)  # fmt: skip
         else:  # the solver fails, or runs into its time budget and is abandoned
+            problem = agent.mmpc_problem(slots, e_init, given)
             f = self.faults.specs[fault]
             why = (f"solver fault {fault}: no solution within its time budget of "
                    f"{f.budget_ms} ms" if f.mode == "timeout" else f"solver fault {fault}: failed")
@@ -877,38 +884,40 @@ class GridModel(mesa.Model):
             res = dataclasses.replace(nominal_plan(problem, why), success=False, message=why)
         self.mmpc_calls += 1
         if compute == 0:
-            self._conclude(agent, k, res, problem, t0, fault)
+            self._conclude(agent, k, res, problem, e_init, t0, fault)
             return
 
         def later() -> None:
             if self.offline[agent.index]:  # it went offline meanwhile: nothing comes of it
                 return
             self.advance_to_now()
-            self._conclude(agent, k, res, problem, t0, fault)
+            self._conclude(agent, k, res, problem, e_init, t0, fault)
             self.apply_slots()
 
         self.kernel.call_at(self.kernel.now_ms + compute, Priority.MMPC, later)
 
-    def _conclude(self, agent: GerAgent, k: int, res: MmpcResult, problem: MmpcProblem,
-                  t0: int, fault: int | None = None) -> None:  # fmt: skip
+    def _conclude(self, agent: GerAgent, k: int, res: MmpcResult, problem: MmpcProblem | None,
+                  e_init: float, t0: int, fault: int | None = None) -> None:  # fmt: skip
         """The solve's outcome takes effect: its plan, or the plan kept after a failure;
-        a master sends its slaves the plan in force."""
+        a master sends its slaves the plan in force.  ``problem``: the problem solved from
+        the energy ``e_init`` (None where the worker solved it and it succeeded)."""
         i, now = agent.index, self.kernel.now_ms
         if agent.plan is not None and t0 < self.plans.t0_ms[i]:
             # A slower solve of an earlier period (compute times with jitter): superseded.
             self.mmpc_superseded += 1
             return
         if res.success:
-            self._put_in_force(agent, res, t0, problem.e_init, k)
+            self._put_in_force(agent, res, t0, e_init, k)
         elif agent.plan is not None:
             slot = int(self.plans.slot[i])
             self._log_failure(i, now, res.message,
                               f"the plan of t = {int(self.plans.t0_ms[i])} ms, shifted by "
                               f"{slot} slot{'' if slot == 1 else 's'}", fault)  # fmt: skip
         else:
+            assert problem is not None
             self._log_failure(i, now, res.message, "the nominal plan (ports at P_ref)", fault)
             self._put_in_force(agent, nominal_plan(problem, f"after: {res.message}"), t0,
-                               problem.e_init, k)  # fmt: skip
+                               e_init, k)  # fmt: skip
         if agent.role == "master":
             self._send_plans(agent, k)
 

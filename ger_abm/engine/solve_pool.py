@@ -5,22 +5,28 @@ every master's and every master-less slave's at the tick, a slave's with masters
 its last master's plan is sent (the plan it will solve with is in the message).  The
 engine hands them to a worker process (:mod:`ger_abm._solve_worker`), which solves them by
 the closed forms (:func:`ger_abm.control.mmpc.solve_closed_form`, a pure function of the
-problem) from the end of each batch while the engine goes on from its front; when the
-engine comes to solve one, it takes the worker's result if the problem it poses is the
-one handed over, to the last bit (:meth:`MmpcProblem.identical`), else it solves it itself.
-The worker's result is the engine's own, bit for bit (but ``solve_time_s``), so a run is
-the same with or without the worker; what the closed forms cannot prove goes to the
-engine's own QPs and solver caches, as it would without the worker.
+problem) in the order the engine will take them; when the engine comes to solve one, it
+takes the worker's result if the problem it poses is the one handed over, to the last bit
+(:meth:`MmpcProblem.identical`, or equal :func:`~ger_abm.control.source.problem_key` for a
+problem handed over as its agent's source and key, which the worker builds with the
+engine's own builder), else it solves it itself.  The worker's result is the engine's own,
+bit for bit (but ``solve_time_s``), so a run is the same with or without the worker; what
+the closed forms cannot prove goes to the engine's own QPs and solver caches, as it would
+without the worker.
 
-Nothing waits on the worker but a problem it has started (which it solves together with
-the others of its chunk, up to :data:`~ger_abm._solve_worker.SOLVE_CHUNK` closed forms,
-never more than half of what is left of a batch): the engine claims what it reaches
-first, and the worker drops the rest of a batch there.  Messages to the worker are
-written without waiting (what a full pipe cannot take goes with the engine's next call to
-the pool), so the engine never blocks on a pipe; a worker that fails or does not answer is
-given up (the engine solves everything, with a warning).
+The engine waits only on a problem the worker has started or will start next (which it
+solves together with the others of its chunk, up to
+:data:`~ger_abm._solve_worker.SOLVE_CHUNK` closed forms, never more than half of what is
+left of a batch), and while it waits it claims problems from the back of what is handed
+over and solves them itself, by the same batched closed forms
+(:func:`~ger_abm.control.mmpc.solve_closed_forms`), as long as the worker alone would
+still be at them when the engine came to them (:data:`AHEAD_RATIO`): the two meet in the
+middle.  A problem the worker has not reached when the engine needs it, the engine claims
+and solves.  Messages to the worker are written without waiting (what a full pipe cannot
+take goes with the engine's next call to the pool), so the engine never blocks on a pipe;
+a worker that fails or does not answer is given up (the engine solves everything, with a
+warning).
 """
-
 from __future__ import annotations
 
 import logging
@@ -28,13 +34,16 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ger_abm._solve_worker import Frames, is_packed, pack, unpack
+from ger_abm.control.mmpc import solve_closed_forms
 from ger_abm.control.problem import MmpcProblem, MmpcResult
+from ger_abm.control.source import ProblemKey, ProblemSource
 
 log = logging.getLogger(__name__)
 
@@ -48,8 +57,30 @@ STUCK_S = 30.0
 #: s: the engine waits this long at most for a problem the worker has started, then solves
 #: it itself (a chunk of closed forms takes milliseconds)
 WAIT_S = 1.0
+#: problems the engine solves together from the queue's back while it waits on the worker
+#: (a few milliseconds: it looks again for the result it waits on after each such chunk)
+AHEAD_CHUNK = 8
+#: entries behind the queue's front past which :meth:`SolvePool.submit` drops them
+_TRIM = 4096
+#: what the engine's taking one result costs, as a share of the worker's solving it (about
+#: 70 against 300 us at 1,000 GERs): :meth:`SolvePool._worth_solving_ahead`
+AHEAD_RATIO = 0.25
 #: bytes: a worker that leaves this much unread is given up (it does not read its pipe)
 UNREAD_BYTES = 64 << 20
+
+
+#: a problem handed over by its source and key (:meth:`SolvePool.submit`)
+Posed = tuple[ProblemSource, ProblemKey]
+
+
+def _same(posed: MmpcProblem | ProblemKey, handed: MmpcProblem | ProblemKey) -> bool:
+    """Whether the problem posed is the one handed over: the same object, two problems
+    :meth:`~MmpcProblem.identical`, or equal problem keys (of the agent's one source)."""
+    if posed is handed:
+        return True
+    if isinstance(posed, MmpcProblem):
+        return isinstance(handed, MmpcProblem) and posed.identical(handed)
+    return not isinstance(handed, MmpcProblem) and posed == handed
 
 
 def _widen(fd: int) -> None:
@@ -71,7 +102,15 @@ class SolvePool:
     def __init__(self, gap_rel: float = 1e-4, gap_abs: float = 1e-3) -> None:
         self.gap_rel, self.gap_abs = float(gap_rel), float(gap_abs)
         self._seq = 0
-        self._pending: dict[int, tuple[int, Any, MmpcProblem]] = {}  # agent -> (seq, key, problem)
+        # agent -> (seq, key, the problem or its problem key)
+        self._pending: dict[int, tuple[int, Any, MmpcProblem | ProblemKey]] = {}
+        self._sources: dict[int, ProblemSource] = {}  # the agents' sources the worker holds
+        # (seq, agent) in the order handed over: the worker solves from the front, the
+        # engine (while it waits) from the back; _front: nothing before it is open
+        self._queue: list[tuple[int, int]] = []
+        self._front = 0
+        # seqs the engine solved ahead: the result, None (the QPs must), or what raised
+        self._own: dict[int, MmpcResult | str | None] = {}
         # (a result as the worker packed it, None: the QPs must solve it, or an exception's text)
         self._results: dict[int, tuple[Any, ...] | str | None] = {}
         self._started: set[int] = set()
@@ -93,11 +132,14 @@ class SolvePool:
         #: engine's own solve meets it too), waited out (started but not done in WAIT_S);
         #: the worker's CPU seconds; the engine's seconds waiting on a problem the worker
         #: had started; the problems of chunks whose batched solve raised in the worker
-        #: (``batch_failed``: solved there one by one, the same results)
+        #: (``batch_failed``: solved there one by one, the same results); the problems
+        #: the engine solved ahead while it waited (``ahead``, taken from there when it
+        #: came to them) and its seconds solving them (``ahead_s``, within ``wait_s``)
         self.stats: dict[str, float] = {"submitted": 0, "taken": 0, "claimed": 0,
                                         "mismatched": 0, "to_qps": 0, "failed": 0,
                                         "waited_out": 0, "worker_cpu_s": 0.0, "wait_s": 0.0,
-                                        "worker_peak_rss_mb": 0.0, "batch_failed": 0.0}  # fmt: skip
+                                        "worker_peak_rss_mb": 0.0, "batch_failed": 0.0,
+                                        "ahead": 0, "ahead_s": 0.0}  # fmt: skip
         #: the first exception of the worker's batched closed forms (None: none raised);
         #: ``stats["batch_failed"]`` counts the problems of such batches (solved one by one)
         self.batch_failure: str | None = None
@@ -188,6 +230,10 @@ class SolvePool:
         self._results.clear()
         self._started.clear()
         self._mine.clear()
+        self._sources.clear()
+        self._queue.clear()
+        self._front = 0
+        self._own.clear()
 
     def _give_up(self, why: str) -> None:
         """The worker is no use (it failed, hangs, or runs other code): kill it; the
@@ -219,13 +265,14 @@ class SolvePool:
         kind = msg[0]
         self._heard = time.perf_counter()
         if kind == "done":
-            seq = msg[1]
-            self._started.discard(seq)
-            self.stats["worker_cpu_s"] += msg[3]
-            if seq in self._mine:
-                self._mine.discard(seq)
-            else:
-                self._results[seq] = msg[2]
+            started, mine, results = self._started, self._mine, self._results
+            for seq, result in msg[1]:
+                started.discard(seq)
+                if seq in mine:
+                    mine.discard(seq)
+                else:
+                    results[seq] = result
+            self.stats["worker_cpu_s"] += msg[2]
         elif kind == "batch_failed":  # its problems were solved one by one: results stand
             self.stats["batch_failed"] += msg[2]
             if self.batch_failure is None:
@@ -244,8 +291,8 @@ class SolvePool:
             else:
                 self._mine = {seq for seq in mine if seq >= msg[2]}
         elif kind == "start":
-            if msg[1] not in self._mine:
-                self._started.add(msg[1])
+            mine = self._mine
+            self._started.update(seq for seq in msg[1] if seq not in mine)
         elif kind == "hello":
             import ger_abm
 
@@ -285,16 +332,26 @@ class SolvePool:
 
     # ------------------------------------------------------------------ the engine's side
 
-    def submit(self, items: list[tuple[int, Any, MmpcProblem]]) -> None:
+    def submit(self, items: Sequence[tuple[int, Any, MmpcProblem | Posed]]) -> None:
         """Hand over ``(agent, key, problem)`` items, in the order the engine expects to
         solve them; ``key`` says which of the agent's solves it is (a later item of the
-        same agent replaces an earlier one)."""
+        same agent replaces an earlier one).  A problem goes packed, or as ``(source,
+        problem key)`` (:mod:`ger_abm.control.source`): the worker is handed the agent's
+        source once and builds the problem from its key, the engine's own build, bit for
+        bit (:meth:`take` then compares keys)."""
         if self._proc is None or self.dead:
             return
         if not self.ready or not items:
             return
         if self._seq == self._through:  # it had nothing to do: its silence starts now
             self._heard = time.perf_counter()
+        q, i = self._queue, self._front
+        while i < len(q) and not self._open(*q[i]):  # (nothing before it is open)
+            i += 1
+        if i > _TRIM and 2 * i > len(q):  # what lies behind, dropped
+            del q[:i]
+            i = 0
+        self._front = i
         batch, stale = [], []
         for agent, key, problem in items:
             old = self._pending.get(agent)
@@ -302,8 +359,19 @@ class SolvePool:
                 stale.append(old[0])
             seq = self._seq
             self._seq += 1
-            self._pending[agent] = (seq, key, problem)
-            batch.append((seq, pack(problem)))
+            self._queue.append((seq, agent))
+            if isinstance(problem, MmpcProblem):
+                self._pending[agent] = (seq, key, problem)
+                batch.append((seq, pack(problem)))
+            else:
+                source, posed = problem
+                if self._sources.get(agent) is not source:
+                    self._sources[agent] = source
+                    self._send(("source", agent, source))
+                    if self.dead:  # (it gave up: nothing more to hand over)
+                        return
+                self._pending[agent] = (seq, key, posed)
+                batch.append((seq, ("posed", agent, posed)))
         for seq in stale:
             self._release(seq)
         if stale:
@@ -314,32 +382,51 @@ class SolvePool:
     def _release(self, seq: int) -> None:
         """The engine will not take ``seq``'s result: drop it, or mark it to be dropped
         (unless the worker is done with it: nothing more will come of it)."""
+        if self._own.pop(seq, MISS) is not MISS:  # (claimed when solved ahead)
+            return
         if self._results.pop(seq, MISS) is MISS and seq >= self._through:
             self._mine.add(seq)
             self._started.discard(seq)
 
-    def take(self, agent: int, key: Any, problem: MmpcProblem) -> MmpcResult | object:
-        """The worker's result for the problem ``agent`` poses now (its solve ``key``), or
+    def take(self, agent: int, key: Any, problem: MmpcProblem | ProblemKey) -> MmpcResult | object:
+        """The worker's result for the problem ``agent`` poses now (its solve ``key``; the
+        problem itself, or its problem key where it was handed over as one), or
         :data:`MISS`: the engine solves it itself (nothing was handed over for it, it was
         not this problem, the worker had not started it, or the QPs must solve it)."""
         spec = self._pending.pop(agent, None)
         if spec is None:
             return MISS
         seq, want, handed = spec
-        if want != key or (problem is not handed and not problem.identical(handed)):
+        if want != key or not _same(problem, handed):
             self.stats["mismatched"] += 1
             self._claim(seq)
             return MISS
+        if seq in self._own:  # solved ahead, while the engine waited on another
+            res = self._own.pop(seq)
+            if isinstance(res, MmpcResult):
+                self.stats["ahead"] += 1
+                return res
+            self.stats["to_qps" if res is None else "failed"] += 1
+            return MISS
         if seq not in self._results:  # (else nothing to read for it: no system call)
             self._drain()
-        if seq not in self._results and seq in self._started:
+        if seq not in self._results and (seq in self._started or self._next_for_worker(seq)):
+            # Wait for it, solving problems from the queue's back meanwhile (the worker
+            # works from its front: they meet in the middle).
             t0 = time.perf_counter()
-            while seq not in self._results and seq in self._started and not self.dead:
-                left = WAIT_S - (time.perf_counter() - t0)
-                if left <= 0:
+            ahead = 0.0
+            while seq not in self._results and not self.dead:
+                t1 = time.perf_counter()
+                if self._worth_solving_ahead() and self._solve_ahead():
+                    ahead += time.perf_counter() - t1
+                    self._drain()
+                    continue
+                left = WAIT_S - (t1 - t0 - ahead)
+                if left <= 0 or not (seq in self._started or self._next_for_worker(seq)):
                     break
                 self._drain(block=True, timeout=left)
             self.stats["wait_s"] += time.perf_counter() - t0
+            self.stats["ahead_s"] += ahead
         if seq in self._results:
             result = self._results.pop(seq)
             if is_packed(result):
@@ -358,6 +445,80 @@ class SolvePool:
         self._claim(seq)
         return MISS
 
+    def _open(self, seq: int, agent: int) -> bool:
+        """Whether ``seq`` is handed over and waits: the engine's to take, nobody's result
+        yet, not started by the worker, not claimed."""
+        spec = self._pending.get(agent)
+        return (spec is not None and spec[0] == seq and seq not in self._results
+                and seq not in self._started and seq not in self._mine
+                and seq not in self._own)  # fmt: skip
+
+    def _next_for_worker(self, seq: int) -> bool:
+        """Whether ``seq`` (just taken from the pending) is the next the worker will start:
+        nothing before it in the queue is open (the worker goes through it in order)."""
+        q, i = self._queue, self._front
+        while i < len(q):
+            s, agent = q[i]
+            if s == seq:
+                self._front = i
+                return not self.dead
+            if self._open(s, agent):
+                self._front = i
+                return False
+            i += 1
+        self._front = i
+        return False
+
+    def _worth_solving_ahead(self) -> bool:
+        """Whether the worker alone would still be solving the queue's open problems when
+        the engine is through taking the rest (each taken costs the engine about
+        :data:`AHEAD_RATIO` of a solve): else the engine would solve problems the worker
+        would have had done by the time it came to them, and the worker wait idle."""
+        waiting = len(self._queue) - self._front  # from the one waited on to the back
+        open_ = waiting - len(self._results) - len(self._started)
+        return open_ > AHEAD_RATIO * (waiting + len(self._own))
+
+    def _solve_ahead(self) -> bool:
+        """Claim up to :data:`AHEAD_CHUNK` open problems from the queue's back and solve
+        them here, by the worker's own closed forms (the same results); whether there
+        were any (none: the worker has reached the back)."""
+        q = self._queue
+        picked: list[tuple[int, int]] = []
+        # (never the entry at the front: it may be the one waited on, which is no longer
+        # pending and so not open, and the worker's next)
+        while q and len(picked) < AHEAD_CHUNK and len(q) > self._front + 1:
+            seq, agent = q[-1]
+            if seq in self._started:
+                break  # the worker is there: nothing is open before it either
+            q.pop()
+            if self._open(seq, agent):
+                picked.append((seq, agent))
+        if not picked:
+            return False
+        seqs = [seq for seq, _ in picked]
+        handed = [(seq, agent, self._pending[agent][2]) for seq, agent in picked]
+        self._mine.update(seqs)  # (the worker skips them; a result of its own is dropped)
+        self._send(("claim", seqs))
+        if self.dead:  # (the claim found the worker gone: the engine solves everything)
+            return False
+        problems, solved = [], []
+        for seq, agent, posed in handed:
+            try:
+                problems.append(posed if isinstance(posed, MmpcProblem)
+                                else self._sources[agent].problem_of(posed))  # fmt: skip
+                solved.append(seq)
+            except Exception as exc:  # (the engine's own build meets it when it poses it)
+                self._own[seq] = f"{type(exc).__name__}: {exc}"
+        try:
+            results: list[MmpcResult | None] = solve_closed_forms(problems, self.gap_rel,
+                                                                  self.gap_abs)  # fmt: skip
+        except Exception as exc:  # (the engine's own solve of each will meet it, or not)
+            log.debug("the closed forms raised on problems solved ahead: %s", exc)
+            results = [None] * len(problems)
+        for seq, res in zip(solved, results, strict=True):
+            self._own[seq] = res
+        return True
+
     def _claim(self, seq: int) -> None:
         self._release(seq)
         if not self.dead and seq >= self._through:
@@ -369,7 +530,8 @@ class SolvePool:
         deadline = time.perf_counter() + timeout
         while not self.dead and time.perf_counter() < deadline:
             self._drain()
-            if all(seq in self._results for seq, _, _ in self._pending.values()):
+            if all(seq in self._results or seq in self._own
+                   for seq, _, _ in self._pending.values()):  # fmt: skip
                 return True
             self._drain(block=True)
         return False

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import pickle
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from ger_abm.engine import GridModel, LinkSpec, NetworkScenario
@@ -46,9 +48,11 @@ def test_the_meshed_network_with_and_without_the_worker() -> None:
     serial, none = run(sc, 0)
     spec, stats = run(sc, 1)
     assert none is None and stats is not None
-    # How many the worker solves first depends on the machine's load (about 550 of the
-    # 800 alone, 399 under a test run beside it): that it took some is what counts here.
-    assert stats["taken"] > 0 and stats["taken"] + stats["claimed"] + stats["to_qps"] == 800, stats
+    # How many the worker solves first depends on the machine's load (424 of the 800, and
+    # 375 solved ahead by the engine while it waited, alone): that some were is what
+    # counts here.
+    assert stats["taken"] + stats["ahead"] > 0, stats
+    assert stats["taken"] + stats["ahead"] + stats["claimed"] + stats["to_qps"] == 800, stats
     assert stats["mismatched"] == 0
     assert_same_run(serial, spec)
 
@@ -102,23 +106,40 @@ def test_a_model_never_run_starts_no_worker() -> None:
     assert pool._proc is None and pool.stats["worker_peak_rss_mb"] > 10
 
 
-def test_a_tick_s_problems_reach_the_worker_from_the_back_in_growing_batches() -> None:
-    """The worker takes its batches in turn, each from its end, and the engine solves
-    from the list's front: so the list's last 8 problems go first (the worker starts on
-    them while the engine builds the rest), then the 16 before them, and so on."""
+def test_a_tick_s_problems_reach_the_worker_posed_by_their_sources_and_keys() -> None:
+    """A tick's problems go in one batch, in the order the engine solves them (the worker
+    solves them in that order), each as its agent's source and problem key: what the worker
+    builds from them is the engine's own problem, bit for bit, and the engine builds
+    none of them."""
 
     class Recorder:
         def __init__(self) -> None:
-            self.batches: list[list[int]] = []
+            self.batches: list[list[tuple[int, Any, Any]]] = []
 
         def submit(self, items: list[tuple[int, Any, Any]]) -> None:
-            self.batches.append([agent for agent, _, _ in items])
+            self.batches.append(items)
 
     model = GridModel(mesh(40, 0.25), solve_workers=0)
     rec = Recorder()
     model.solve_pool = rec  # type: ignore[assignment]
     agents = list(range(3, 40))  # 37 of them
-    model._speculate(agents, 0, model.fleet.e_b.copy(), dict.fromkeys(agents, 0))
-    assert [len(b) for b in rec.batches] == [8, 16, 13]
-    assert rec.batches[0] == agents[-8:]
-    assert [a for b in reversed(rec.batches) for a in b] == agents  # each batch in order
+    e_read = model.fleet.e_b.copy()
+    built = []
+    for a in model.ger_agents:
+        real = a.mmpc_problem
+
+        def spy(*args: Any, _real: Any = real) -> Any:
+            built.append(args)
+            return _real(*args)
+
+        a.mmpc_problem = spy  # type: ignore[method-assign]
+    model._speculate(agents, 0, e_read, dict.fromkeys(agents, 0))
+    assert len(rec.batches) == 1 and [i for i, _, _ in rec.batches[0]] == agents
+    assert not built
+    slots = np.arange(model.scenario.horizon)
+    for i, key, (source, posed) in rec.batches[0]:
+        agent = model.ger_agents[i]
+        assert key == (0, 0) and source is agent.source
+        assert posed == agent.problem_key(slots, float(e_read[i]), {})
+        mine = agent.source.problem(slots, float(e_read[i]), {}, {}, None)
+        assert pickle.loads(pickle.dumps(source)).problem_of(posed).identical(mine)
