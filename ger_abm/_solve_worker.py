@@ -31,8 +31,8 @@ To the engine:
 
 Order: the oldest batch first, each from its front (the order the engine takes the results
 in), in chunks of up to :data:`SOLVE_CHUNK`, skipping what the engine has claimed (it
-solves those itself: from a batch's end while it waits on the worker, or one the worker
-has not reached when the engine needs it); a batch is dropped when the worker is through
+solves those itself: from the back of all it has handed over, while it waits on the
+worker, or one the worker has not reached when the engine needs it); a batch is dropped when the worker is through
 with it.
 """
 
@@ -303,7 +303,7 @@ def serve(pipe: Frames) -> None:
         collector.restore()  # (the process ends; in a thread of a test, it goes on)
 
 
-#: problems the worker solves together (from a batch's end towards its front): each of
+#: problems the worker solves together (from where it is in a batch towards its end): each of
 #: them is reported started before, and done after, the whole chunk
 SOLVE_CHUNK = 16
 

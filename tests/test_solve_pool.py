@@ -556,7 +556,9 @@ def _posed_items() -> tuple[list[tuple[int, str, tuple[object, object]]], list[M
     return items, want
 
 
-def test_problems_posed_by_source_and_key_are_solved_as_the_agents_own(pool: SolvePool) -> None:
+def test_problems_posed_by_source_and_key_are_solved_as_the_agents_own(
+    pool: SolvePool, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Handed over as (source, key): the worker builds each agent's problem and the results
     taken (from the worker or solved ahead) are solve_mmpc's of the agent's own problem;
     each source crosses once; a key that cannot be built is the engine's to meet."""
@@ -564,9 +566,16 @@ def test_problems_posed_by_source_and_key_are_solved_as_the_agents_own(pool: Sol
     source, key = items[5][2]
     bad = (key[0], float(source.e_max + 1.0).hex(), *key[2:])  # type: ignore[index]
     items[5] = (5, "k", (source, bad))
+    import pickle
+
     sent = []
-    real = pool._send
-    pool._send = lambda msg: (sent.append(msg[0]), real(msg))  # type: ignore[method-assign]
+    real = Frames.post
+
+    def post(self: Frames, data: bytes) -> None:  # (Frames is not compiled: it can be spied)
+        sent.append(pickle.loads(data[4:])[0])
+        real(self, data)
+
+    monkeypatch.setattr(Frames, "post", post)
     pool.submit(items)
     got = [pool.take(i, "k", items[i][2][1]) for i in range(len(items))]
     assert sent.count("source") == len(items) and got[5] is MISS and pool.stats["failed"] == 1
@@ -605,3 +614,25 @@ def test_the_queue_stays_bounded_over_a_long_run(pool: SolvePool,
         assert pool.settle(60.0)  # the worker ahead: the engine never waits
         assert all(isinstance(pool.take(i, "k", p), MmpcResult) for i, p in enumerate(probs))
     assert not pool._own and not pool._pending and not pool._results
+
+
+def test_a_batch_larger_than_the_pipe_reaches_the_worker_while_the_engine_waits(
+    pool: SolvePool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """What the pipe cannot take at once is written as the worker reads, while the engine
+    waits on the batch's first result (not only at the engine's next call to the pool)."""
+    import pickle
+    import time
+
+    import ger_abm.engine.solve_pool as sp
+
+    monkeypatch.setattr(sp, "AHEAD_RATIO", 1e9)  # (it waits: nothing solved ahead)
+    probs = [random_slave(s % 50) for s in range(3000)]
+    size = len(pickle.dumps([pack(p) for p in probs]))
+    assert size > 2 * sp._PIPE_BYTES  # (more than the pipe holds)
+    pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+    assert pool._outbox is not None and pool._outbox.unwritten > 0
+    t0 = time.perf_counter()
+    first = pool.take(0, "k", probs[0])
+    assert isinstance(first, MmpcResult), pool.stats
+    assert time.perf_counter() - t0 < 0.5 and pool.stats["waited_out"] == 0

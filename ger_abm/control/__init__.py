@@ -9,6 +9,7 @@ Equation   What                                            Where
 (2)-(10)   exact: Clarabel QP + branch and bound (proven)  :mod:`.exact`
 (2)-(10)   exact: closed forms, proven by their duals      :mod:`.lagrange`
 (2)-(10)   pymoo GA, feasible by construction              :mod:`.ga`
+(2)-(10)   a GER's problem built from its data (and key)   :mod:`.source`
 (11)-(15)  shift to ME_ref, UC                             :mod:`.shift`
 (16)-(17)  dE_ref, m_a; Tables 1-2; Fig. 11                :mod:`.fuzzy`
 (18)       clip of NP_c to P_c                             :mod:`.compensation`

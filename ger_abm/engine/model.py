@@ -900,7 +900,8 @@ class GridModel(mesa.Model):
                   e_init: float, t0: int, fault: int | None = None) -> None:  # fmt: skip
         """The solve's outcome takes effect: its plan, or the plan kept after a failure;
         a master sends its slaves the plan in force.  ``problem``: the problem solved from
-        the energy ``e_init`` (None where the worker solved it and it succeeded)."""
+        the energy ``e_init`` (None where the solve pool's result was taken, the worker's
+        or solved ahead, and it succeeded)."""
         i, now = agent.index, self.kernel.now_ms
         if agent.plan is not None and t0 < self.plans.t0_ms[i]:
             # A slower solve of an earlier period (compute times with jitter): superseded.

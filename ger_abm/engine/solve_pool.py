@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import logging
 import os
+import select
 import subprocess
 import sys
 import time
@@ -54,8 +55,9 @@ _PIPE_BYTES = 1 << 20
 _F_SETPIPE_SZ = 1031
 #: s: a worker that has not answered this long, with work handed over, is given up
 STUCK_S = 30.0
-#: s: the engine waits this long at most for a problem the worker has started, then solves
-#: it itself (a chunk of closed forms takes milliseconds)
+#: s: the engine waits this long at most (beside the time it spends solving ahead) for a
+#: problem the worker has started or starts next, then solves it itself (a chunk of closed
+#: forms takes milliseconds)
 WAIT_S = 1.0
 #: problems the engine solves together from the queue's back while it waits on the worker
 #: (a few milliseconds: it looks again for the result it waits on after each such chunk)
@@ -127,11 +129,12 @@ class SolvePool:
         #: raised it; ``gc_frozen``: the objects it froze)
         self.worker_info: dict[str, Any] = {}
         #: counters: problems handed over, taken from the worker, solved by the engine
-        #: (claimed before the worker got to them), mismatched (the problem posed was not
-        #: the one handed over), left to the QPs, failed in the worker (an exception: the
-        #: engine's own solve meets it too), waited out (started but not done in WAIT_S);
-        #: the worker's CPU seconds; the engine's seconds waiting on a problem the worker
-        #: had started; the problems of chunks whose batched solve raised in the worker
+        #: (claimed: neither started nor next when the engine came to them, or waited on
+        #: as the next and not started in WAIT_S), mismatched (the problem posed was not
+        #: the one handed over), left to the QPs, failed (an exception in the worker, or
+        #: in building it ahead: the engine's own solve meets it too), waited out
+        #: (started but not done in WAIT_S); the worker's CPU seconds; the engine's seconds
+        #: waiting on a problem the worker had started or starts next; the problems of chunks whose batched solve raised in the worker
         #: (``batch_failed``: solved there one by one, the same results); the problems
         #: the engine solved ahead while it waited (``ahead``, taken from there when it
         #: came to them) and its seconds solving them (``ahead_s``, within ``wait_s``)
@@ -318,9 +321,18 @@ class SolvePool:
         if inbox is None or self.dead:
             return
         try:
-            if self._outbox is not None:
-                self._outbox.flush()
-            msgs = inbox.read(block, timeout=timeout)
+            outbox = self._outbox
+            if outbox is not None:
+                outbox.flush()
+                if block and outbox.unwritten:  # what it waits on may lie behind that
+                    msgs = inbox.read()
+                    if not msgs:
+                        timeout = self._write_while_waiting(timeout)
+                        msgs = inbox.read(True, timeout=timeout)
+                else:
+                    msgs = inbox.read(block, timeout=timeout)
+            else:
+                msgs = inbox.read(block, timeout=timeout)
             for msg in msgs:
                 self._handle(msg)
         except (EOFError, OSError) as exc:
@@ -329,6 +341,25 @@ class SolvePool:
         if (not msgs and self._seq > self._through and self._ready
                 and time.perf_counter() - self._heard > STUCK_S):  # fmt: skip
             self._give_up(f"the solve worker has not answered for {STUCK_S:g} s")
+
+    def _write_while_waiting(self, timeout: float) -> float:
+        """Write what is posted as the pipe takes it, until the worker says something or
+        ``timeout`` s pass (a batch posted behind many sources, say, is not left unwritten
+        while the engine waits for an answer to it); the time left."""
+        inbox, outbox = self._inbox, self._outbox
+        assert inbox is not None and outbox is not None
+        assert inbox.read_fd is not None and outbox.write_fd is not None
+        deadline = time.perf_counter() + timeout
+        while outbox.unwritten:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return 0.0
+            readable, writable, _ = select.select([inbox.read_fd], [outbox.write_fd], [], left)
+            if writable:
+                outbox.flush()
+            if readable:
+                break
+        return max(deadline - time.perf_counter(), 0.0)
 
     # ------------------------------------------------------------------ the engine's side
 
@@ -390,9 +421,10 @@ class SolvePool:
 
     def take(self, agent: int, key: Any, problem: MmpcProblem | ProblemKey) -> MmpcResult | object:
         """The worker's result for the problem ``agent`` poses now (its solve ``key``; the
-        problem itself, or its problem key where it was handed over as one), or
-        :data:`MISS`: the engine solves it itself (nothing was handed over for it, it was
-        not this problem, the worker had not started it, or the QPs must solve it)."""
+        problem itself, or its problem key where it was handed over as one), or the
+        engine's own, solved ahead while it waited on another, or :data:`MISS`: the engine
+        solves it itself (nothing was handed over for it, it was not this problem, the
+        worker had not reached it, or the QPs must solve it)."""
         spec = self._pending.pop(agent, None)
         if spec is None:
             return MISS
