@@ -134,8 +134,9 @@ class SolvePool:
         #: the one handed over), left to the QPs, failed (an exception in the worker, or
         #: in building it ahead: the engine's own solve meets it too), waited out
         #: (started but not done in WAIT_S); the worker's CPU seconds; the engine's seconds
-        #: waiting on a problem the worker had started or starts next; the problems of chunks whose batched solve raised in the worker
-        #: (``batch_failed``: solved there one by one, the same results); the problems
+        #: waiting on a problem the worker had started or starts next; the problems of
+        #: chunks whose batched solve raised in the worker (``batch_failed``: solved there
+        #: one by one, the same results); the problems
         #: the engine solved ahead while it waited (``ahead``, taken from there when it
         #: came to them) and its seconds solving them (``ahead_s``, within ``wait_s``)
         self.stats: dict[str, float] = {"submitted": 0, "taken": 0, "claimed": 0,
@@ -324,13 +325,10 @@ class SolvePool:
             outbox = self._outbox
             if outbox is not None:
                 outbox.flush()
-                if block and outbox.unwritten:  # what it waits on may lie behind that
-                    msgs = inbox.read()
-                    if not msgs:
-                        timeout = self._write_while_waiting(timeout)
-                        msgs = inbox.read(True, timeout=timeout)
-                else:
-                    msgs = inbox.read(block, timeout=timeout)
+            if block and outbox is not None and outbox.unwritten:  # (what it waits on may
+                msgs = inbox.read()  # lie behind that)
+                if not msgs:
+                    msgs = inbox.read(True, timeout=self._write_while_waiting(timeout))
             else:
                 msgs = inbox.read(block, timeout=timeout)
             for msg in msgs:
