@@ -1,9 +1,10 @@
 """The solve worker: a process that solves MMPC problems by their closed forms ahead of the
 engine (:mod:`ger_abm.engine.solve_pool` starts it and holds the protocol's other end).
 
-Run as ``python -m ger_abm._solve_worker READ_FD WRITE_FD``: it reads and writes pickled
-tuples, each framed by its length (:class:`Frames`), on two pipes, and imports only
-:mod:`ger_abm.control` (no engine, no Mesa, no SimPy).
+Run as ``python -m ger_abm._solve_worker READ_FD WRITE_FD [DP_FD]``: it reads and writes
+pickled tuples, each framed by its length (:class:`Frames`), on two pipes, and imports only
+:mod:`ger_abm.control` and :mod:`ger_abm.variation` (no engine, no Mesa, no SimPy);
+``DP_FD`` (-1: none) is the shared memory the variation's blocks go into.
 
 From the engine:
     ``("batch", [(seq, problem), ...], gap_rel, gap_abs)`` problems to solve (each as
@@ -13,6 +14,12 @@ From the engine:
     ``("posed", agent, problem key)``, which the worker builds from the source
     (:meth:`~ger_abm.control.source.ProblemSource.problem_of`: the engine's own build);
     ``("claim", [seq, ...])`` the engine solves these itself: skip them;
+    ``("dp_start", rngs, state, index, blocks, n_s, sig, gain, a, slots)`` the variation
+    (:class:`~ger_abm.variation.DpStream`) from block ``index`` on: its generators, the
+    AR(1) state, its parameters, and ``slots``, the slots of the ring in the shared
+    memory ``DP_FD`` (0: the blocks go whole through the pipe); ``("dp_taken", b)`` the
+    engine has taken every block before ``b`` (the worker computes up to
+    :data:`DP_AHEAD` past it);
     ``("stop",)``: it answers ``("bye", peak_rss_mb)`` (its own peak, ``VmHWM``) and ends.
 To the engine:
     ``("hello", info)`` once, at the start (its ``ger_abm`` and numpy, so the engine can
@@ -24,7 +31,9 @@ To the engine:
     :class:`~ger_abm.control.problem.MmpcResult` packed, None where the closed forms do not
     prove a plan and the QPs must, or the text of an exception the solve raised; ``cpu_s``
     the chunk's CPU seconds): one message a chunk, not two a problem (the engine unpickles
-    each message it reads); ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
+    each message it reads); ``("dp", b, block)`` block ``b`` of the variation, computed
+    while it had no problem to solve (``block`` None: in slot ``b % slots`` of the ring);
+    ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
     ``range(lo, hi)``, and so with every ``seq < hi``; ``("batch_failed", text, n)`` when
     the batched path (:func:`_solve_chunk`) raised on a chunk of ``n`` problems, solved
     one by one then (the same results): ``text`` its exception.
@@ -224,7 +233,7 @@ class Frames:
         self.read_fd = self.write_fd = None
 
 
-def serve(pipe: Frames) -> None:
+def serve(pipe: Frames, dp_fd: int = -1) -> None:
     """The worker's loop, until ``("stop",)`` or the engine's end of the pipe closes."""
     import numpy as np
 
@@ -238,6 +247,9 @@ def serve(pipe: Frames) -> None:
                          "gc_threshold": gc.get_threshold(), "gc_from": collector.threshold,
                          "gc_frozen": gc.get_freeze_count()}))  # fmt: skip
     batches: deque[list[Any]] = deque()  # [items, next index, gaps]
+    dp: Any = None  # the variation handed over (a DpStream), and how far to compute it
+    dp_limit = dp_end = dp_want = 0
+    ring: Any = None  # the blocks' slots in shared memory (None: whole through the pipe)
     claimed: set[int] = set()
     sources: dict[int, Any] = {}  # agent -> its ProblemSource
 
@@ -250,6 +262,7 @@ def serve(pipe: Frames) -> None:
     through = 0  # every seq below it is done with (batches are handed over and dropped in order)
 
     def take(messages: list[tuple[Any, ...]]) -> bool:
+        nonlocal dp, dp_limit, dp_end, dp_want, ring
         for msg in messages:
             if msg[0] == "stop":
                 pipe.send(("bye", _peak_rss_mb()))
@@ -260,12 +273,41 @@ def serve(pipe: Frames) -> None:
                 sources[msg[1]] = msg[2]
             elif msg[0] == "claim":
                 claimed.update(s for s in msg[1] if s >= through)
+            elif msg[0] == "dp_start":
+                from ger_abm.variation import DpStream
+
+                _, rngs, state, index, blocks, n_s, sig, gain, a, slots = msg
+                dp = DpStream(rngs, n_s, blocks, sig, gain, a, index=index, state=state)
+                dp_limit, dp_end, dp_want = index + DP_AHEAD, blocks, index - 1
+                if slots and dp_fd >= 0:
+                    import mmap
+
+                    shared = mmap.mmap(dp_fd, 8 * slots * n_s * len(rngs))
+                    ring = np.frombuffer(shared, dtype=np.float64).reshape(slots, n_s, len(rngs))
+            elif msg[0] == "dp_taken":
+                dp_limit = max(dp_limit, msg[1] + DP_AHEAD)
+            elif msg[0] == "dp_want":  # the engine waits on it: before the next chunk
+                dp_want = max(dp_want, msg[1])
         return True
 
     try:
         while True:
-            if not take(pipe.read(block=not batches)):
+            # a block of the variation to compute: ahead (to the scenario's end), or one
+            # the engine waits on (past it too)
+            due = dp is not None and dp.index < dp_limit and (dp.index < dp_end
+                                                              or dp.index <= dp_want)  # fmt: skip
+            if not take(pipe.read(block=not batches and not due)):
                 return
+            due = dp is not None and dp.index < dp_limit and (dp.index < dp_end
+                                                              or dp.index <= dp_want)  # fmt: skip
+            if due and (not batches or dp.index <= dp_want):  # (problems first, but a
+                index, block = dp.index, dp.next()  # block the engine waits on)
+                if ring is None:
+                    pipe.send(("dp", index, block))
+                else:  # (the engine has taken the block this slot held: dp_limit)
+                    ring[index % ring.shape[0]] = block
+                    pipe.send(("dp", index, None))
+                continue
             if not batches:
                 continue
             batch = batches[0]
@@ -302,6 +344,10 @@ def serve(pipe: Frames) -> None:
     finally:
         collector.restore()  # (the process ends; in a thread of a test, it goes on)
 
+
+#: blocks of the variation (3 min each) the worker computes ahead of the last the engine
+#: took: past the next MMPC tick, when it has problems to solve first
+DP_AHEAD = 6
 
 #: problems the worker solves together (from where it is in a batch towards its end): each of
 #: them is reported started before, and done after, the whole chunk
@@ -355,7 +401,7 @@ def _peak_rss_mb() -> float:
 
 
 def main(argv: list[str]) -> None:
-    serve(Frames(int(argv[0]), int(argv[1])))
+    serve(Frames(int(argv[0]), int(argv[1])), int(argv[2]) if len(argv) > 2 else -1)
 
 
 if __name__ == "__main__":

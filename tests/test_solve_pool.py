@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -636,3 +637,107 @@ def test_a_batch_larger_than_the_pipe_reaches_the_worker_while_the_engine_waits(
     first = pool.take(0, "k", probs[0])
     assert isinstance(first, MmpcResult), pool.stats
     assert time.perf_counter() - t0 < 0.5 and pool.stats["waited_out"] == 0
+
+
+def _dp_stream(n: int, seed: int = 4) -> Any:
+    from ger_abm.variation import DpStream
+
+    seeds = np.random.SeedSequence(seed).spawn(n)
+    sig = np.linspace(1.0, 20.0, n)
+    a = np.exp(-1.0 / np.linspace(2.0, 600.0, n))
+    return DpStream([np.random.default_rng(s) for s in seeds], 180, 30, sig,
+                    sig * np.sqrt(1.0 - a**2), a)  # fmt: skip
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_the_worker_computes_the_variation_s_blocks_as_the_engine(
+        shared: bool, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Handed over after its first block, the worker's blocks (through shared memory, or
+    whole through the pipe where there is none) are the engine's own, bit for bit, more
+    of them than it computes ahead; the stream that took them goes on with the next."""
+    if not shared:
+        monkeypatch.delattr(os, "memfd_create", raising=False)
+    ref, stream = _dp_stream(37), _dp_stream(37)
+    want = [ref.next() for _ in range(20)]
+    stream.next()
+    p = SolvePool()
+    p.start()
+    try:
+        assert p.wait_ready(60.0)
+        assert (p._dp_fd >= 0) == shared
+        assert p.dp_start(stream)
+        for b in range(1, 15):
+            got = p.dp_block(b)
+            assert got is not None and got.flags.c_contiguous
+            assert got.tobytes() == want[b].tobytes()
+            stream.took(got)
+        assert p.stats["dp_blocks"] == 14
+    finally:
+        p.close()
+    assert p.dp_block(15) is None  # (closed: the engine computes it)
+    for b in range(15, 20):
+        assert stream.next().tobytes() == want[b].tobytes()
+
+
+def test_a_worker_that_dies_after_the_variation_is_handed_over(pool: SolvePool) -> None:
+    """dp_block finds the worker gone: None, and the stream draws past what it took and
+    goes on with the engine's own values."""
+    ref, stream = _dp_stream(11), _dp_stream(11)
+    want = [ref.next() for _ in range(12)]
+    stream.next()
+    assert pool.dp_start(stream)
+    for b in range(1, 4):
+        got = pool.dp_block(b)
+        assert got is not None
+        stream.took(got)
+    assert pool._proc is not None
+    pool._proc.kill()
+    pool._proc.wait()
+    b = 4
+    while (got := pool.dp_block(b)) is not None:  # (what it sent before it died)
+        assert got.tobytes() == want[b].tobytes()
+        stream.took(got)
+        b += 1
+    assert pool.dead
+    for k in range(b, 12):
+        assert stream.next().tobytes() == want[k].tobytes()
+
+
+def test_the_ring_of_blocks_full_while_the_engine_takes_slowly(pool: SolvePool) -> None:
+    """The engine takes each block only after the worker has filled every slot it may
+    (DP_AHEAD ahead): no slot is written before the engine copied the block it held."""
+    import time
+
+    ref, stream = _dp_stream(23, seed=9), _dp_stream(23, seed=9)
+    want = [ref.next() for _ in range(25)]
+    stream.next()
+    assert pool.dp_start(stream) and pool._dp_ring is not None
+    for b in range(1, 25):
+        time.sleep(0.03)  # (the worker is at its limit again)
+        got = pool.dp_block(b)
+        assert got is not None and got.tobytes() == want[b].tobytes(), b
+        stream.took(got)
+
+
+def test_a_block_past_the_scenario_s_end_is_computed_when_asked(pool: SolvePool) -> None:
+    """The worker computes ahead up to the scenario's last block only; one past it (a run
+    past its end), when the engine waits on it."""
+    from ger_abm.variation import DpStream
+
+    seeds = np.random.SeedSequence(2).spawn(5)
+    sig = np.full(5, 3.0)
+    a = np.full(5, 0.9)
+
+    def stream() -> DpStream:
+        return DpStream([np.random.default_rng(s) for s in seeds], 4, 6, sig,
+                        sig * np.sqrt(1.0 - a**2), a)  # fmt: skip
+
+    ref, s = stream(), stream()
+    want = [ref.next() for _ in range(9)]
+    s.next()
+    assert pool.dp_start(s)
+    for b in range(1, 9):
+        got = pool.dp_block(b)
+        assert got is not None and got.tobytes() == want[b].tobytes(), b
+        s.took(got)
+    assert not pool.dead

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-import ger_abm.engine.model as model_module
+import ger_abm.variation as variation
 from ger_abm.control import FuzzyTracker, delta_e_ref
 from ger_abm.engine import GridModel
 from ger_abm.engine.fleet import ar1_filter
@@ -142,7 +142,7 @@ def test_mixed_policies_and_sources_run_as_the_reference(ahead: int | None,
     """Groups of policies, a dP source, sigma 0; the draws one block at a time (``ahead``
     1) or several blocks a call (3 or 7 blocks ahead, the last call cut at the run's end)."""
     if ahead is not None:
-        monkeypatch.setattr(model_module, "_DRAWS_AHEAD", ahead)
+        monkeypatch.setattr(variation, "DRAWS_AHEAD", ahead)
     sc = _mixed()
     assert_same_run(GridModel(sc).run(until_ms=H), ReferenceModel(sc).run(until_ms=H))
 
@@ -178,29 +178,6 @@ def test_policy_groups_keep_the_order_of_first_agents() -> None:
     one = GridModel(_day())._policy_groups(np.array([3, 1, 4]))
     assert [g.tolist() for g in one] == [[0, 1, 2]]
     assert isinstance(one[0], np.ndarray)
-
-
-@pytest.mark.parametrize("n, n_s, blocks, ahead", [(3, 5, 7, 1), (3, 5, 7, 30), (4, 180, 5, 4 * 180 * 2),
-                                                   (1, 1, 4, 100), (6, 60, 3, 6 * 60 * 50)])  # fmt: skip
-def test_variation_draws_are_the_per_block_calls(n: int, n_s: int, blocks: int, ahead: int,
-                                                 monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
-    """Each block's draws and the first block's start draw are the values of one call per
-    GER and block, in that order, whatever the blocks drawn ahead (and past the end)."""
-    monkeypatch.setattr(model_module, "_DRAWS_AHEAD", ahead)
-    seeds = np.random.SeedSequence(5).spawn(n)
-    draws = model_module._VariationDraws([np.random.default_rng(s) for s in seeds], n_s, blocks)
-    ref_rngs = [np.random.default_rng(s) for s in seeds]
-    for b in range(blocks + 2):  # two past the scenario's end (a run past it)
-        noise, start = draws.block(b == 0)
-        want = np.empty((n_s, n))
-        want_start = np.empty(n if b == 0 else 0)
-        for i, rng in enumerate(ref_rngs):
-            want[:, i] = rng.standard_normal(n_s)
-            if b == 0:
-                want_start[i] = rng.standard_normal()
-        assert noise.flags.c_contiguous and noise.shape == (n_s, n)
-        assert noise.tobytes() == want.tobytes()
-        assert start.tobytes() == want_start.tobytes()
 
 
 @pytest.mark.spies

@@ -127,33 +127,65 @@ def decoupled_plans(
     its own, in the same order: over fewer than 8 ports, or along its (T,) vectors).  A
     plan's P_R is a copy of its own, as decoupled_plan's; its P_B a view of its batch's."""
     out: list[tuple[np.ndarray, np.ndarray, float] | None] = [None] * len(problems)
-    for key, rows in batch_groups(problems).items():
-        if key[0] == "alone":
-            out[rows[0]] = decoupled_plan(problems[rows[0]])
+    for group in decoupled_groups(problems):
+        if isinstance(group, int):
+            out[group] = decoupled_plan(problems[group])
             continue
-        probs = [problems[i] for i in rows]
-        st = _Stacked(probs)
-        p_u = u_layer_power(st.p_u_var, st.p_ref)
-        if key[0] == "slave":
+        for b in np.flatnonzero(group.ok).tolist():
+            out[group.rows[b]] = group.plan(b)
+    return out
+
+
+class DecoupledBatch:
+    """The decoupled plans of one batch of problems (one role and horizon), as
+    :func:`decoupled_groups` finds them: its problems' indices ``rows``, the problems
+    ``probs``, their stack ``st`` (:class:`~ger_abm.control.problem._Stacked`), P_U
+    ``p_u`` (B, T), the plans' P_B ``p_b`` (B, T), their values of (2), their energy ``e``
+    (B, T) by (6)-(7), and ``ok`` (B,): where the plan meets the energy bounds (and, a
+    master's, its ratings), and so is the optimum."""
+
+    __slots__ = ("e", "ok", "p_b", "p_u", "probs", "role", "rows", "st", "value")
+
+    def __init__(self, role: str, rows: list[int], probs: list[MmpcProblem]) -> None:
+        self.role, self.rows, self.probs = role, rows, probs
+        st = self.st = _Stacked(probs)
+        p_u = self.p_u = u_layer_power(st.p_u_var, st.p_ref)
+        if role == "slave":
             assert st.given is not None
             tau = buffer_power_from_balance(st.given, p_u)
             p_b = np.clip(tau, -st.p_bn, st.p_bn)
-            value = np.add.reduce((p_b - tau) ** 2, axis=-1).tolist()
+            self.value = np.add.reduce((p_b - tau) ** 2, axis=-1).tolist()
             ok = np.ones(len(rows), dtype=bool)
         else:
             p_b = buffer_power_from_balance(st.p_ref, p_u)
             ok = ((st.tie_break[:, 0] != 0.0)
                   & ~np.any(np.abs(st.p_ref) > st.p_rn[..., None], axis=(-2, -1))
                   & ~np.any(np.abs(p_b) > st.p_bn, axis=-1))  # fmt: skip
-            value = [0.0] * len(rows)
-        e = energy_trajectory(p_b, st.e_init, st.dt_h, st.eta_ch, st.eta_dis)
+            self.value = [0.0] * len(rows)
+        self.p_b = p_b
+        e = self.e = energy_trajectory(p_b, st.e_init, st.dt_h, st.eta_ch, st.eta_dis)
         # (decoupled_plan's test as it is written: not (min < E_min or max > E_max))
         ok &= ~((np.minimum.reduce(e, axis=-1) < st.e_min[:, 0])
                 | (np.maximum.reduce(e, axis=-1) > st.e_max[:, 0]))  # fmt: skip
-        for b in np.flatnonzero(ok).tolist():
-            pr = probs[b]
-            own = pr.p_r_given if key[0] == "slave" else pr.p_ref
-            out[rows[b]] = (np.array(own, dtype=float), p_b[b], value[b])
+        self.ok = ok
+
+    def plan(self, b: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Row ``b``'s plan as :func:`decoupled_plan` returns it (where ``ok[b]``)."""
+        pr = self.probs[b]
+        own = pr.p_r_given if self.role == "slave" else pr.p_ref
+        return np.array(own, dtype=float), self.p_b[b], self.value[b]
+
+
+def decoupled_groups(problems: Sequence[MmpcProblem]) -> list[DecoupledBatch | int]:
+    """The problems by :func:`~ger_abm.control.problem.batch_groups`: a
+    :class:`DecoupledBatch` per batch, the index of a problem that goes alone (8 ports
+    or more: :func:`decoupled_plan` solves it)."""
+    out: list[DecoupledBatch | int] = []
+    for key, rows in batch_groups(problems).items():
+        if key[0] == "alone":
+            out.append(rows[0])
+        else:
+            out.append(DecoupledBatch(str(key[0]), rows, [problems[i] for i in rows]))
     return out
 
 

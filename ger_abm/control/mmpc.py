@@ -127,32 +127,69 @@ def solve_closed_forms(
     """``[solve_closed_form(p, gap_rel, gap_abs) for p in problems]``, the same results bit
     for bit (but ``solve_time_s``: a batch's time shared among its plans), with the
     decoupled plans (about 70 % of a network's problems) found and finished in batches
-    (:func:`~ger_abm.control.lagrange.decoupled_plans`,
-    :func:`~ger_abm.control.problem.finish_plans`): one pass of numpy calls for the
-    problems of one role and shape, not one per problem."""
+    (:func:`~ger_abm.control.lagrange.decoupled_groups`,
+    :func:`~ger_abm.control.problem.finish_slaves`, :func:`finish_plans`): one pass of
+    numpy calls for the problems of one role and shape, not one per problem; a batch of
+    slaves' plans is finished from the arrays its decoupled test stacked and computed."""
     from ger_abm.control.exact import DECOUPLED_MESSAGE, closed_form_beyond, decoupled_info
-    from ger_abm.control.lagrange import decoupled_plans
+    from ger_abm.control.lagrange import decoupled_groups, decoupled_plan
+    from ger_abm.control.problem import finish_slaves
 
     t0 = time.perf_counter()
-    plans = decoupled_plans(problems)
-    found: list[int] = []
-    outs: list[tuple[Any, ...]] = []
-    for i, (problem, plan) in enumerate(zip(problems, plans, strict=True)):
-        if plan is not None:
-            found.append(i)
-            outs.append((plan[0], plan[1], DECOUPLED_MESSAGE, decoupled_info(problem, plan[2])))
-        else:
-            got = closed_form_beyond(problem, gap_rel, gap_abs)  # (ok, no evaluations)
-            if got is not None:
-                found.append(i)
-                outs.append((got[0], got[1], got[3], got[5]))
     out: list[MmpcResult | None] = [None] * len(problems)
-    if found:
+    found: list[int] = []  # finished by finish_plans
+    outs: list[tuple[Any, ...]] = []
+    direct: list[MmpcResult] = []  # finished with their batch's arrays
+    beyond: list[int] = []
+    for group in decoupled_groups(problems):
+        if isinstance(group, int):
+            plan = decoupled_plan(problems[group])
+            if plan is None:
+                beyond.append(group)
+            else:
+                found.append(group)
+                outs.append((plan[0], plan[1], DECOUPLED_MESSAGE,
+                             decoupled_info(problems[group], plan[2])))  # fmt: skip
+            continue
+        rows, probs = group.rows, group.probs
+        ok = np.flatnonzero(group.ok)
+        beyond += [rows[b] for b in np.flatnonzero(~group.ok).tolist()]
+        if group.role != "slave" or not ok.size:
+            for b in ok.tolist():
+                plan = group.plan(b)
+                found.append(rows[b])
+                outs.append((plan[0], plan[1], DECOUPLED_MESSAGE,
+                             decoupled_info(probs[b], plan[2])))  # fmt: skip
+            continue
+        st, sub = group.st.take(ok), [probs[b] for b in ok.tolist()]
+        given = [p.p_r_given for p in sub]
+        assert st.given is not None and not any(g is None for g in given)
+        infos = [decoupled_info(probs[b], group.value[b]) for b in ok.tolist()]
+        done = finish_slaves(sub, st, st.given, group.p_b[ok], group.p_u[ok], group.e[ok],
+                             given, [DECOUPLED_MESSAGE] * len(sub),  # type: ignore[arg-type]
+                             infos, method="exact", solve_time_s=0.0)  # fmt: skip
+        for b, info, res in zip(ok.tolist(), infos, done, strict=True):
+            if res is None:  # J not 0 everywhere: finish_plan finishes it
+                plan = group.plan(b)
+                found.append(rows[b])
+                outs.append((plan[0], plan[1], DECOUPLED_MESSAGE, info))
+            else:
+                out[rows[b]] = res
+                direct.append(res)
+    for i in sorted(beyond):
+        got = closed_form_beyond(problems[i], gap_rel, gap_abs)  # (ok, no evaluations)
+        if got is not None:
+            found.append(i)
+            outs.append((got[0], got[1], got[3], got[5]))
+    if found or direct:
         share = (time.perf_counter() - t0) / len(problems)
-        done = finish_plans([problems[i] for i in found], [(o[0], o[1]) for o in outs],
+        for res in direct:
+            res.__dict__["solve_time_s"] = share  # (a result made here: not yet shared)
+    if found:
+        finished = finish_plans([problems[i] for i in found], [(o[0], o[1]) for o in outs],
                             method="exact", messages=[o[2] for o in outs],
                             infos=[o[3] for o in outs], solve_time_s=share)  # fmt: skip
-        for i, res in zip(found, done, strict=True):
+        for i, res in zip(found, finished, strict=True):
             out[i] = res
     return out
 

@@ -598,61 +598,94 @@ def finish_plans(
         p_b = np.array([plans[i][1] for i in rows], dtype=float)  # (B, T)
         p_u = u_layer_power(st.p_u_var, st.p_ref)
         e_ref = energy_trajectory(p_b, st.e_init, st.dt_h, st.eta_ch, st.eta_dis)
-        j = band_violation(p_r, st.p_ref, st.alpha, band=port_band(st.p_ref, st.alpha))
-        j_zero = ~np.any(j != 0.0, axis=(-2, -1))  # (a padded port's J is +0.0)
-        residual = p_r.sum(axis=-2) + p_b + p_u
-        obj = _sum(residual**2, axis=-1)
-        # the worst violations of each row, as finish_plan takes them
-        viol = [_max(e_ref, axis=-1) - st.e_max[:, 0], st.e_min[:, 0] - _min(e_ref, axis=-1),
-                _max(np.abs(p_b), axis=-1) - st.p_bn[:, 0]]  # fmt: skip
-        worst = [max(max(a, 0.0), max(b, 0.0), max(c, 0.0))
-                 for a, b, c in zip(*(v.tolist() for v in viol), strict=True)]  # fmt: skip
-        # each row's terms().feas_tol, without the rest of its terms
-        feasible = np.array([w_ <= _feasibility_tol(p.p_bn, float(_max(p.p_rn)), p.e_max)
-                             for w_, p in zip(worst, probs, strict=True)])  # fmt: skip
-        for b in np.flatnonzero(feasible).tolist():  # each row's clip with its own scalars:
-            pr = probs[b]  # (NumPy's clip picks a zero's sign by its loop, not its bounds')
-            e_ref[b] = e_ref[b].clip(pr.e_min, pr.e_max)
-        # the shift: no row reaches a bound but those whose extremes do (buffer_shift's
-        # test); those go through buffer_shift itself
-        tol = st.bound_tol
-        hit = (np.fmin.reduce(e_ref, axis=-1) <= (st.e_min + tol)[:, 0]) | (
-            np.fmax.reduce(e_ref, axis=-1) >= (st.e_max - tol)[:, 0])
-        me_ref = e_ref.copy()
-        for a in (p_b, e_ref, j, residual, me_ref, p_u):
-            a.setflags(write=False)
-        objs = obj.tolist()
-        for b, (i, pr) in enumerate(zip(rows, probs, strict=True)):
-            if not j_zero[b]:
+        done = finish_slaves(probs, st, p_r, p_b, p_u, e_ref, [plans[i][0] for i in rows],
+                             [messages[i] for i in rows], [infos[i] for i in rows],
+                             method=method, solve_time_s=solve_time_s)  # fmt: skip
+        for i, res in zip(rows, done, strict=True):
+            if res is None:
                 alone(i)
-                continue
-            n = st.ns[b]  # (its own ports: a padded slave's first n)
-            j_b = j[b, :n]
-            if hit[b]:
-                sh = buffer_shift(e_ref[b], j_b, e_min=pr.e_min, e_max=pr.e_max, dt_h=pr.dt_h,
-                                  eta_ch=pr.eta_ch, eta_dis=pr.eta_dis, tol_kwh=pr.bound_tol)  # fmt: skip
-                sh.me_ref.setflags(write=False)
-                t_a, t_b, branch, res_, sh_, me = (sh.t_a, sh.t_b, sh.branch, sh.delta_e_res,
-                                                    sh.delta_e_sh, sh.me_ref)  # fmt: skip
             else:
-                t_a, t_b, branch, res_, sh_, me = None, None, None, 0.0, 0.0, me_ref[b]
-            message = messages[i]
-            if not feasible[b]:
-                message += f"; plan infeasible: worst violation {worst[b]:.3g}"
-            p_r_b = np.array(plans[i][0], dtype=float)  # finish_plan's copy, its layout
-            p_r_b.setflags(write=False)
-            uc = np.zeros(n)  # (15) of J = 0
-            uc.setflags(write=False)
-            out[i] = _result({
-                "p_r": p_r_b, "p_b": p_b[b], "e_ref": e_ref[b], "j": j_b,
-                "objective": objs[b], "objective_tie_break": 0.0, "uc": uc,
-                "t_a": t_a, "t_b": t_b, "branch": branch, "delta_e_res": res_,
-                "delta_e_sh": sh_, "me_ref": me, "p_u": p_u[b],
-                "balance_residual": residual[b], "max_violation": worst[b],
-                "success": bool(feasible[b]), "message": message, "method": method,
-                "solve_time_s": solve_time_s, "n_evaluations": 0, "extras": dict(infos[i]),
-            })  # fmt: skip
+                out[i] = res
     return out  # type: ignore[return-value]
+
+
+def finish_slaves(
+    probs: Sequence[MmpcProblem],
+    st: _Stacked,
+    p_r: FloatArray,
+    p_b: FloatArray,
+    p_u: FloatArray,
+    e_ref: FloatArray,
+    own_p_r: Sequence[ArrayLike],
+    messages: Sequence[str],
+    infos: Sequence[dict[str, object]],
+    *,
+    method: str,
+    solve_time_s: float,
+) -> list[MmpcResult | None]:
+    """:func:`finish_plans` of one batch of slaves, from their stacked arrays: ``st``
+    (:class:`_Stacked` of ``probs``), the plans' ``p_r`` (B, Ns, T) padded as ``st`` pads
+    its ports, ``p_b`` (B, T), their P_U (B, T) and the energy ``e_ref`` (B, T) of ``p_b``
+    by (6)-(7) (a new array: its feasible rows are clipped in place); ``own_p_r`` each
+    plan's own P_R (its copy is the result's).  A caller that has these arrays already
+    (the decoupled plans: :class:`~ger_abm.control.lagrange.DecoupledBatch`, in
+    :func:`~ger_abm.control.mmpc.solve_closed_forms`) builds none of them twice.  None for a plan whose J (3) is not 0 everywhere: :func:`finish_plan`
+    finishes it."""
+    j = band_violation(p_r, st.p_ref, st.alpha, band=port_band(st.p_ref, st.alpha))
+    j_zero = ~np.any(j != 0.0, axis=(-2, -1))  # (a padded port's J is +0.0)
+    residual = p_r.sum(axis=-2) + p_b + p_u
+    obj = _sum(residual**2, axis=-1)
+    # the worst violations of each row, as finish_plan takes them
+    viol = [_max(e_ref, axis=-1) - st.e_max[:, 0], st.e_min[:, 0] - _min(e_ref, axis=-1),
+            _max(np.abs(p_b), axis=-1) - st.p_bn[:, 0]]  # fmt: skip
+    worst = [max(max(a, 0.0), max(b, 0.0), max(c, 0.0))
+             for a, b, c in zip(*(v.tolist() for v in viol), strict=True)]  # fmt: skip
+    # each row's terms().feas_tol, without the rest of its terms
+    feasible = np.array([w_ <= _feasibility_tol(p.p_bn, float(_max(p.p_rn)), p.e_max)
+                         for w_, p in zip(worst, probs, strict=True)])  # fmt: skip
+    for b in np.flatnonzero(feasible).tolist():  # each row's clip with its own scalars:
+        pr = probs[b]  # (NumPy's clip picks a zero's sign by its loop, not its bounds')
+        e_ref[b] = e_ref[b].clip(pr.e_min, pr.e_max)
+    # the shift: no row reaches a bound but those whose extremes do (buffer_shift's
+    # test); those go through buffer_shift itself
+    tol = st.bound_tol
+    hit = (np.fmin.reduce(e_ref, axis=-1) <= (st.e_min + tol)[:, 0]) | (
+        np.fmax.reduce(e_ref, axis=-1) >= (st.e_max - tol)[:, 0])
+    me_ref = e_ref.copy()
+    for a in (p_b, e_ref, j, residual, me_ref, p_u):
+        a.setflags(write=False)
+    objs = obj.tolist()
+    out: list[MmpcResult | None] = [None] * len(probs)
+    for b, pr in enumerate(probs):
+        if not j_zero[b]:
+            continue
+        n = st.ns[b]  # (its own ports: a padded slave's first n)
+        j_b = j[b, :n]
+        if hit[b]:
+            sh = buffer_shift(e_ref[b], j_b, e_min=pr.e_min, e_max=pr.e_max, dt_h=pr.dt_h,
+                              eta_ch=pr.eta_ch, eta_dis=pr.eta_dis, tol_kwh=pr.bound_tol)  # fmt: skip
+            sh.me_ref.setflags(write=False)
+            t_a, t_b, branch, res_, sh_, me = (sh.t_a, sh.t_b, sh.branch, sh.delta_e_res,
+                                                sh.delta_e_sh, sh.me_ref)  # fmt: skip
+        else:
+            t_a, t_b, branch, res_, sh_, me = None, None, None, 0.0, 0.0, me_ref[b]
+        message = messages[b]
+        if not feasible[b]:
+            message += f"; plan infeasible: worst violation {worst[b]:.3g}"
+        p_r_b = np.array(own_p_r[b], dtype=float)  # finish_plan's copy, its layout
+        p_r_b.setflags(write=False)
+        uc = np.zeros(n)  # (15) of J = 0
+        uc.setflags(write=False)
+        out[b] = _result({
+            "p_r": p_r_b, "p_b": p_b[b], "e_ref": e_ref[b], "j": j_b,
+            "objective": objs[b], "objective_tie_break": 0.0, "uc": uc,
+            "t_a": t_a, "t_b": t_b, "branch": branch, "delta_e_res": res_,
+            "delta_e_sh": sh_, "me_ref": me, "p_u": p_u[b],
+            "balance_residual": residual[b], "max_violation": worst[b],
+            "success": bool(feasible[b]), "message": message, "method": method,
+            "solve_time_s": solve_time_s, "n_evaluations": 0, "extras": dict(infos[b]),
+        })  # fmt: skip
+    return out
 
 
 class _Stacked:
@@ -691,6 +724,17 @@ class _Stacked:
         (self.e_init, self.e_min, self.e_max, self.p_bn, self.eta_ch, self.eta_dis, self.dt_h,
          self.tie_break, self.bound_tol) = col  # fmt: skip
         self.e_init = self.e_init[:, 0]  # (B,): energy_trajectory adds its axis
+
+    def take(self, idx: np.ndarray) -> _Stacked:
+        """The stack of the problems ``idx`` (indices of its rows), padded as this one is
+        (a padded port adds -0.0 to a sum, whatever the width)."""
+        out = object.__new__(_Stacked)
+        out.ns = [self.ns[b] for b in idx.tolist()]
+        for name in ("p_ref", "alpha", "p_rn", "given", "p_u_var", "e_init", "e_min", "e_max",
+                     "p_bn", "eta_ch", "eta_dis", "dt_h", "tie_break", "bound_tol"):
+            a = getattr(self, name)
+            setattr(out, name, None if a is None else a[idx])
+        return out
 
     def pad(self, arrays: Sequence[ArrayLike]) -> FloatArray:
         """(B, Ns, T) of one (n_b, T) array per problem, padded as the ports are."""

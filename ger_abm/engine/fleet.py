@@ -24,6 +24,7 @@ import numpy as np
 from mypy_extensions import mypyc_attr
 
 from ger_abm.control._checks import FloatArray
+from ger_abm.variation import ar1_filter  # noqa: F401  (the variation's, re-exported)
 
 KWMS_PER_KWH = 3_600_000.0
 #: The route of :meth:`Fleet._deliverable`'s bound crossings: None, the cheapest by
@@ -131,22 +132,6 @@ def _parked(p_b: FloatArray, cols: np.ndarray, w: FloatArray, d: FloatArray,
         base = (e[j] - bound[j]) * KWMS_PER_KWH / w[rows]
         p_b[rows, g] = base * scale[g] if scale is not None else base / par[4][g]
     return cols[~held]
-
-
-def ar1_filter(x: FloatArray, a: FloatArray, y_prev: FloatArray) -> FloatArray:
-    """The variation's AR(1) filter ``y(t) = a y(t - 1) + x(t)`` down a block's rows.
-
-    ``x`` (samples, n), ``a`` (n,) the coefficients, ``y_prev`` (n,) the state before the
-    block's first row.  One vector operation per sample across the whole fleet instead of
-    one ``scipy.signal.lfilter`` call per agent; bit for bit the same values as
-    ``lfilter([1], [1, -a_i], x[:, i], zi=[a_i y_prev_i])`` (a differential test holds it).
-    """
-    y = np.empty_like(x)
-    prev = np.asarray(y_prev, dtype=float)
-    for t in range(x.shape[0]):
-        prev = x[t] + a * prev
-        y[t] = prev
-    return y
 
 
 @dataclass

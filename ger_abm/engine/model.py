@@ -60,7 +60,7 @@ from ger_abm.control._checks import FloatArray
 from ger_abm.control.source import ProblemKey, ProblemSource, problem_key
 from ger_abm.engine.devices import DeviceLevelFleet
 from ger_abm.engine.faults import FaultRuntime
-from ger_abm.engine.fleet import Fleet, ar1_filter
+from ger_abm.engine.fleet import Fleet
 from ger_abm.engine.invariants import Invariants
 from ger_abm.engine.kernel import (
     MMPC_PERIOD_MS,
@@ -85,6 +85,7 @@ from ger_abm.engine.solve_pool import SolvePool
 from ger_abm.engine.spec import MIN_RATING, GerSpec, NetworkScenario
 from ger_abm.engine.timing import Clock, Delay, Ticker
 from ger_abm.errors import ConfigError
+from ger_abm.variation import DpStream
 
 log = logging.getLogger("ger_abm")
 #: the fewest GERs for which a model starts its solve worker by default (``solve_workers``)
@@ -646,7 +647,8 @@ class GridModel(mesa.Model):
         a = np.where(tau > 0, np.exp(-sc.sample_ms / np.maximum(tau, 1e-300)), 0.0)
         gain = sig * np.sqrt(1.0 - a**2)
         sources = [(i, g.dp_source) for i, g in enumerate(sc.gers) if g.dp_source is not None]
-        draws = _VariationDraws(self.var_rngs, n_s, sc.duration_ms // TRACKING_PERIOD_MS)
+        stream = DpStream(self.var_rngs, n_s, sc.duration_ms // TRACKING_PERIOD_MS, sig, gain, a)
+        handed = False  # the solve worker computes the blocks ahead (the same values)
         first = True
         while True:
             t0 = time.perf_counter()
@@ -654,11 +656,17 @@ class GridModel(mesa.Model):
             self.advance_to_now()
             if not first:
                 self._close_period()
-            noise, start = draws.block(first)
-            if first:  # start in the stationary distribution
-                self.var_state = sig * start
-            block = ar1_filter(noise * gain, a, self.var_state)
-            self.var_state = block[-1].copy()
+            pool = self.solve_pool
+            if not handed and pool is not None and stream.can_hand_over and pool.ready:
+                handed = pool.dp_start(stream)
+            got = pool.dp_block(stream.index) if handed and pool is not None else None
+            if got is None:  # (also where the worker is gone: the stream draws past its blocks)
+                block = stream.next()
+            else:
+                block = got
+                stream.took(block)
+            assert stream.state is not None
+            self.var_state = stream.state
             for i, source in sources:  # profiles from files (io.profiles): their dP
                 seq: Any = self.var_rngs[i].bit_generator.seed_seq
                 block[:, i] += source(seq, now // sc.sample_ms, n_s)
@@ -1519,50 +1527,6 @@ class GridModel(mesa.Model):
             faults=tuple(fault_report),
             invariants=invariants,
         )
-
-
-class _VariationDraws:
-    """The variation's normal draws, each GER's from its own generator in its own order:
-    its ``n_s`` samples of each 3-min block, and after its first block's samples one draw
-    for the AR(1) state's start.  One generator call per GER draws several blocks ahead
-    (as many as :data:`_DRAWS_AHEAD` values across the fleet hold, at most to the
-    scenario's end): a generator's draws in one call are the values of those calls one
-    after the other, so every block holds the values of one call per GER and block."""
-
-    def __init__(self, rngs: list[np.random.Generator], n_s: int, blocks: int) -> None:
-        self.rngs, self.n_s = rngs, n_s
-        self.left = max(int(blocks), 1)  # blocks before the scenario's end
-        self.ahead = max(_DRAWS_AHEAD // max(n_s * len(rngs), 1), 1)
-        self.buf = np.empty((len(rngs), 0))  # (n, blocks drawn x n_s), GER by GER
-        self.at = 0  # the next block's first column in buf
-
-    def block(self, first: bool) -> tuple[FloatArray, FloatArray]:
-        """The next block's draws (n_s, n) and, with ``first``, each GER's draw after
-        them (n,) (else an empty array)."""
-        n, n_s = len(self.rngs), self.n_s
-        if first or self.ahead == 1:  # one block: straight into the block's columns
-            noise = np.empty((n_s, n))
-            start = np.empty(n if first else 0)
-            for i, rng in enumerate(self.rngs):
-                noise[:, i] = rng.standard_normal(n_s)
-                if first:
-                    start[i] = rng.standard_normal()
-            self.left -= 1
-            return noise, start
-        if self.at >= self.buf.shape[1]:
-            k = min(self.ahead, max(self.left, 1))
-            self.buf = np.empty((n, k * n_s))
-            for i, rng in enumerate(self.rngs):
-                rng.standard_normal(out=self.buf[i])
-            self.at = 0
-            self.left -= k
-        noise = np.ascontiguousarray(self.buf[:, self.at : self.at + n_s].T)
-        self.at += n_s
-        return noise, np.empty(0)
-
-
-#: Draws of the variation held ahead across the fleet (8 bytes each: 16 MB).
-_DRAWS_AHEAD = 2_000_000
 
 
 def simulate(scenario: NetworkScenario, seed: int | None = None, **kwargs: Any) -> SimulationResult:

@@ -26,6 +26,10 @@ and solves.  Messages to the worker are written without waiting (what a full pip
 take goes with the engine's next call to the pool), so the engine never blocks on a pipe;
 a worker that fails or does not answer is given up (the engine solves everything, with a
 warning).
+
+Between the ticks the worker also computes the variation's blocks ahead
+(:meth:`SolvePool.dp_start`, :meth:`SolvePool.dp_block`: a pure function of the GERs'
+streams, :mod:`ger_abm.variation`), into a ring in shared memory where Linux has it.
 """
 from __future__ import annotations
 
@@ -41,10 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from ger_abm._solve_worker import Frames, is_packed, pack, unpack
+from ger_abm._solve_worker import DP_AHEAD, Frames, is_packed, pack, unpack
 from ger_abm.control.mmpc import solve_closed_forms
 from ger_abm.control.problem import MmpcProblem, MmpcResult
 from ger_abm.control.source import ProblemKey, ProblemSource
+from ger_abm.variation import DpStream
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +129,11 @@ class SolvePool:
         self._outbox: Frames | None = None
         self._ready = False
         self.dead = False
+        # the variation's blocks the worker has sent (None: in its slot of the ring)
+        self._dp: dict[int, np.ndarray | None] = {}
+        self._dp_fd = -1  # the shared memory of the ring (-1: none, the blocks come whole)
+        self._dp_map: Any = None  # (mmap.mmap) and the ring in it, (slots, n_s, n)
+        self._dp_ring: np.ndarray | None = None
         #: what the worker said of itself in its hello: the ``ger_abm`` and NumPy it runs,
         #: its Python, its collector (``gc_threshold``; ``gc_from``: before ``ger_abm._gc``
         #: raised it; ``gc_frozen``: the objects it froze)
@@ -138,12 +148,15 @@ class SolvePool:
         #: chunks whose batched solve raised in the worker (``batch_failed``: solved there
         #: one by one, the same results); the problems
         #: the engine solved ahead while it waited (``ahead``, taken from there when it
-        #: came to them) and its seconds solving them (``ahead_s``, within ``wait_s``)
+        #: came to them) and its seconds solving them (``ahead_s``, within ``wait_s``); the
+        #: variation's blocks the worker computed (``dp_blocks``, :meth:`dp_block`) and the
+        #: engine's seconds waiting on them (``dp_wait_s``)
         self.stats: dict[str, float] = {"submitted": 0, "taken": 0, "claimed": 0,
                                         "mismatched": 0, "to_qps": 0, "failed": 0,
                                         "waited_out": 0, "worker_cpu_s": 0.0, "wait_s": 0.0,
                                         "worker_peak_rss_mb": 0.0, "batch_failed": 0.0,
-                                        "ahead": 0, "ahead_s": 0.0}  # fmt: skip
+                                        "ahead": 0, "ahead_s": 0.0, "dp_blocks": 0,
+                                        "dp_wait_s": 0.0}  # fmt: skip
         #: the first exception of the worker's batched closed forms (None: none raised);
         #: ``stats["batch_failed"]`` counts the problems of such batches (solved one by one)
         self.batch_failure: str | None = None
@@ -175,20 +188,33 @@ class SolvePool:
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[2])  # the ger_abm this engine runs
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+        # the variation's blocks go through shared memory where Linux has it (an anonymous
+        # file both processes map; it goes when both have closed it), else the pipe
+        dp_fd = -1
+        if hasattr(os, "memfd_create"):
+            try:
+                dp_fd = os.memfd_create("ger_abm_dp")
+            except OSError:
+                dp_fd = -1
+        fds = (to_r, from_w) if dp_fd < 0 else (to_r, from_w, dp_fd)
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "ger_abm._solve_worker", str(to_r), str(from_w)],
-                pass_fds=(to_r, from_w), env=env, stdin=subprocess.DEVNULL,
+                [sys.executable, "-m", "ger_abm._solve_worker", str(to_r), str(from_w),
+                 str(dp_fd)],
+                pass_fds=fds, env=env, stdin=subprocess.DEVNULL,
                 start_new_session=True,  # a Ctrl-C at the terminal is the engine's to handle
             )  # fmt: skip
         except Exception as exc:  # OSError, or a platform's refusal of pass_fds
             os.close(to_w)
             os.close(from_r)
+            if dp_fd >= 0:
+                os.close(dp_fd)
             self._give_up(f"could not start the solve worker: {type(exc).__name__}: {exc}")
             return
         finally:
             os.close(to_r)
             os.close(from_w)
+        self._dp_fd = dp_fd
         self._inbox = Frames(read_fd=from_r)
         # Written without waiting: what the pipe cannot take yet goes at the next call.
         self._outbox = Frames(write_fd=to_w, post=True)
@@ -238,6 +264,14 @@ class SolvePool:
         self._queue.clear()
         self._front = 0
         self._own.clear()
+        self._dp.clear()  # (the stream draws what it has not taken)
+        self._dp_ring = None
+        if self._dp_map is not None:
+            self._dp_map.close()
+            self._dp_map = None
+        if self._dp_fd >= 0:
+            os.close(self._dp_fd)
+            self._dp_fd = -1
 
     def _give_up(self, why: str) -> None:
         """The worker is no use (it failed, hangs, or runs other code): kill it; the
@@ -284,6 +318,8 @@ class SolvePool:
                 log.warning("the solve worker's batched path raised (%s); it solved those "
                             "problems one by one (the same results, more slowly)",
                             msg[1])  # fmt: skip
+        elif kind == "dp":  # a block of the variation (dp_start)
+            self._dp[msg[1]] = msg[2]
         elif kind == "bye":
             self.stats["worker_peak_rss_mb"] = msg[1]
         elif kind == "dropped":  # the worker is through with that batch, and all before it
@@ -358,6 +394,67 @@ class SolvePool:
             if readable:
                 break
         return max(deadline - time.perf_counter(), 0.0)
+
+    # ------------------------------------------------------------------ the variation
+
+    def dp_start(self, stream: DpStream) -> bool:
+        """Hand the variation over (:class:`~ger_abm.variation.DpStream`, where it
+        :attr:`~ger_abm.variation.DpStream.can_hand_over`): the worker computes its blocks
+        from a copy of its generators and state, up to
+        :data:`~ger_abm._solve_worker.DP_AHEAD` blocks ahead of the last the engine took,
+        while it has no problem to solve; whether it is handed over (the worker is
+        ready)."""
+        if self._proc is None or self.dead or not self._ready:
+            return False
+        if self._dp_map is not None:
+            raise RuntimeError("the variation is handed over once")
+        d = stream.draws
+        slots = 0  # (0: the blocks come whole through the pipe)
+        if self._dp_fd >= 0:
+            import mmap
+
+            slots = DP_AHEAD + 1  # (a slot is written again once the engine took the next)
+            shape = (slots, d.n_s, len(d.rngs))
+            try:
+                os.ftruncate(self._dp_fd, 8 * slots * d.n_s * len(d.rngs))
+                self._dp_map = mmap.mmap(self._dp_fd, 8 * slots * d.n_s * len(d.rngs))
+            except (OSError, ValueError):  # (no room: the pipe then)
+                slots = 0
+            else:
+                self._dp_ring = np.frombuffer(self._dp_map, dtype=np.float64).reshape(shape)
+        self._send(("dp_start", d.rngs, stream.state, stream.index, stream.index + d.left,
+                    d.n_s, stream.sig, stream.gain, stream.a, slots))  # fmt: skip
+        return not self.dead
+
+    def dp_block(self, index: int) -> np.ndarray | None:
+        """Block ``index`` of the variation handed over (:meth:`dp_start`), as the worker
+        computed it (the engine's own values, bit for bit), waiting for it; None where the
+        worker is gone (or has said nothing in :data:`STUCK_S`: it is given up), and the
+        engine computes it (:meth:`~ger_abm.variation.DpStream.next` draws past the blocks
+        it took)."""
+        t0 = time.perf_counter()
+        wanted = False
+        while True:
+            if index in self._dp:
+                got = self._dp.pop(index)
+                if got is None:  # in its slot of the ring: a copy (the slot is reused)
+                    assert self._dp_ring is not None
+                    got = self._dp_ring[index % self._dp_ring.shape[0]].copy()
+                self._send(("dp_taken", index + 1))
+                self.stats["dp_blocks"] += 1
+                self.stats["dp_wait_s"] += time.perf_counter() - t0
+                return got
+            if self._proc is None or self.dead:
+                self.stats["dp_wait_s"] += time.perf_counter() - t0
+                return None
+            if not wanted:  # (it computes this one before its next chunk of problems)
+                self._send(("dp_want", index))
+                wanted = True
+            self._drain(block=True, timeout=0.1)
+            if (index not in self._dp and time.perf_counter() - max(t0, self._heard) > STUCK_S
+                    and not self.dead):  # fmt: skip
+                self._give_up(f"the solve worker has not sent the variation's block {index} "
+                              f"nor anything else in {STUCK_S:g} s")  # fmt: skip
 
     # ------------------------------------------------------------------ the engine's side
 

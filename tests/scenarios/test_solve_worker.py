@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import os
 import pickle
 from pathlib import Path
 from typing import Any
@@ -54,7 +55,37 @@ def test_the_meshed_network_with_and_without_the_worker() -> None:
     assert stats["taken"] + stats["ahead"] > 0, stats
     assert stats["taken"] + stats["ahead"] + stats["claimed"] + stats["to_qps"] == 800, stats
     assert stats["mismatched"] == 0
+    # the variation's 40 blocks: the first the engine's, the others the worker's (it was
+    # ready before the run)
+    assert stats["dp_blocks"] == 39, stats
     assert_same_run(serial, spec)
+
+
+def test_a_worker_killed_mid_run_leaves_the_run_the_same() -> None:
+    """The worker dies an hour in, with the variation's blocks handed over and problems in
+    flight: the engine solves and draws the rest itself, and the run is the serial one."""
+    import signal
+
+    from ger_abm.engine.kernel import Priority
+
+    sc = mesh()
+    alone = GridModel(sc, solve_workers=0)
+    alone.kernel.call_at(3_600_000 + 1, Priority.MESSAGE, lambda: None)  # (the same events)
+    serial = alone.run()
+    model = GridModel(sc, solve_workers=1)
+    pool = model.solve_pool
+    assert pool is not None
+    pool.start()
+    assert pool.wait_ready(60.0)
+
+    def kill() -> None:
+        assert pool._proc is not None
+        os.kill(pool._proc.pid, signal.SIGKILL)
+
+    model.kernel.call_at(3_600_000 + 1, Priority.MESSAGE, kill)
+    res = model.run()
+    assert pool.dead and 0 < pool.stats["dp_blocks"] < 39, pool.stats
+    assert_same_run(serial, res)
 
 
 def _lossy(sc: NetworkScenario, loss: float) -> NetworkScenario:
