@@ -41,8 +41,8 @@ To the engine:
 Order: the oldest batch first, each from its front (the order the engine takes the results
 in), in chunks of up to :data:`SOLVE_CHUNK`, skipping what the engine has claimed (it
 solves those itself: from the back of all it has handed over, while it waits on the
-worker, or one the worker has not reached when the engine needs it); a batch is dropped when the worker is through
-with it.
+worker, or one the worker has not reached when the engine needs it); a batch is dropped
+when the worker is through with it.
 """
 
 from __future__ import annotations
@@ -233,6 +233,17 @@ class Frames:
         self.read_fd = self.write_fd = None
 
 
+def map_ring(fd: int, slots: int, n_s: int, n: int) -> tuple[Any, Any]:
+    """The variation's ring in the shared memory ``fd`` (sized by the engine): its mmap and
+    the (slots, n_s, n) float64 array over it, as both ends map it."""
+    import mmap
+
+    import numpy as np
+
+    shared = mmap.mmap(fd, 8 * slots * n_s * n)
+    return shared, np.frombuffer(shared, dtype=np.float64).reshape(slots, n_s, n)
+
+
 def serve(pipe: Frames, dp_fd: int = -1) -> None:
     """The worker's loop, until ``("stop",)`` or the engine's end of the pipe closes."""
     import numpy as np
@@ -280,28 +291,25 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
                 dp = DpStream(rngs, n_s, blocks, sig, gain, a, index=index, state=state)
                 dp_limit, dp_end, dp_want = index + DP_AHEAD, blocks, index - 1
                 if slots and dp_fd >= 0:
-                    import mmap
-
-                    shared = mmap.mmap(dp_fd, 8 * slots * n_s * len(rngs))
-                    ring = np.frombuffer(shared, dtype=np.float64).reshape(slots, n_s, len(rngs))
+                    ring = map_ring(dp_fd, slots, n_s, len(rngs))[1]
             elif msg[0] == "dp_taken":
                 dp_limit = max(dp_limit, msg[1] + DP_AHEAD)
             elif msg[0] == "dp_want":  # the engine waits on it: before the next chunk
                 dp_want = max(dp_want, msg[1])
         return True
 
+    def dp_due() -> bool:
+        """A block of the variation to compute: ahead (to the scenario's end), or one the
+        engine waits on (past it too)."""
+        return dp is not None and dp.index < dp_limit and (dp.index < dp_end
+                                                           or dp.index <= dp_want)  # fmt: skip
+
     try:
         while True:
-            # a block of the variation to compute: ahead (to the scenario's end), or one
-            # the engine waits on (past it too)
-            due = dp is not None and dp.index < dp_limit and (dp.index < dp_end
-                                                              or dp.index <= dp_want)  # fmt: skip
-            if not take(pipe.read(block=not batches and not due)):
+            if not take(pipe.read(block=not batches and not dp_due())):
                 return
-            due = dp is not None and dp.index < dp_limit and (dp.index < dp_end
-                                                              or dp.index <= dp_want)  # fmt: skip
-            if due and (not batches or dp.index <= dp_want):  # (problems first, but a
-                index, block = dp.index, dp.next()  # block the engine waits on)
+            if dp_due() and (not batches or dp.index <= dp_want):  # (problems first, but
+                index, block = dp.index, dp.next()  # a block the engine waits on)
                 if ring is None:
                     pipe.send(("dp", index, block))
                 else:  # (the engine has taken the block this slot held: dp_limit)

@@ -141,25 +141,28 @@ def solve_closed_forms(
     outs: list[tuple[Any, ...]] = []
     direct: list[MmpcResult] = []  # finished with their batch's arrays
     beyond: list[int] = []
+
+    def keep(i: int, plan: tuple[Any, ...], message: str, info: dict[str, object]) -> None:
+        found.append(i)
+        outs.append((plan[0], plan[1], message, info))
+
     for group in decoupled_groups(problems):
         if isinstance(group, int):
             plan = decoupled_plan(problems[group])
             if plan is None:
                 beyond.append(group)
             else:
-                found.append(group)
-                outs.append((plan[0], plan[1], DECOUPLED_MESSAGE,
-                             decoupled_info(problems[group], plan[2])))  # fmt: skip
+                keep(group, plan, DECOUPLED_MESSAGE, decoupled_info(problems[group], plan[2]))
             continue
         rows, probs = group.rows, group.probs
         ok = np.flatnonzero(group.ok)
         beyond += [rows[b] for b in np.flatnonzero(~group.ok).tolist()]
-        if group.role != "slave" or not ok.size:
+        if group.role != "slave":
             for b in ok.tolist():
                 plan = group.plan(b)
-                found.append(rows[b])
-                outs.append((plan[0], plan[1], DECOUPLED_MESSAGE,
-                             decoupled_info(probs[b], plan[2])))  # fmt: skip
+                keep(rows[b], plan, DECOUPLED_MESSAGE, decoupled_info(probs[b], plan[2]))
+            continue
+        if not ok.size:
             continue
         st, sub = group.st.take(ok), [probs[b] for b in ok.tolist()]
         given = [p.p_r_given for p in sub]
@@ -170,17 +173,14 @@ def solve_closed_forms(
                              infos, method="exact", solve_time_s=0.0)  # fmt: skip
         for b, info, res in zip(ok.tolist(), infos, done, strict=True):
             if res is None:  # J not 0 everywhere: finish_plan finishes it
-                plan = group.plan(b)
-                found.append(rows[b])
-                outs.append((plan[0], plan[1], DECOUPLED_MESSAGE, info))
+                keep(rows[b], group.plan(b), DECOUPLED_MESSAGE, info)
             else:
                 out[rows[b]] = res
                 direct.append(res)
     for i in sorted(beyond):
         got = closed_form_beyond(problems[i], gap_rel, gap_abs)  # (ok, no evaluations)
         if got is not None:
-            found.append(i)
-            outs.append((got[0], got[1], got[3], got[5]))
+            keep(i, got, got[3], got[5])
     if found or direct:
         share = (time.perf_counter() - t0) / len(problems)
         for res in direct:

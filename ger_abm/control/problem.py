@@ -629,8 +629,8 @@ def finish_slaves(
     by (6)-(7) (a new array: its feasible rows are clipped in place); ``own_p_r`` each
     plan's own P_R (its copy is the result's).  A caller that has these arrays already
     (the decoupled plans: :class:`~ger_abm.control.lagrange.DecoupledBatch`, in
-    :func:`~ger_abm.control.mmpc.solve_closed_forms`) builds none of them twice.  None for a plan whose J (3) is not 0 everywhere: :func:`finish_plan`
-    finishes it."""
+    :func:`~ger_abm.control.mmpc.solve_closed_forms`) builds none of them twice.  None
+    for a plan whose J (3) is not 0 everywhere: :func:`finish_plan` finishes it."""
     j = band_violation(p_r, st.p_ref, st.alpha, band=port_band(st.p_ref, st.alpha))
     j_zero = ~np.any(j != 0.0, axis=(-2, -1))  # (a padded port's J is +0.0)
     residual = p_r.sum(axis=-2) + p_b + p_u

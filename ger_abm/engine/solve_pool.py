@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from ger_abm._solve_worker import DP_AHEAD, Frames, is_packed, pack, unpack
+from ger_abm._solve_worker import DP_AHEAD, Frames, is_packed, map_ring, pack, unpack
 from ger_abm.control.mmpc import solve_closed_forms
 from ger_abm.control.problem import MmpcProblem, MmpcResult
 from ger_abm.control.source import ProblemKey, ProblemSource
@@ -411,17 +411,12 @@ class SolvePool:
         d = stream.draws
         slots = 0  # (0: the blocks come whole through the pipe)
         if self._dp_fd >= 0:
-            import mmap
-
             slots = DP_AHEAD + 1  # (a slot is written again once the engine took the next)
-            shape = (slots, d.n_s, len(d.rngs))
             try:
                 os.ftruncate(self._dp_fd, 8 * slots * d.n_s * len(d.rngs))
-                self._dp_map = mmap.mmap(self._dp_fd, 8 * slots * d.n_s * len(d.rngs))
+                self._dp_map, self._dp_ring = map_ring(self._dp_fd, slots, d.n_s, len(d.rngs))
             except (OSError, ValueError):  # (no room: the pipe then)
                 slots = 0
-            else:
-                self._dp_ring = np.frombuffer(self._dp_map, dtype=np.float64).reshape(shape)
         self._send(("dp_start", d.rngs, stream.state, stream.index, stream.index + d.left,
                     d.n_s, stream.sig, stream.gain, stream.a, slots))  # fmt: skip
         return not self.dead
