@@ -167,6 +167,28 @@ def test_bound_crossings_equal_the_numpy_scalar_route_bit_for_bit(seed: int, n: 
         fleet_module._ROUTE = before
 
 
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), near=st.booleans())
+def test_one_samples_row_route_equals_the_numpy_scalar_route_bit_for_bit(seed: int, n: int,
+                                                                          near: bool) -> None:  # fmt: skip
+    """A span within one sample (:meth:`Fleet._deliver_row`, the route of most advances,
+    ``_deliver``'s for one sample): the numpy scalar route's powers exactly, and the drain
+    ``_deliver`` returns is that of the powers (:meth:`Fleet.advance` books it)."""
+    _check_bound_crossings(seed, n, 1, near)
+    rng = np.random.default_rng(seed)
+    f = Fleet(e_b=rng.choice([10.0, 10.0 + 1e-13, 25.0, 39.9, 40.0, 40.0 - 1e-13], n),
+              e_min=np.full(n, 10.0), e_max=np.full(n, 40.0), p_bn=rng.uniform(20, 200, n),
+              eta_ch=rng.uniform(0.85, 1.0, n), eta_dis=rng.uniform(0.85, 1.0, n),
+              edges=np.zeros((0, 2), dtype=int), sample_ms=1_000)  # fmt: skip
+    demand = rng.normal(0, 150, (1, n)) * rng.choice([1.0, 1e-9], (1, n))
+    w = np.array([float(rng.choice([1.0, 17.0, 999.0]))])
+    p_b, drain, drain_w = f._deliver(demand.copy(), w, f._params())
+    ref = deliverable_numpy_scalars(f, demand, w)
+    want = np.where(ref > 0, ref / f.eta_dis, ref * f.eta_ch)
+    for got, exp in ((p_b, ref), (drain, want), (drain_w, want * w[:, None])):
+        np.testing.assert_array_equal(got.view(np.int64), exp.view(np.int64))
+
+
 def _check_bound_crossings(seed: int, n: int, samples: int, near: bool = False) -> None:
     rng = np.random.default_rng(seed)
     lo = float(rng.choice([10.0, 0.0, -0.0]))

@@ -316,14 +316,16 @@ class Fleet:
         rows = self.block_dp.shape[0]
         dp = self.block_dp[s0 if s0 < rows else rows - 1]  # (past its last sample: held)
         span = float(t_ms - self.t_last)
-        w = np.array([span])
         ports = self.port_in()
         u = self.p_u_plan + dp
         demand = self._demand(u, ports)
         par = self._params()
-        p_b, drain, drain_w = self._deliver(demand[None, :], w, par)
-        p_b, drain = p_b[0], drain[0]
-        self.e_b = np.clip(self.e_b - (drain_w[0] + 0.0) / KWMS_PER_KWH, self.e_min,
+        if _ROUTE is None:
+            p_b, drain, drain_w = self._deliver_row(demand, span, par)
+        else:  # (a route the tests force: the block's)
+            p_2d, drain_2d, drain_w_2d = self._deliver(demand[None, :], np.array([span]), par)
+            p_b, drain, drain_w = p_2d[0], drain_2d[0], drain_w_2d[0]
+        self.e_b = np.clip(self.e_b - (drain_w + 0.0) / KWMS_PER_KWH, self.e_min,
                            self.e_max)  # fmt: skip
         led = self.ledger
         led.u_in += (span * u + 0.0) / KWMS_PER_KWH  # (:func:`_wsum` of one row)
@@ -382,6 +384,9 @@ class Fleet:
         """:meth:`_deliverable`'s powers (S, C) kW, and with them their drain on the
         buffers (S, C) kW and the drain times each sample's span ``w`` (S, C) kW ms, as
         :meth:`advance` reads them; for the GERs whose :meth:`_params` are ``par``."""
+        if w.size == 1 and _ROUTE is None:  # one sample: its row's route
+            row = self._deliver_row(demand[0], float(w[0]), par)
+            return row[0][None, :], row[1][None, :], row[2][None, :]
         e_b, e_min, e_max, p_bn, eta_ch, eta_dis = par
         p_b = np.clip(demand, -p_bn, p_bn)
         # np.where(p_b > 0, p_b / eta_dis, p_b * eta_ch), the division only where it is kept
@@ -422,6 +427,44 @@ class Fleet:
         d = np.where(sub > 0, sub / eta_dis[cols], sub * eta_ch[cols])
         drain[:, cols] = d
         drain_w[:, cols] = d * w[:, None]
+        return p_b, drain, drain_w
+
+    @staticmethod
+    def _deliver_row(demand: FloatArray, span: float, par: tuple[FloatArray, ...]
+                     ) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
+        """:meth:`_deliver` of one sample of span ``span`` ms, on rows (C,): the same
+        operations on every element, so the same bits (a span between two events within a
+        variation sample, most of a run's advances, often with a few buffers held on a
+        bound).  The energy a crossing GER would reach, ``e - d``, is the bound test's own
+        ``low`` (the same two operations); only the powers a bound cuts are computed again,
+        and their drain (the others' is the one they have)."""
+        e_b, e_min, e_max, p_bn, eta_ch, eta_dis = par
+        p_b = np.clip(demand, -p_bn, p_bn)
+        drain = p_b * eta_ch  # (as :meth:`_deliver`: the division only where it is kept)
+        np.divide(p_b, eta_dis, out=drain, where=p_b > 0)
+        drain_w = drain * span
+        low = e_b - drain_w / KWMS_PER_KWH
+        cols = np.flatnonzero((low < e_min - 1e-12) | (low > e_max + 1e-12))
+        if not cols.size:
+            return p_b, drain, drain_w
+        # :meth:`_across` (and :meth:`_one_at_a_time`) on one sample: d = drain_w / K, so
+        # e - d is low; a sample below E_min delivers (e - lo) K / w eta_dis, one above
+        # E_max (e - hi) K / w / eta_ch, the others what they asked.
+        e, x, lo, hi = e_b[cols], low[cols], e_min[cols], e_max[cols]
+        below = x < lo
+        above = ~below & (x > hi)
+        cut = below | above
+        if not cut.any():  # (within the bound test's 1e-12 only)
+            return p_b, drain, drain_w
+        g = cols[cut]
+        e, lo, hi, below = e[cut], lo[cut], hi[cut], below[cut]
+        ed, ec = eta_dis[g], eta_ch[g]
+        p = np.where(below, (e - lo) * KWMS_PER_KWH / span * ed,
+                     (e - hi) * KWMS_PER_KWH / span / ec)  # fmt: skip
+        p_b[g] = p
+        d = np.where(p > 0, p / ed, p * ec)
+        drain[g] = d
+        drain_w[g] = d * span
         return p_b, drain, drain_w
 
     def _across(self, p_b: FloatArray, cols: np.ndarray, w: FloatArray,
