@@ -49,6 +49,7 @@ MODULES = (
     "ger_abm.engine.plans",
     "ger_abm.engine.recorder",
     "ger_abm.engine.solve_pool",
+    "ger_abm.engine.rounds",
 )
 #: the group's shared library, ``ger_abm/_compiled__mypyc*.so``
 GROUP = "ger_abm._compiled"

@@ -3,7 +3,8 @@ engine (:mod:`ger_abm.engine.solve_pool` starts it and holds the protocol's othe
 
 Run as ``python -m ger_abm._solve_worker READ_FD WRITE_FD [DP_FD]``: it reads and writes
 pickled tuples, each framed by its length (:class:`Frames`), on two pipes, and imports only
-:mod:`ger_abm.control` and :mod:`ger_abm.variation` (no engine, no Mesa, no SimPy);
+:mod:`ger_abm.control`, :mod:`ger_abm.variation` and :mod:`ger_abm.fates` (no engine, no
+Mesa, no SimPy);
 ``DP_FD`` (-1: none) is the shared memory the variation's blocks go into.
 
 From the engine:
@@ -20,6 +21,10 @@ From the engine:
     memory ``DP_FD`` (0: the blocks go whole through the pipe); ``("dp_taken", b)`` the
     engine has taken every block before ``b`` (the worker computes up to
     :data:`DP_AHEAD` past it);
+    ``("fates_start", links, per)`` the links' draws (:class:`~ger_abm.fates.LinkDraws`):
+    each link's generator, its jitter and its scale; ``("fates_want", [i, ...], now)``
+    links asking for their next ``per`` draws each (``now``: the engine waits on them,
+    before the next chunk of problems; else once there is none to solve);
     ``("stop",)``: it answers ``("bye", peak_rss_mb)`` (its own peak, ``VmHWM``) and ends.
 To the engine:
     ``("hello", info)`` once, at the start (its ``ger_abm`` and numpy, so the engine can
@@ -33,6 +38,8 @@ To the engine:
     the chunk's CPU seconds): one message a chunk, not two a problem (the engine unpickles
     each message it reads); ``("dp", b, block)`` block ``b`` of the variation, computed
     while it had no problem to solve (``block`` None: in slot ``b % slots`` of the ring);
+    ``("fates", [(i, state, jitters, loss draws), ...])`` the next draws of the links that
+    asked (``state``: the generator's before them);
     ``("dropped", lo, hi)`` when it is through with the batch of ``seq`` in
     ``range(lo, hi)``, and so with every ``seq < hi``; ``("batch_failed", text, n)`` when
     the batched path (:func:`_solve_chunk`) raised on a chunk of ``n`` problems, solved
@@ -116,15 +123,13 @@ def unpack(packed: tuple[Any, ...]) -> Any:
     import numpy as np
 
     cls, values, shapes, buf = packed
-    data = np.frombuffer(buf, dtype=np.float64)
     out = list(values)
-    at = 0
+    at = 0  # bytes (each array its own view of the buffer: 6 against 16 us a result,
+    nd, f8 = np.ndarray, np.float64  # against frombuffer's slices reshaped)
     for i, shape, order in shapes:
-        size = 1
-        for d in shape:
-            size *= d
-        out[i] = data[at : at + size].reshape(shape, order=order)
-        at += size
+        a = nd(shape, f8, buf, at, None, order)
+        out[i] = a
+        at += a.nbytes
     obj = object.__new__(cls)
     obj.__dict__.update(zip(_field_names(cls), out, strict=True))
     return obj
@@ -261,6 +266,10 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
     dp: Any = None  # the variation handed over (a DpStream), and how far to compute it
     dp_limit = dp_end = dp_want = 0
     ring: Any = None  # the blocks' slots in shared memory (None: whole through the pipe)
+    fates: list[Any] = []  # the links' draws handed over (LinkDraws), how many an ask
+    fate_per = 0
+    fate_asks: list[int] = []  # links that asked for their next draws, in order
+    fate_now = False  # one of them waits on it
     claimed: set[int] = set()
     sources: dict[int, Any] = {}  # agent -> its ProblemSource
 
@@ -273,7 +282,7 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
     through = 0  # every seq below it is done with (batches are handed over and dropped in order)
 
     def take(messages: list[tuple[Any, ...]]) -> bool:
-        nonlocal dp, dp_limit, dp_end, dp_want, ring
+        nonlocal dp, dp_limit, dp_end, dp_want, ring, fate_per, fate_now
         for msg in messages:
             if msg[0] == "stop":
                 pipe.send(("bye", _peak_rss_mb()))
@@ -296,6 +305,14 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
                 dp_limit = max(dp_limit, msg[1] + DP_AHEAD)
             elif msg[0] == "dp_want":  # the engine waits on it: before the next chunk
                 dp_want = max(dp_want, msg[1])
+            elif msg[0] == "fates_want":
+                fate_asks.extend(msg[1])
+                fate_now = fate_now or msg[2]
+            elif msg[0] == "fates_start":
+                from ger_abm.fates import LinkDraws
+
+                fates[:] = [LinkDraws(*link) for link in msg[1]]
+                fate_per = msg[2]
         return True
 
     def dp_due() -> bool:
@@ -306,8 +323,14 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
 
     try:
         while True:
-            if not take(pipe.read(block=not batches and not dp_due())):
+            if not take(pipe.read(block=not batches and not dp_due() and not fate_asks)):
                 return
+            if fate_asks and (fate_now or not batches):  # (problems first, but not before
+                pipe.send(("fates", [(i, fates[i].state(), *fates[i].take(fate_per))  # draws
+                                     for i in fate_asks]))  # the engine waits on)  # fmt: skip
+                fate_asks.clear()
+                fate_now = False
+                continue
             if dp_due() and (not batches or dp.index <= dp_want):  # (problems first, but
                 index, block = dp.index, dp.next()  # a block the engine waits on)
                 if ring is None:

@@ -101,18 +101,19 @@ def test_no_import_cycle_anywhere_lazy_imports_included() -> None:
 
 def test_the_solve_worker_imports_the_control_layer_only() -> None:
     """The worker process (ger_abm._solve_worker) loads no engine, Mesa or SimPy: its
-    imports are the standard library's, numpy, ger_abm.control, ger_abm.variation (which
-    imports numpy and ger_abm.control only) and ger_abm._gc (which imports the standard
-    library's only)."""
+    imports are the standard library's, numpy, ger_abm.control, ger_abm.variation and
+    ger_abm.fates (which import numpy and ger_abm.control only) and ger_abm._gc (which
+    imports the standard library's only)."""
     import sys
 
     mods = imports(ROOT / "ger_abm" / "_solve_worker.py")
     own = {m for m in mods if m.split(".")[0] == "ger_abm"}
-    assert own and all(m in ("ger_abm", "ger_abm._gc", "ger_abm.variation")
+    assert own and all(m in ("ger_abm", "ger_abm._gc", "ger_abm.variation", "ger_abm.fates")
                        or m.startswith("ger_abm.control") for m in own), own  # fmt: skip
-    var = imports(ROOT / "ger_abm" / "variation.py")
-    assert all(m.startswith("ger_abm.control") or m.split(".")[0] in ("numpy", "__future__")
-               or m.split(".")[0] in sys.stdlib_module_names for m in var), var  # fmt: skip
+    for pure in ("variation.py", "fates.py"):
+        var = imports(ROOT / "ger_abm" / pure)
+        assert all(m.startswith("ger_abm.control") or m.split(".")[0] in ("numpy", "__future__")
+                   or m.split(".")[0] in sys.stdlib_module_names for m in var), var  # fmt: skip
     assert {m.split(".")[0] for m in imports(ROOT / "ger_abm" / "_gc.py")} <= (
         set(sys.stdlib_module_names) | {"__future__"})
     others = {m.split(".")[0] for m in mods} - {"ger_abm", "numpy", "__future__"}

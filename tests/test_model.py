@@ -982,3 +982,41 @@ def test_overlapping_runs_share_the_collector_s_set_up() -> None:
         assert gc.get_threshold() == (700, 10, 10) and gc.get_freeze_count() == 0
     finally:
         gc.set_threshold(*before)
+
+
+class _FatesPool:
+    """What GridModel._hand_links_over asks of a solve pool, recorded."""
+
+    def __init__(self) -> None:
+        self.draws: list[Any] = []
+
+    def fates_want(self, index: int) -> None:
+        pass
+
+    def fates_wait(self, index: int) -> bool:
+        return False
+
+    def fates_start(self, draws: list[Any], per: int, sink: Any) -> bool:
+        self.draws = list(draws)
+        return True
+
+
+def test_links_that_share_a_generator_keep_their_draws() -> None:
+    """Only a link with a generator of its own is handed over: two links drawing from one
+    (a network built by hand) keep drawing in the run's order, as do bursty links; the
+    others' generators go over as they are, once each."""
+    from ger_abm.engine.linkspec import BurstSpec
+
+    sc = random_scenario(3, n=8, p_edge=0.6)
+    model = GridModel(sc)
+    links = list({id(v): v for v in model.net.links.values()}.values())
+    assert len(links) >= 4
+    links[1].rng = links[0].rng
+    links[2].spec = dataclasses.replace(links[2].spec, burst=BurstSpec(0.1, 0.3, 0.5))
+    pool = _FatesPool()
+    model._hand_links_over(pool)  # type: ignore[arg-type]
+    gone = [d[0] for d in pool.draws]
+    assert len(gone) == len(links) - 3 and len({id(g) for g in gone}) == len(gone)
+    assert all(link._ahead is None for link in links[:3])
+    assert all(link._ahead is not None and link.rng is g for link, g in zip(links[3:], gone,
+                                                                             strict=True))  # fmt: skip

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -241,3 +243,155 @@ def test_a_message_is_still_a_frozen_dataclass() -> None:
         m.value = 1.0  # type: ignore[misc]
     assert dataclasses.replace(m, kind="offer").kind == "offer" and pickle.loads(pickle.dumps(m)) == m
     assert Message(kind="plan", src=0, dst=1, sent_ms=0, period=0, value=1.0, exchange=2).exchange == 2
+
+
+class _Ahead:
+    """The worker's side of links' draws made ahead, in this process: each link's
+    :class:`~ger_abm.fates.LinkDraws` from a pickled copy of the generator it handed over;
+    asks are answered ``lag`` messages later (or at once where the link waits), until
+    ``dies_at`` draws have been handed back (from then on: none come)."""
+
+    def __init__(self, per: int, lag: int, dies_at: int | None = None) -> None:
+        self.per, self.lag, self.dies_at = per, lag, dies_at
+        self.links: list[Any] = []
+        self.draws: list[Any] = []
+        self.asks: list[tuple[int, int]] = []  # (link, message count when asked)
+        self.count = self.sent = self.waits = 0
+
+    def hand_over(self, link: Any) -> bool:
+        import pickle
+
+        from ger_abm.fates import LinkDraws
+
+        rng = link.hand_over(len(self.links), self.want, self.wait)
+        if rng is None:
+            return False
+        self.links.append(link)
+        self.draws.append(LinkDraws(pickle.loads(pickle.dumps(rng)), link.spec.jitter,
+                                    link.spec.jitter_ms))  # fmt: skip
+        return True
+
+    def _give(self, i: int) -> bool:
+        if self.dies_at is not None and self.sent >= self.dies_at:
+            return False
+        self.links[i].more(self.draws[i].state(), *self.draws[i].take(self.per))
+        self.sent += self.per
+        return True
+
+    def want(self, i: int) -> None:
+        if self.lag < 0:  # answered within the ask itself
+            self._give(i)
+        else:
+            self.asks.append((i, self.count))
+
+    def wait(self, i: int) -> bool:
+        self.waits += 1
+        return self._give(i)
+
+    def tick(self) -> None:
+        """One message sent: the asks made ``lag`` messages ago are answered."""
+        self.count += 1
+        while self.asks and self.asks[0][1] + self.lag <= self.count:
+            self._give(self.asks.pop(0)[0])
+
+
+def _fates(net: MessageNetwork, sends: list[tuple[int, int]], ahead: _Ahead | None,
+           change_at: int | None = None, first: int = 0) -> list[tuple[int | None, int]]:
+    """Each of ``sends`` sent, message k at 10 k ms (k from ``first``): (its delay or None
+    where it is lost, k)."""
+    out = []
+    for k, (src, dst) in enumerate(sends, start=first):
+        if k == change_at:  # (a spec replaced mid-run: its draws change with it)
+            link = net.link(src, dst)
+            link.spec = LinkSpec(latency_ms=3, jitter="uniform", jitter_ms=11.0, loss=0.5)
+        out.append((net.send(Message("pc", src, dst, 10 * k, 0, 0.0)), k))
+        if ahead is not None:
+            ahead.tick()
+    return out
+
+
+@pytest.mark.parametrize("lag, dies_at, change_at", [(0, None, None), (40, None, None),
+                                                      (500, None, None), (10, 300, None),
+                                                      (0, None, 1_234), (-1, None, None),
+                                                      (3, 2_000, None)])  # fmt: skip
+def test_links_handed_over_deliver_and_lose_as_their_own_draws(
+        lag: int, dies_at: int | None, change_at: int | None) -> None:  # fmt: skip
+    """Three links (loss 0.3; a loss burst's window on one; a Gilbert-Elliott chain on the
+    third, which keeps its own draws) handed over after 50 messages: every message's
+    delay and loss are the links' own, whether their draws come back soon, late (the link
+    waits for them), stop coming (it draws on its own again, its generator where the
+    draws taken leave it), or a spec changes under them."""
+    specs = [LinkSpec(latency_ms=20, jitter="exponential", jitter_ms=5.0, loss=0.3),
+             LinkSpec(latency_ms=7, jitter="normal", jitter_ms=2.0, loss=0.3),
+             LinkSpec(latency_ms=9, jitter="none", loss=0.1, burst=BurstSpec(0.1, 0.3, 0.8))]
+    rng = np.random.default_rng(5)
+    sends = [((0, 1), (1, 2), (2, 3), (1, 0))[int(i)] for i in rng.integers(0, 4, 4_000)]
+
+    def network() -> MessageNetwork:
+        net = MessageNetwork(Kernel(), [(0, 1), (1, 2), (2, 3)], specs,
+                             [np.random.default_rng(s) for s in (1, 2, 3)])  # fmt: skip
+        for i in range(4):
+            net.handlers[i] = lambda m: None
+        net.link(1, 2).loss_windows.append((5_000, 20_000, 0.9))
+        return net
+
+    ref = _fates(network(), sends, None, change_at)
+    net = network()
+    got = _fates(net, sends[:50], None)
+    ahead = _Ahead(per=32, lag=lag, dies_at=dies_at)
+    assert [ahead.hand_over(net.link(a, b)) for a, b in ((0, 1), (1, 2), (2, 3))] == [True,
+                                                                                       True,
+                                                                                       False]
+    got += _fates(net, sends[50:], ahead, change_at, first=50)
+    assert got == ref
+    assert sum(d is None for d, _ in ref) > 500
+    if dies_at is None and change_at is None:
+        assert all(link._ahead is not None for link in ahead.links)
+        # (answered at once, a link never waits; answered 500 messages late, it does)
+        assert (ahead.waits == 0) if lag == 0 else (ahead.waits > 0) if lag >= 500 else True
+    else:
+        assert any(link._ahead is None for link in ahead.links)
+    for link in ahead.links:  # drawn on its own from here: the same as the reference's
+        if link._ahead is not None:  # (from its last batch's state: a batch and a half)
+            a = link._ahead
+            start = max(m[0] for m in a.marks if m[0] <= a.taken)
+            assert a.taken - start <= 32 + 24 + 32, (a.taken, a.marks)
+        link.draw_own()
+    tail = [(0, 1), (1, 2)] * 20
+    assert _fates(net, tail, None) == _fates(_advanced(network(), sends, change_at), tail, None)
+
+
+def _advanced(net: MessageNetwork, sends: list[tuple[int, int]],
+              change_at: int | None) -> MessageNetwork:  # fmt: skip
+    _fates(net, sends, None, change_at)
+    return net
+
+
+def test_draw_delay_and_draw_lost_after_a_hand_over_are_the_stream_s_next() -> None:
+    """The link's own draws (``draw_delay_ms``, ``draw_lost``) called with draws held
+    ahead go on from the last one taken."""
+    spec = LinkSpec(latency_ms=20, jitter="exponential", jitter_ms=5.0, loss=0.3)
+    a = MessageNetwork(Kernel(), [(0, 1)], [spec], [np.random.default_rng(9)]).link(0, 1)
+    b = MessageNetwork(Kernel(), [(0, 1)], [spec], [np.random.default_rng(9)]).link(0, 1)
+    ahead = _Ahead(per=8, lag=0)
+    assert ahead.hand_over(b)
+    for _ in range(5):
+        assert a.draw_fate(0) == b.draw_fate(0)
+    assert a.draw_delay_ms() == b.draw_delay_ms() and a.draw_lost(0) == b.draw_lost(0)
+    assert b._ahead is None
+    for _ in range(5):
+        assert a.draw_fate(0) == b.draw_fate(0)
+
+
+def test_a_link_whose_draws_raise_is_not_handed_over() -> None:
+    """A jitter scale no distribution takes (a spec not validated): the link keeps its
+    draws, its stream untouched, and raises as it sends, as it would."""
+    from ger_abm.engine.network import Link
+
+    spec = LinkSpec(latency_ms=20, jitter="exponential", jitter_ms=-1.0)
+    link = Link(0, 1, spec, np.random.default_rng(4))
+    before = link.rng.bit_generator.state
+    assert link.hand_over(0, lambda i: None, lambda i: False) is None
+    assert link._ahead is None and link.rng.bit_generator.state == before
+    with pytest.raises(ValueError):
+        link.draw_fate(0)

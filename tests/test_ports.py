@@ -56,3 +56,47 @@ def test_headroom_and_agreements_never_pass_the_rating() -> None:
     ports.start_exchange_period(np.array([0]))  # GER 0's new period ends what it controls
     assert fleet.port_comp[0] == 0.0 and fleet.port_comp[1] == 3.0
     np.testing.assert_array_equal(ports.transfer_kw, [[0.0, 0.0], [0.0, 4.0]])  # edge 1 holds
+
+
+def _schedule_port_by_port(ports: Ports, i: int, p_r: np.ndarray) -> None:
+    """The reference: :meth:`Ports.schedule` as it was, one port at a time."""
+    for row, (kind, k, sign) in enumerate(ports.of_ger[i]):
+        if kind == "grid":
+            ports.plan_ext[i] = p_r[row]
+        elif ports.controller[k] == i:
+            rn = ports.p_rn[k]
+            ports.plan_sched[k] = np.minimum(np.maximum(sign * p_r[row], -rn), rn)
+
+
+def test_schedules_are_set_as_port_by_port_bit_for_bit() -> None:
+    """On a random meshed network with masters and grid ports, every GER's plan (signed
+    zeros, ratings passed, NaN) sets the schedules a port-at-a-time loop sets, to the bit."""
+    import networkx as nx
+
+    rng = np.random.default_rng(12)
+    g = nx.connected_watts_strogatz_graph(40, 4, 0.3, seed=12)
+    edges = sorted((min(a, b), max(a, b)) for a, b in g.edges())
+    n, m = 40, len(edges)
+    masters = [bool(x) for x in rng.random(n) < 0.2]
+    fleet = Fleet(e_b=np.full(n, 20.0), e_min=np.full(n, 10.0), e_max=np.full(n, 40.0),
+                  p_bn=np.full(n, 80.0), eta_ch=np.full(n, 0.9), eta_dis=np.full(n, 0.9),
+                  edges=np.array(edges), sample_ms=1000)  # fmt: skip
+
+    def make() -> Ports:
+        return Ports(fleet, edges, masters=masters, has_grid=[bool(x) for x in masters],
+                     p_rn_kw=rng.uniform(5, 50, m), horizon=6, before_change=lambda: None)
+
+    state = rng.bit_generator.state
+    a = make()
+    rng.bit_generator.state = state
+    b = make()
+    for _ in range(5):
+        for i in rng.permutation(n):
+            p_r = rng.normal(0, 40, (len(a.of_ger[i]), 6))
+            p_r[rng.random(p_r.shape) < 0.1] = -0.0
+            p_r[rng.random(p_r.shape) < 0.02] = np.nan
+            a.schedule(int(i), p_r.copy())
+            _schedule_port_by_port(b, int(i), p_r.copy())
+        for x, y in ((a.plan_sched, b.plan_sched), (a.plan_ext, b.plan_ext)):
+            np.testing.assert_array_equal(x.view(np.int64), y.view(np.int64))
+    assert np.isnan(a.plan_sched).any() and (np.signbit(a.plan_sched) & (a.plan_sched == 0)).any()

@@ -741,3 +741,72 @@ def test_a_block_past_the_scenario_s_end_is_computed_when_asked(pool: SolvePool)
         assert got is not None and got.tobytes() == want[b].tobytes(), b
         s.took(got)
     assert not pool.dead
+
+
+def _links(n: int, seed: int = 3) -> list[Any]:
+    from ger_abm.engine.linkspec import LinkSpec
+    from ger_abm.engine.network import Link
+
+    specs = [LinkSpec(latency_ms=20, jitter=j, jitter_ms=5.0, loss=0.2)
+             for j in ("exponential", "uniform", "normal", "none")]  # fmt: skip
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
+    return [Link(i, i + 1, specs[i % 4], rngs[i]) for i in range(n)]
+
+
+def _hand_links_over(pool: SolvePool, links: list[Any]) -> None:
+    draws = []
+    for i, link in enumerate(links):
+        rng = link.hand_over(i, pool.fates_want, pool.fates_wait)
+        assert rng is not None
+        draws.append((rng, link.spec.jitter, link.spec.jitter_ms))
+    assert pool.fates_start(draws, 64, lambda i, st, jits, us: links[i].more(st, jits, us))
+
+
+def test_the_worker_draws_the_links_draws_as_the_links(pool: SolvePool) -> None:
+    """Links handed over (the model's way: ``GridModel._hand_links_over``) take the
+    worker's draws as they ask for them, some waiting where it has not sent them yet: every
+    message's delay and loss are those of the same links drawing their own."""
+    ref, links = _links(9), _links(9)
+    _hand_links_over(pool, links)
+    rng = np.random.default_rng(0)
+    for k, i in enumerate(rng.integers(0, 9, 3_000)):
+        assert links[i].draw_fate(k) == ref[i].draw_fate(k), k
+        if k % 200 == 0 and k < 1_500:  # (the engine reads the pipe now and then: at a
+            pool._drain()  # variation block, a tick; then not at all: the links wait)
+    assert pool.stats["fates"] >= 3_000 - 9 * 32
+    assert pool.stats["fate_waits"] > 0
+    assert all(link._ahead is not None for link in links)
+
+
+def test_links_whose_worker_dies_draw_on_their_own(pool: SolvePool) -> None:
+    """The worker killed after the links were handed over: the draws it sent are taken,
+    then each link waits in vain (the worker is given up) and draws its own from where
+    they leave its generator: the same delays and losses throughout."""
+    ref, links = _links(5, seed=8), _links(5, seed=8)
+    _hand_links_over(pool, links)
+    for k in range(400):
+        assert links[k % 5].draw_fate(k) == ref[k % 5].draw_fate(k)
+    assert pool._proc is not None
+    pool._proc.kill()
+    pool._proc.wait()
+    for k in range(400, 2_000):
+        assert links[k % 5].draw_fate(k) == ref[k % 5].draw_fate(k), k
+    assert pool.dead and all(link._ahead is None for link in links)
+
+
+def test_a_worker_dead_with_a_link_s_ask_unsent_is_given_up_quietly(pool: SolvePool) -> None:
+    """A link asks for more draws (sent with the next message to the worker) after the
+    worker died: the next read of the pipe finds it gone and gives it up, nothing raises,
+    and the link draws its own."""
+    ref, links = _links(1, seed=6), _links(1, seed=6)
+    _hand_links_over(pool, links)
+    pool._drain(block=True, timeout=0.2)
+    assert pool._proc is not None
+    pool._proc.kill()
+    pool._proc.wait()
+    for k in range(9):  # (the link reaches its ask)
+        assert links[0].draw_fate(k) == ref[0].draw_fate(k)
+    assert pool._fate_asks
+    assert not pool.ready and pool.dead
+    for k in range(9, 300):
+        assert links[0].draw_fate(k) == ref[0].draw_fate(k)

@@ -29,6 +29,7 @@ model, :mod:`.devices`), advanced whenever an event reads or changes the powers.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import logging
@@ -69,7 +70,7 @@ from ger_abm.engine.kernel import (
     Kernel,
     Priority,
 )
-from ger_abm.engine.network import Message, MessageNetwork
+from ger_abm.engine.network import AHEAD_MORE, Link, Message, MessageNetwork
 from ger_abm.engine.plans import Plans
 from ger_abm.engine.ports import Port, Ports
 from ger_abm.engine.protocol import (
@@ -659,6 +660,8 @@ class GridModel(mesa.Model):
             pool = self.solve_pool
             if not handed and pool is not None and stream.can_hand_over and pool.ready:
                 handed = pool.dp_start(stream)
+                if handed:
+                    self._hand_links_over(pool)
             got = pool.dp_block(stream.index) if handed and pool is not None else None
             if got is None:  # (also where the worker is gone: the stream draws past its blocks)
                 block = stream.next()
@@ -677,6 +680,27 @@ class GridModel(mesa.Model):
                 self.fleet.p_u_plan = self._u_layer_forecast(now)
             self.timings["variation"] += time.perf_counter() - t0
             yield self.kernel.timeout(TRACKING_PERIOD_MS, Priority.MEASURE)
+
+    def _hand_links_over(self, pool: SolvePool) -> None:
+        """Let the solve worker draw the links' per-message draws ahead (their jitters and
+        loss draws, :mod:`ger_abm.fates`: the same values), each link's as it asks for
+        them (:meth:`Link.hand_over`); a link with a Gilbert-Elliott chain draws its own."""
+        unique = list({id(link): link for link in (self.net.link(a, b) for a, b in self.edge_list)
+                       }.values())  # fmt: skip
+        shared = collections.Counter(id(link.rng) for link in unique)
+        links: list[Link] = []
+        draws = []
+        for link in unique:  # (a generator two links share stays theirs: its order is the run's)
+            if shared[id(link.rng)] == 1:
+                rng = link.hand_over(len(links), pool.fates_want, pool.fates_wait)
+                if rng is not None:
+                    links.append(link)
+                    draws.append((rng, link.spec.jitter, link.spec.jitter_ms))
+        if links and not pool.fates_start(draws, AHEAD_MORE,
+                                          lambda i, state, jits, us: links[i].more(state, jits,
+                                                                                   us)):  # fmt: skip
+            for link in links:
+                link.draw_own()
 
     def _tracking_step(self, agents: np.ndarray, ks: np.ndarray) -> None:
         t0 = time.perf_counter()

@@ -19,7 +19,6 @@ sender does not know), and dropped.
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -34,6 +33,9 @@ from ger_abm.engine.linkspec import MAX_LATENCY_MS as MAX_LATENCY_MS
 from ger_abm.engine.linkspec import BurstSpec as BurstSpec
 from ger_abm.engine.linkspec import LinkSpec as LinkSpec
 from ger_abm.engine.message import Message
+from ger_abm.fates import LinkDraws, set_state, state_of
+from ger_abm.fates import draw_jitter as draw_jitter
+from ger_abm.fates import jitter_draw as jitter_draw
 
 
 @dataclass
@@ -46,6 +48,60 @@ class LinkStats:
     dropped_down: int = 0
     dropped_offline: int = 0
     delay_ms_total: int = 0
+
+
+#: Draws a link makes itself when it hands its stream over (:meth:`Link.hand_over`): the
+#: worker's first draws are then needed only after these.
+AHEAD_FIRST = 32
+#: Draws left in a link's buffer at which it asks for more (:meth:`Link.draw_fate`).
+AHEAD_LOW = 24
+#: Draws a link asks for at a time (a link carries about 2.4 messages per 3 min in the
+#: generated 1,000-GER network: 64 last it about an hour).
+AHEAD_MORE = 64
+
+
+class LinkAhead:
+    """A link's draws made ahead (:class:`~ger_abm.fates.LinkDraws`' jitters and loss
+    draws, in its stream's order) and how it gets more: ``want(index)`` asks for the next
+    ones without waiting, ``wait(index)`` waits for them (False: none will come, and the
+    link draws on its own again).  ``marks``: ``(n, state)``, its generator's state
+    (:func:`~ger_abm.fates.state_of`) before draw n since the hand-over, the first at 0;
+    ``taken``: draws taken since then."""
+
+    __slots__ = ("ask_at", "at", "index", "jits", "jitter", "marks", "received", "scale_ms",
+                 "spec", "taken_before", "us", "wait", "want")  # fmt: skip
+
+    def __init__(self, spec: LinkSpec, state: Any, index: int, want: Callable[[int], None],
+                 wait: Callable[[int], bool]) -> None:  # fmt: skip
+        self.spec, self.index, self.want, self.wait = spec, index, want, wait
+        self.jitter, self.scale_ms = spec.jitter, spec.jitter_ms
+        self.marks: list[tuple[int, Any]] = [(0, state)]
+        self.jits: list[int] = []
+        self.us: list[float] = []
+        self.at = 0  # the next draw: jits[at], us[at]
+        self.taken_before = 0  # draws taken before jits[0]
+        self.received = 0  # draws received since the hand-over
+        self.ask_at = -1  # asks for more when it takes draw ``at == ask_at``
+
+    def extend(self, jits: list[int], us: list[float], state: Any = None) -> None:
+        """More draws, the next in the stream after those held (the ones taken dropped);
+        ``state``: the generator's before them (None: the link's own first draws)."""
+        if state is not None:
+            self.marks.append((self.received, state))
+        self.received += len(jits)
+        at = self.at
+        self.jits = self.jits[at:] + jits
+        self.us = self.us[at:] + us
+        self.taken_before += at
+        self.at = 0
+        self.ask_at = max(len(self.jits) - AHEAD_LOW, 0)
+        marks = self.marks  # (a mark before the one of the next draw is of no more use)
+        while len(marks) > 1 and marks[1][0] <= self.taken_before:
+            del marks[0]
+
+    @property
+    def taken(self) -> int:
+        return self.taken_before + self.at
 
 
 @dataclass
@@ -69,6 +125,8 @@ class Link:
     # draw itself, ``() -> float``, or None without jitter.
     _jitter_of: LinkSpec | None = field(default=None, repr=False, compare=False)
     _jitter: Callable[[], float] | None = field(default=None, repr=False, compare=False)
+    # Its draws made ahead (:meth:`hand_over`), or None: it draws them itself.
+    _ahead: LinkAhead | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.spec.burst is not None:  # start in the chain's stationary distribution
@@ -115,16 +173,76 @@ class Link:
         k = bisect.bisect_right(lo, to_ms) - 1  # the last outage starting by to_ms
         return k >= 0 and from_ms < hi[k]
 
+    def hand_over(self, index: int, want: Callable[[int], None],
+                  wait: Callable[[int], bool]) -> np.random.Generator | None:  # fmt: skip
+        """Let another process draw ahead for this link (its stream a pure function of
+        its generator, :mod:`ger_abm.fates`): the link makes the next
+        :data:`AHEAD_FIRST` draws itself now and returns its generator as it is then (to
+        be copied: pickled), from which the other process draws the ones after, handed
+        back through :meth:`LinkAhead.extend` (``want``, ``wait``: see
+        :class:`LinkAhead`).  None where its draws are not the plain ones (a
+        Gilbert-Elliott chain), or it has handed them over already."""
+        spec = self.spec
+        if spec.burst is not None or self._ahead is not None:
+            return None
+        state = state_of(self.rng)
+        try:
+            first = LinkDraws(self.rng, spec.jitter, spec.jitter_ms).take(AHEAD_FIRST)
+        except (ValueError, OverflowError):  # (a spec not validated: it raises as it sends)
+            set_state(self.rng, state)
+            return None
+        ahead = LinkAhead(spec, state, index, want, wait)
+        ahead.extend(*first)
+        self._ahead = ahead
+        return self.rng
+
+    def more(self, state: Any, jits: list[int], us: list[float]) -> None:
+        """The next draws made ahead, and the generator's state before them
+        (:meth:`LinkAhead.extend`; nothing once it draws on its own again)."""
+        if self._ahead is not None:
+            self._ahead.extend(jits, us, state)
+
+    def draw_own(self) -> None:
+        """Draw on its own again: its generator set to where the draws taken from ahead
+        leave it (its state before the draws of the last batch it has taken from, then
+        those of them it took made again: at most a batch and a half)."""
+        ahead = self._ahead
+        if ahead is None:
+            return
+        self._ahead = None
+        taken = ahead.taken
+        start, state = ahead.marks[0]  # (the first is at or before every draw taken)
+        for mark in ahead.marks:
+            if mark[0] <= taken:
+                start, state = mark
+        set_state(self.rng, state)
+        LinkDraws(self.rng, ahead.jitter, ahead.scale_ms).take(taken - start)
+
     def draw_delay_ms(self) -> int:
         """One delay, whole ms."""
+        self.draw_own()
         draw = self._jitter_draw()
         return self.spec.latency_ms + (0 if draw is None else round(draw()))
 
     def draw_fate(self, sent_ms: int) -> tuple[int, bool]:
         """The next message's delay (whole ms) and whether it is lost, sent at ``sent_ms``:
         :meth:`draw_delay_ms`, then :meth:`draw_lost` (the stream's order), written out for
-        the common case (no loss burst, no Gilbert-Elliott chain)."""
+        the common case (no loss burst, no Gilbert-Elliott chain), or taken from the
+        draws made ahead (:meth:`hand_over`: the same values)."""
         spec = self.spec
+        ahead = self._ahead
+        if ahead is not None:
+            if ahead.spec is spec and (ahead.at < len(ahead.jits) or (
+                    ahead.wait(ahead.index) and ahead.at < len(ahead.jits))):  # fmt: skip
+                at = ahead.at
+                ahead.at = at + 1
+                delay, u = spec.latency_ms + ahead.jits[at], ahead.us[at]
+                if at == ahead.ask_at:  # (after reading: an answer may replace the lists)
+                    ahead.want(ahead.index)
+                if not self.loss_windows:
+                    return delay, u < spec.loss
+                return delay, self._lost(u, sent_ms)
+            self.draw_own()  # (its spec changed, or no more draws come)
         draw = self._jitter if self._jitter_of is spec else self._jitter_draw()
         delay = spec.latency_ms + (0 if draw is None else round(draw()))
         if spec.burst is None and not self.loss_windows:
@@ -143,16 +261,27 @@ class Link:
             return "lost"
         return "in_flight"
 
-    def draw_lost(self, t_ms: int | None = None) -> bool:
-        """Whether the next message, sent at ``t_ms``, is lost (one draw per message, even
-        at loss 0; with bursty loss, one more for the chain's step first).  In a loss
-        burst's window the burst's loss holds, with the same draws."""
-        b = self.spec.burst
+    def _burst_loss(self, t_ms: int | None) -> float | None:
+        """The loss of the loss bursts (faults) in force at ``t_ms``, None outside them."""
         burst = None
         if self.loss_windows and t_ms is not None:
             for lo, hi, loss in self.loss_windows:
                 if lo <= t_ms and (hi is None or t_ms < hi):
                     burst = loss if burst is None else max(burst, loss)
+        return burst
+
+    def _lost(self, u: float, t_ms: int) -> bool:
+        """:meth:`draw_lost` without a Gilbert-Elliott chain, of the loss draw ``u``."""
+        burst = self._burst_loss(t_ms)
+        return bool(u < (self.spec.loss if burst is None else burst))
+
+    def draw_lost(self, t_ms: int | None = None) -> bool:
+        """Whether the next message, sent at ``t_ms``, is lost (one draw per message, even
+        at loss 0; with bursty loss, one more for the chain's step first).  In a loss
+        burst's window the burst's loss holds, with the same draws."""
+        self.draw_own()
+        b = self.spec.burst
+        burst = self._burst_loss(t_ms)
         if b is None:
             return bool(self.rng.random() < (self.spec.loss if burst is None else burst))
         u = self.rng.random()
@@ -170,42 +299,6 @@ class Link:
         done = start + size_bytes * 8.0 / bw  # kbit/s = bit/ms
         self.free_at_ms[sender] = done
         return start, done
-
-
-def draw_jitter(rng: np.random.Generator, jitter: str, scale_ms: float) -> float:
-    """One draw of a jitter distribution (see :class:`LinkSpec`), ms; no draw for none."""
-    if jitter == "none" or scale_ms == 0:
-        return 0.0
-    if jitter == "exponential":
-        return float(rng.exponential(scale_ms))
-    if jitter == "uniform":
-        return float(rng.uniform(0.0, scale_ms))
-    return float(abs(rng.normal(0.0, scale_ms)))
-
-
-def jitter_draw(rng: np.random.Generator, jitter: str, scale_ms: float) -> Callable[[], float] | None:
-    """:func:`draw_jitter` of one distribution as a function of no argument, or None for
-    no jitter (no draw): the same draws from the same stream, bit for bit, with less work
-    per message.  NumPy's ``exponential(s)`` is ``s * standard_exponential()``,
-    ``uniform(0, s)`` is ``0 + (s - 0) * random()`` and ``normal(0, s)`` is
-    ``0 + s * standard_normal()`` (``numpy/random/src/distributions``), each one draw of
-    the same generator; ``tests/test_network.py`` holds them to :func:`draw_jitter`.  A
-    scale that is not a finite number >= 0 (a spec not validated) draws as
-    :func:`draw_jitter` does, errors included."""
-    if jitter == "none" or scale_ms == 0:
-        return None
-    ok = isinstance(scale_ms, int | float) and math.isfinite(scale_ms) and scale_ms >= 0
-    if not ok:
-        return lambda: draw_jitter(rng, jitter, scale_ms)
-    s = float(scale_ms)
-    if jitter == "exponential":
-        std_exp = rng.standard_exponential
-        return lambda: std_exp() * s
-    if jitter == "uniform":
-        rnd, width = rng.random, s - 0.0
-        return lambda: 0.0 + width * rnd()
-    std_norm = rng.standard_normal
-    return lambda: abs(0.0 + s * std_norm())
 
 
 Handler = Callable[[Message], None]

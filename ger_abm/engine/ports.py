@@ -79,6 +79,17 @@ class Ports:
             if has_grid[i]:
                 ports.append(("grid", -1, 1.0))
             self.of_ger.append(ports)
+        # per GER, for schedule: its grid port's row (-1: none) and the rows, edges and
+        # signs of the ports it controls
+        self._controls: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        for i, ports in enumerate(self.of_ger):
+            own = [(row, k, sign) for row, (kind, k, sign) in enumerate(ports)
+                   if kind == "edge" and self.controller[k] == i]  # fmt: skip
+            grid = [row for row, (kind, _, _) in enumerate(ports) if kind == "grid"]
+            self._controls.append((grid[0] if grid else -1,
+                                   np.array([r for r, _, _ in own], dtype=np.intp),
+                                   np.array([k for _, k, _ in own], dtype=np.intp),
+                                   np.array([[sg] for _, _, sg in own], dtype=float).reshape(-1, 1)))  # fmt: skip
         self.plan_sched = np.zeros((m, horizon))  # kW into each edge's first GER, per slot
         self.plan_ext = np.zeros((n, horizon))  # kW into each GER from its grid port
         self.edge_array = np.array(self.edges, dtype=np.intp).reshape(m, 2)
@@ -128,13 +139,15 @@ class Ports:
 
     def schedule(self, i: int, p_r: FloatArray) -> None:
         """GER i's plan ``p_r`` (its ports x T, kW into i): the schedules of the ports it
-        controls, within their ratings."""
-        for row, (kind, k, sign) in enumerate(self.of_ger[i]):
-            if kind == "grid":
-                self.plan_ext[i] = p_r[row]
-            elif self.controller[k] == i:  # np.clip's bits by its ufuncs, for rn > 0 (>= MIN_RATING)
-                rn = self.p_rn[k]
-                self.plan_sched[k] = np.minimum(np.maximum(sign * p_r[row], -rn), rn)
+        controls, within their ratings (np.clip's bits by its ufuncs, for rn > 0, >=
+        MIN_RATING), all of them at once (the same operations on every element as one
+        port at a time)."""
+        grid, rows, ks, signs = self._controls[i]
+        if grid >= 0:
+            self.plan_ext[i] = p_r[grid]
+        if ks.size:
+            rn = self.p_rn[ks][:, None]
+            self.plan_sched[ks] = np.minimum(np.maximum(signs * p_r[rows], -rn), rn)
 
     def apply_slots(self, slot: np.ndarray) -> None:
         """Put in force slot ``slot[i]`` of each GER's schedule (an edge follows its

@@ -39,7 +39,7 @@ import select
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -134,6 +134,12 @@ class SolvePool:
         self._dp_fd = -1  # the shared memory of the ring (-1: none, the blocks come whole)
         self._dp_map: Any = None  # (mmap.mmap) and the ring in it, (slots, n_s, n)
         self._dp_ring: np.ndarray | None = None
+        # the links' draws made ahead (fates_start): where they go, the links that asked
+        # for more since the last message to the worker, and how many times each link's
+        # have come
+        self._fate_sink: Callable[[int, Any, list[int], list[float]], None] | None = None
+        self._fate_asks: list[int] = []
+        self._fate_came: dict[int, int] = {}
         #: what the worker said of itself in its hello: the ``ger_abm`` and NumPy it runs,
         #: its Python, its collector (``gc_threshold``; ``gc_from``: before ``ger_abm._gc``
         #: raised it; ``gc_frozen``: the objects it froze)
@@ -150,13 +156,17 @@ class SolvePool:
         #: the engine solved ahead while it waited (``ahead``, taken from there when it
         #: came to them) and its seconds solving them (``ahead_s``, within ``wait_s``); the
         #: variation's blocks the worker computed (``dp_blocks``, :meth:`dp_block`) and the
-        #: engine's seconds waiting on them (``dp_wait_s``)
+        #: engine's seconds waiting on them (``dp_wait_s``); the links' draws the worker
+        #: made ahead (``fates``: :meth:`fates_start`), the times a link had none left and
+        #: waited for them (``fate_waits``) and the engine's seconds waiting
+        #: (``fate_wait_s``)
         self.stats: dict[str, float] = {"submitted": 0, "taken": 0, "claimed": 0,
                                         "mismatched": 0, "to_qps": 0, "failed": 0,
                                         "waited_out": 0, "worker_cpu_s": 0.0, "wait_s": 0.0,
                                         "worker_peak_rss_mb": 0.0, "batch_failed": 0.0,
                                         "ahead": 0, "ahead_s": 0.0, "dp_blocks": 0,
-                                        "dp_wait_s": 0.0}  # fmt: skip
+                                        "dp_wait_s": 0.0, "fates": 0, "fate_waits": 0,
+                                        "fate_wait_s": 0.0}  # fmt: skip
         #: the first exception of the worker's batched closed forms (None: none raised);
         #: ``stats["batch_failed"]`` counts the problems of such batches (solved one by one)
         self.batch_failure: str | None = None
@@ -265,6 +275,7 @@ class SolvePool:
         self._front = 0
         self._own.clear()
         self._dp.clear()  # (the stream draws what it has not taken)
+        self._fate_asks.clear()  # (the links draw what they have not taken: fates_wait)
         self._dp_ring = None
         if self._dp_map is not None:
             self._dp_map.close()
@@ -320,6 +331,13 @@ class SolvePool:
                             msg[1])  # fmt: skip
         elif kind == "dp":  # a block of the variation (dp_start)
             self._dp[msg[1]] = msg[2]
+        elif kind == "fates":  # links' draws (fates_start)
+            sink, came = self._fate_sink, self._fate_came
+            assert sink is not None
+            for index, state, jits, us in msg[1]:
+                sink(index, state, jits, us)
+                came[index] = came.get(index, 0) + 1
+                self.stats["fates"] += len(jits)
         elif kind == "bye":
             self.stats["worker_peak_rss_mb"] = msg[1]
         elif kind == "dropped":  # the worker is through with that batch, and all before it
@@ -354,6 +372,8 @@ class SolvePool:
 
     def _drain(self, block: bool = False, timeout: float = 1.0) -> None:
         """Read what the worker has sent (with ``block``, wait up to ``timeout`` s for it)."""
+        if self._fate_asks and not self.dead:
+            self._ask_fates()  # (which may find the worker gone: then nothing to read)
         inbox = self._inbox
         if inbox is None or self.dead:
             return
@@ -429,6 +449,8 @@ class SolvePool:
         it took)."""
         t0 = time.perf_counter()
         wanted = False
+        if self._fate_asks:
+            self._ask_fates()
         while True:
             if index in self._dp:
                 got = self._dp.pop(index)
@@ -450,6 +472,62 @@ class SolvePool:
                     and not self.dead):  # fmt: skip
                 self._give_up(f"the solve worker has not sent the variation's block {index} "
                               f"nor anything else in {STUCK_S:g} s")  # fmt: skip
+
+    # ------------------------------------------------------------------ the links' draws
+
+    def fates_start(self, links: Sequence[tuple[np.random.Generator, str, float]], per: int,
+                    sink: Callable[[int, Any, list[int], list[float]], None]) -> bool:  # fmt: skip
+        """Hand the links' draws over (:mod:`ger_abm.fates`): link ``i`` of ``links`` is
+        its generator as it is now (copied: pickled), its jitter and its jitter's scale;
+        the worker draws ``per`` messages' draws of a link each time the link asks for
+        them (:meth:`fates_want`, :meth:`fates_wait`), while it has no problem to solve,
+        and they go to ``sink(i, state, jitters, loss draws)`` as they come (``state``:
+        the generator's before them, :meth:`~ger_abm.fates.LinkDraws.take`).  Whether they are
+        handed over (the worker is ready)."""
+        if self._proc is None or self.dead or not self._ready:
+            return False
+        if self._fate_sink is not None:
+            raise RuntimeError("the links' draws are handed over once")
+        self._fate_sink = sink
+        self._send(("fates_start", list(links), int(per)))
+        return not self.dead
+
+    def fates_want(self, index: int) -> None:
+        """Link ``index`` asks for its next draws (sent with the next message to the
+        worker: the engine does not wait for them)."""
+        if self._fate_sink is not None and self._proc is not None and not self.dead:
+            self._fate_asks.append(index)
+
+    def _ask_fates(self, now: bool = False) -> None:
+        """Send the links' asks (``now``: one waits on them, the worker answers before its
+        next chunk of problems; else once it has none to solve)."""
+        asks, self._fate_asks = self._fate_asks, []
+        self._send(("fates_want", asks, now))
+
+    def fates_wait(self, index: int) -> bool:
+        """Link ``index`` has no draw left: wait for its next ones (the worker draws them
+        before its next chunk of problems); False where none will come (the worker is
+        gone, or has said nothing in :data:`STUCK_S`: it is given up; or the run is over)
+        and the link draws on its own again."""
+        if self._fate_sink is None or self._proc is None or self.dead:
+            return False
+        t0 = time.perf_counter()
+        self.stats["fate_waits"] += 1
+        came = self._fate_came.get(index, 0)
+        self._fate_asks.append(index)
+        self._ask_fates(now=True)  # (asked again, the worker answers at once: it may have an ask
+        try:  # of it still to answer, which then brings draws beyond these: they are kept)
+            while self._fate_came.get(index, 0) == came:
+                if self._proc is None or self.dead:
+                    return False
+                self._drain(block=True, timeout=0.1)
+                if (self._fate_came.get(index, 0) == came and not self.dead
+                        and time.perf_counter() - max(t0, self._heard) > STUCK_S):  # fmt: skip
+                    self._give_up(f"the solve worker has not sent link {index}'s draws nor "
+                                  f"anything else in {STUCK_S:g} s")  # fmt: skip
+            return True
+        finally:
+            self.stats["fate_wait_s"] += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ the engine's side
 

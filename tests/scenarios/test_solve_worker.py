@@ -58,6 +58,10 @@ def test_the_meshed_network_with_and_without_the_worker() -> None:
     # the variation's 40 blocks: the first the engine's, the others the worker's (it was
     # ready before the run)
     assert stats["dp_blocks"] == 39, stats
+    # the links' draws handed over with the variation: every link's first 32 its own, the
+    # rest the worker's, asked for 64 at a time (the 2 h carry 13,970 messages; the
+    # worker drew 19,200)
+    assert stats["fates"] >= 5_000 and stats["fates"] % 64 == 0, stats
     assert_same_run(serial, spec)
 
 
@@ -85,6 +89,7 @@ def test_a_worker_killed_mid_run_leaves_the_run_the_same() -> None:
     model.kernel.call_at(3_600_000 + 1, Priority.MESSAGE, kill)
     res = model.run()
     assert pool.dead and 0 < pool.stats["dp_blocks"] < 39, pool.stats
+    assert pool.stats["fates"] > 0, pool.stats  # (then the links drew on their own)
     assert_same_run(serial, res)
 
 
@@ -101,6 +106,7 @@ def test_lost_plans_make_other_problems_and_the_runs_stay_the_same(loss: float) 
     serial, _ = run(sc, 0)
     spec, stats = run(sc, 1)
     assert stats is not None and stats["mismatched"] > 0, stats  # posed with an older plan
+    assert stats["fates"] > 0, stats  # (the loss draws among them)
     assert serial.plans["missing_used_previous"] + serial.plans["missing_used_own_ref"] > 0
     assert_same_run(serial, spec)
 
