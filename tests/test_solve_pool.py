@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import signal
 from typing import Any
 
 import numpy as np
@@ -631,8 +632,15 @@ def test_a_batch_larger_than_the_pipe_reaches_the_worker_while_the_engine_waits(
     probs = [random_slave(s % 50) for s in range(3000)]
     size = len(pickle.dumps([pack(p) for p in probs]))
     assert size > 2 * sp._PIPE_BYTES  # (more than the pipe holds)
-    pool.submit([(i, "k", p) for i, p in enumerate(probs)])
-    assert pool._outbox is not None and pool._outbox.unwritten > 0
+    assert pool._proc is not None
+    # The worker stopped while the batch is handed over, so that the pipe fills whatever
+    # the machine's load (a busy machine let it read the whole batch as it was written)
+    os.kill(pool._proc.pid, signal.SIGSTOP)
+    try:
+        pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+        assert pool._outbox is not None and pool._outbox.unwritten > 0
+    finally:
+        os.kill(pool._proc.pid, signal.SIGCONT)
     t0 = time.perf_counter()
     first = pool.take(0, "k", probs[0])
     assert isinstance(first, MmpcResult), pool.stats
