@@ -64,7 +64,7 @@ class LinkDraws:
     compares with the loss in force)."""
 
     def __init__(self, rng: np.random.Generator, jitter: str, scale_ms: float) -> None:
-        self.rng, self.jitter, self.scale_ms = rng, jitter, scale_ms
+        self.rng = rng
         self._draw = jitter_draw(rng, jitter, scale_ms)
 
     def take(self, count: int) -> tuple[list[int], list[float]]:

@@ -319,12 +319,9 @@ class Fleet:
         ports = self.port_in()
         u = self.p_u_plan + dp
         demand = self._demand(u, ports)
-        par = self._params()
-        if _ROUTE is None:
-            p_b, drain, drain_w = self._deliver_row(demand, span, par)
-        else:  # (a route the tests force: the block's)
-            p_2d, drain_2d, drain_w_2d = self._deliver(demand[None, :], np.array([span]), par)
-            p_b, drain, drain_w = p_2d[0], drain_2d[0], drain_w_2d[0]
+        p_2d, drain_2d, drain_w_2d = self._deliver(demand[None, :], np.array([span]),
+                                                   self._params())  # (_deliver_row's)
+        p_b, drain, drain_w = p_2d[0], drain_2d[0], drain_w_2d[0]
         self.e_b = np.clip(self.e_b - (drain_w + 0.0) / KWMS_PER_KWH, self.e_min,
                            self.e_max)  # fmt: skip
         led = self.ledger

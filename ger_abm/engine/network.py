@@ -68,13 +68,12 @@ class LinkAhead:
     (:func:`~ger_abm.fates.state_of`) before draw n since the hand-over, the first at 0;
     ``taken``: draws taken since then."""
 
-    __slots__ = ("ask_at", "at", "index", "jits", "jitter", "marks", "received", "scale_ms",
-                 "spec", "taken_before", "us", "wait", "want")  # fmt: skip
+    __slots__ = ("ask_at", "at", "index", "jits", "marks", "received", "spec", "taken_before",
+                 "us", "wait", "want")  # fmt: skip
 
     def __init__(self, spec: LinkSpec, state: Any, index: int, want: Callable[[int], None],
                  wait: Callable[[int], bool]) -> None:  # fmt: skip
         self.spec, self.index, self.want, self.wait = spec, index, want, wait
-        self.jitter, self.scale_ms = spec.jitter, spec.jitter_ms
         self.marks: list[tuple[int, Any]] = [(0, state)]
         self.jits: list[int] = []
         self.us: list[float] = []
@@ -216,7 +215,7 @@ class Link:
             if mark[0] <= taken:
                 start, state = mark
         set_state(self.rng, state)
-        LinkDraws(self.rng, ahead.jitter, ahead.scale_ms).take(taken - start)
+        LinkDraws(self.rng, ahead.spec.jitter, ahead.spec.jitter_ms).take(taken - start)
 
     def draw_delay_ms(self) -> int:
         """One delay, whole ms."""
@@ -270,7 +269,7 @@ class Link:
                     burst = loss if burst is None else max(burst, loss)
         return burst
 
-    def _lost(self, u: float, t_ms: int) -> bool:
+    def _lost(self, u: float, t_ms: int | None) -> bool:
         """:meth:`draw_lost` without a Gilbert-Elliott chain, of the loss draw ``u``."""
         burst = self._burst_loss(t_ms)
         return bool(u < (self.spec.loss if burst is None else burst))
@@ -281,9 +280,9 @@ class Link:
         burst's window the burst's loss holds, with the same draws."""
         self.draw_own()
         b = self.spec.burst
-        burst = self._burst_loss(t_ms)
         if b is None:
-            return bool(self.rng.random() < (self.spec.loss if burst is None else burst))
+            return self._lost(self.rng.random(), t_ms)
+        burst = self._burst_loss(t_ms)
         u = self.rng.random()
         self.bad = (u >= b.p_exit) if self.bad else (u < b.p_enter)
         p = b.loss_bad if self.bad else self.spec.loss

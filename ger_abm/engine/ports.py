@@ -89,7 +89,7 @@ class Ports:
             self._controls.append((grid[0] if grid else -1,
                                    np.array([r for r, _, _ in own], dtype=np.intp),
                                    np.array([k for _, k, _ in own], dtype=np.intp),
-                                   np.array([[sg] for _, _, sg in own], dtype=float).reshape(-1, 1)))  # fmt: skip
+                                   np.array([sg for _, _, sg in own], dtype=float)[:, None]))
         self.plan_sched = np.zeros((m, horizon))  # kW into each edge's first GER, per slot
         self.plan_ext = np.zeros((n, horizon))  # kW into each GER from its grid port
         self.edge_array = np.array(self.edges, dtype=np.intp).reshape(m, 2)
