@@ -326,9 +326,12 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
             if not take(pipe.read(block=not batches and not dp_due() and not fate_asks)):
                 return
             if fate_asks and (fate_now or not batches):  # (problems first, but not before
+                # the draws the engine waits on; else FATES_AT_ONCE links at a time, so that
+                # problems handed over meanwhile wait for one answer at most)
+                answer = fate_asks if fate_now else fate_asks[:FATES_AT_ONCE]
                 pipe.send(("fates", [(i, fates[i].state(), *fates[i].take(fate_per))  # draws
-                                     for i in fate_asks]))  # the engine waits on)  # fmt: skip
-                fate_asks.clear()
+                                     for i in answer]))  # fmt: skip
+                del fate_asks[:len(answer)]
                 fate_now = False
                 continue
             if dp_due() and (not batches or dp.index <= dp_want):  # (problems first, but
@@ -379,6 +382,9 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
 #: blocks of the variation (3 min each) the worker computes ahead of the last the engine
 #: took: past the next MMPC tick, when it has problems to solve first
 DP_AHEAD = 6
+
+#: links whose next draws the worker answers at once where the engine does not wait on them
+FATES_AT_ONCE = 64
 
 #: problems the worker solves together (from where it is in a batch towards its end): each of
 #: them is reported started before, and done after, the whole chunk

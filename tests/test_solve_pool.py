@@ -9,6 +9,7 @@ import dataclasses
 import logging
 import os
 import signal
+import time
 from typing import Any
 
 import numpy as np
@@ -483,6 +484,19 @@ def test_a_batch_that_raises_in_the_worker_is_reported(pool: SolvePool,
     assert pool.stats["batch_failed"] == 19  # the real batches did not raise
 
 
+class _Untouched:
+    """A stand-in for the worker's collector where the worker runs in a thread of the test
+    (the collector is this process's then: not the test's subject)."""
+
+    threshold = (0, 0, 0)
+
+    def enter(self) -> _Untouched:
+        return self
+
+    def restore(self) -> None:
+        pass
+
+
 def test_the_worker_reports_a_batch_that_raised(monkeypatch: pytest.MonkeyPatch) -> None:
     """The worker's loop (in a thread here, its batched solve made to raise, its
     collector left alone): every problem still done, one by one, and the batch's
@@ -498,17 +512,8 @@ def test_the_worker_reports_a_batch_that_raised(monkeypatch: pytest.MonkeyPatch)
     def failing_many(problems, gap_rel, gap_abs):  # type: ignore[no-untyped-def]
         raise ValueError("a bug in the batch")
 
-    class Untouched:  # (the collector is this process's here: not the test's subject)
-        threshold = (0, 0, 0)
-
-        def enter(self) -> Untouched:
-            return self
-
-        def restore(self) -> None:
-            pass
-
     monkeypatch.setattr(mmpc, "solve_closed_forms", failing_many)
-    monkeypatch.setattr(_gc, "QuietCollector", Untouched)
+    monkeypatch.setattr(_gc, "QuietCollector", _Untouched)
     to_worker, from_worker = os.pipe(), os.pipe()
     engine_side = worker.Frames(from_worker[0], to_worker[1])
     thread = threading.Thread(target=worker.serve, daemon=True,
@@ -538,6 +543,80 @@ def test_the_worker_reports_a_batch_that_raised(monkeypatch: pytest.MonkeyPatch)
         if m[0] == "done":
             for _seq, r in m[1]:
                 assert r is None or worker.unpack(r).success  # solved one by one
+
+
+def test_the_worker_answers_links_asks_a_few_at_a_time_unless_one_waits(
+        monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """Asks for links' draws that no link waits on are answered FATES_AT_ONCE links at a
+    time (problems handed over meanwhile go first, after one answer at most), in the
+    order asked; an ask a link waits on, all at once."""
+    import threading
+    import time
+
+    from ger_abm import _gc
+    from ger_abm import _solve_worker as worker
+
+    monkeypatch.setattr(_gc, "QuietCollector", _Untouched)
+    n = 2 * worker.FATES_AT_ONCE + 5
+    rngs = [np.random.default_rng(s) for s in range(n)]
+    to_worker, from_worker = os.pipe(), os.pipe()
+    engine_side = worker.Frames(from_worker[0], to_worker[1])
+    thread = threading.Thread(target=worker.serve, daemon=True,
+                              args=(worker.Frames(to_worker[0], from_worker[1]),))  # fmt: skip
+    thread.start()
+    got: list[tuple[object, ...]] = []
+
+    def answers(count: int) -> list[list[int]]:
+        deadline = time.monotonic() + 60.0
+        while sum(len(m[1]) for m in got if m[0] == "fates") < count:  # type: ignore[arg-type]
+            assert thread.is_alive() and time.monotonic() < deadline, got
+            got.extend(engine_side.read(block=True, timeout=1.0))
+        return [[i for i, *_ in m[1]] for m in got if m[0] == "fates"]  # type: ignore[union-attr]
+
+    try:
+        engine_side.send(("fates_start", [(r, "exponential", 5.0) for r in rngs], 8))
+        engine_side.send(("fates_want", list(range(n)), False))
+        calm = answers(n)
+        assert [i for a in calm for i in a] == list(range(n))
+        assert len(calm) >= 3 and all(len(a) <= worker.FATES_AT_ONCE for a in calm), calm
+        got.clear()
+        engine_side.send(("fates_want", list(range(n)), True))  # a link waits on it
+        assert answers(n) == [list(range(n))]
+        engine_side.send(("stop",))
+        thread.join(30.0)
+        assert not thread.is_alive()
+    finally:
+        os.close(to_worker[1])
+        thread.join(30.0)
+        for fd in (to_worker[0], *from_worker):
+            os.close(fd)
+
+
+def test_available_reads_the_pipe_only_until_the_worker_said_hello(pool: SolvePool,
+                                                                   monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A dispatch hands its problems over before the engine reads what the worker sent
+    meanwhile (``ready`` reads it all): once it has said hello, ``available`` reads nothing."""
+    reads = []
+    drain = pool._drain
+    monkeypatch.setattr(pool, "_drain", lambda *a, **k: (reads.append(1), drain(*a, **k)))
+    assert pool.available and not reads
+    assert pool.ready and reads
+    fresh = SolvePool()
+    fresh.start()
+    try:
+        calls = []
+        fresh_drain = fresh._drain
+        monkeypatch.setattr(fresh, "_drain", lambda *a, **k: (calls.append(1),
+                                                               fresh_drain(*a, **k)))  # fmt: skip
+        deadline = time.perf_counter() + 60.0
+        while not fresh.available:  # (reads until the hello)
+            assert time.perf_counter() < deadline
+            time.sleep(0.01)
+        assert calls
+        calls.clear()
+        assert fresh.available and not calls
+    finally:
+        fresh.close()
 
 
 def _posed_items() -> tuple[list[tuple[int, str, tuple[object, object]]], list[MmpcProblem]]:
@@ -586,6 +665,38 @@ def test_problems_posed_by_source_and_key_are_solved_as_the_agents_own(
             assert isinstance(res, MmpcResult) and same_bits(res, solve_mmpc(problem, "exact"))
     pool.submit(items[:3])  # the same sources: not sent again
     assert sent.count("source") == len(items)
+
+
+def test_while_it_waits_the_engine_solves_what_it_takes_next_first(pool: SolvePool) -> None:
+    """With the agents it takes next named (SolvePool.expect: a follow step's slaves, say),
+    the engine solves their open problems first, from the last of them, and the queue's
+    back (problems needed later, left to the worker) only when none of them is left: the
+    results, taken from either side, are solve_mmpc's, bit for bit."""
+    from ger_abm.engine import solve_pool as sp
+
+    assert pool._proc is not None
+    os.kill(pool._proc.pid, signal.SIGSTOP)  # (it solves nothing meanwhile)
+    try:
+        probs = [random_slave(s, drain=d) for s in range(20) for d in (25.0, -25.0)]
+        pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+        agent_of = {seq: agent for seq, agent in pool._queue}
+        soon = list(range(0, 40, 3))  # 14 of them, spread over the queue
+        pool.expect(soon)
+        assert pool._solve_ahead()
+        first = sorted(agent_of[s] for s in pool._own)
+        assert first == sorted(soon[-sp.AHEAD_CHUNK:]), first  # the last named, not 39, 38...
+        assert pool._solve_ahead()  # the 6 named left, then the queue's back
+        second = sorted(agent_of[s] for s in pool._own if agent_of[s] not in first)
+        rest = [a for a in range(39, -1, -1) if a not in soon][:sp.AHEAD_CHUNK - 6]
+        assert second == sorted(soon[:6] + rest), second
+        pool.expect(())
+    finally:
+        os.kill(pool._proc.pid, signal.SIGCONT)
+    got = [pool.take(i, "k", p) for i, p in enumerate(probs)]
+    assert pool.stats["ahead"] >= 2 * sp.AHEAD_CHUNK, pool.stats  # (and more, as it waits)
+    assert pool.stats["ahead"] + pool.stats["taken"] == 40, pool.stats
+    for t, p in zip(got, probs, strict=True):
+        assert isinstance(t, MmpcResult) and same_bits(t, solve_mmpc(p, "exact"))
 
 
 def test_a_worker_that_dies_while_the_engine_solves_ahead(pool: SolvePool) -> None:

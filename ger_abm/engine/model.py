@@ -852,15 +852,20 @@ class GridModel(mesa.Model):
         self.advance_to_now()
         e_read = self.faults.measured(self.fleet.e_b)  # what the sensors read
         pool = self.solve_pool
-        if pool is not None and pool.ready:
+        if pool is not None and pool.available:
             tick = {int(i): int(k) for i, k in zip(agents, ks, strict=True)}
             role = {i: self.ger_agents[i].role for i in tick}
             self._speculate([i for i in tick if role[i] == "master"]
                             + sorted(i for i in tick if role[i] == "slave" and not self._masters[i]),
                             now, e_read, tick)  # fmt: skip
-        for i, k in zip(agents, ks, strict=True):
-            if self.ger_agents[i].role == "master":
-                self._decide(self.ger_agents[i], int(k), now, float(e_read[i]), {})
+        masters = [(int(i), int(k)) for i, k in zip(agents, ks, strict=True)
+                   if self.ger_agents[i].role == "master"]  # fmt: skip
+        if pool is not None:
+            pool.expect([i for i, _ in masters])  # (what it solves while it waits, first)
+        for i, k in masters:
+            self._decide(self.ger_agents[i], k, now, float(e_read[i]), {})
+        if pool is not None:
+            pool.expect(())
         deadline = self.scenario.timing.plan_deadline_ms
         slaves = []
         for i, k in zip(agents, ks, strict=True):
@@ -869,7 +874,7 @@ class GridModel(mesa.Model):
                 self.kernel.call_at(now + deadline, Priority.FOLLOW,
                                     functools.partial(self._plan_deadline, int(i), int(k)))  # fmt: skip
                 slaves.append(int(i))
-        if pool is not None and pool.ready:
+        if pool is not None and pool.available:
             self._speculate_slaves([i for i in slaves if self._masters[i]])
         for i in slaves:
             self._check_plans(i)
@@ -976,7 +981,7 @@ class GridModel(mesa.Model):
                     self._plans_sent[j][i] = (k, start, data)
                     if j in self._waiting:
                         waiting.append(j)
-        if waiting and pool is not None and pool.ready:
+        if waiting and pool is not None and pool.available:
             self._speculate_slaves(waiting)
 
     def _on_plan(self, msg: Message) -> None:
@@ -1016,6 +1021,9 @@ class GridModel(mesa.Model):
         self.advance_to_now()
         now = self.kernel.now_ms
         batch, self._follow = sorted(self._follow), set()
+        pool = self.solve_pool
+        if pool is not None:
+            pool.expect([i for i in batch if i in self._waiting])  # (as in run_mmpc)
         for i in batch:
             if i not in self._waiting:  # it went offline (a fault) since it was ready
                 continue
@@ -1036,6 +1044,8 @@ class GridModel(mesa.Model):
                 given[e] = _plan_for(t0, start, data)
                 self._plan_used(i, m, now, "plan" if period == k else "previous, shifted")
             self._decide(agent, k, t0, e_init, given)
+        if pool is not None:
+            pool.expect(())
         self.apply_slots()
         self.timings["mmpc"] += time.perf_counter() - t_wall
 

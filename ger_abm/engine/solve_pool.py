@@ -39,6 +39,7 @@ import select
 import subprocess
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -116,6 +117,9 @@ class SolvePool:
         # engine (while it waits) from the back; _front: nothing before it is open
         self._queue: list[tuple[int, int]] = []
         self._front = 0
+        # agents whose results the engine takes next, the last to be taken at the right
+        # (:meth:`expect`): what it solves while it waits, before the queue's back
+        self._soon: deque[int] = deque()
         # seqs the engine solved ahead: the result, None (the QPs must), or what raised
         self._own: dict[int, MmpcResult | str | None] = {}
         # (a result as the worker packed it, None: the QPs must solve it, or an exception's text)
@@ -273,6 +277,7 @@ class SolvePool:
         self._sources.clear()
         self._queue.clear()
         self._front = 0
+        self._soon.clear()
         self._own.clear()
         self._dp.clear()  # (the stream draws what it has not taken)
         self._fate_asks.clear()  # (the links draw what they have not taken: fates_wait)
@@ -299,6 +304,16 @@ class SolvePool:
         if self._proc is not None and not self.dead:
             self._drain()
         return self._ready
+
+    @property
+    def available(self) -> bool:
+        """:attr:`ready`, reading the pipe only until the worker has said hello: what it
+        sent since is read when a result is taken.  So problems are handed over at a
+        dispatch's start before the engine reads the links' draws or the results that came
+        meanwhile (the worker would wait idle while it did)."""
+        if not self._ready and self._proc is not None and not self.dead:
+            self._drain()
+        return self._ready and not self.dead
 
     def _send(self, msg: tuple[Any, ...]) -> None:
         if self._outbox is not None:
@@ -540,7 +555,7 @@ class SolvePool:
         bit (:meth:`take` then compares keys)."""
         if self._proc is None or self.dead:
             return
-        if not self.ready or not items:
+        if not self.available or not items:
             return
         if self._seq == self._through:  # it had nothing to do: its silence starts now
             self._heard = time.perf_counter()
@@ -678,12 +693,31 @@ class SolvePool:
         open_ = waiting - len(self._results) - len(self._started)
         return open_ > AHEAD_RATIO * (waiting + len(self._own))
 
+    def expect(self, agents: Sequence[int]) -> None:
+        """The engine takes the results of ``agents`` next, in this order (the masters of
+        a tick, the slaves of a follow step): while it waits on one, it solves the open
+        ones of them first, from the last (the worker works from the queue's front), and
+        the queue's back only when none is left.  So the problems needed now are solved
+        by both, and those needed later (a slave whose masters' plans are still on their
+        way) are left to the worker, to solve while the engine does what it has to in
+        between (a tracking round, say), rather than the engine solving them ahead and
+        the worker waiting idle at the end of the dispatch.  The results are the same
+        whoever solves a problem; only the time differs.  An empty ``agents`` ends it."""
+        self._soon = deque(agents)
+
     def _solve_ahead(self) -> bool:
-        """Claim up to :data:`AHEAD_CHUNK` open problems from the queue's back and solve
-        them here, by the worker's own closed forms (the same results); whether there
-        were any (none: the worker has reached the back)."""
+        """Claim up to :data:`AHEAD_CHUNK` open problems, of those :meth:`expect` named
+        from the last, else from the queue's back, and solve them here, by the worker's
+        own closed forms (the same results); whether there were any (none: the worker has
+        reached the back)."""
         q = self._queue
         picked: list[tuple[int, int]] = []
+        soon, pending = self._soon, self._pending
+        while soon and len(picked) < AHEAD_CHUNK:  # (one waited on is no longer pending)
+            agent = soon.pop()
+            spec = pending.get(agent)
+            if spec is not None and self._open(spec[0], agent):
+                picked.append((spec[0], agent))
         # (never the entry at the front: it may be the one waited on, which is no longer
         # pending and so not open, and the worker's next)
         while q and len(picked) < AHEAD_CHUNK and len(q) > self._front + 1:
