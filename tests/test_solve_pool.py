@@ -684,7 +684,7 @@ def test_while_it_waits_the_engine_solves_what_it_takes_next_first(pool: SolvePo
         pool.expect(soon)
         assert pool._solve_ahead()
         first = sorted(agent_of[s] for s in pool._own)
-        assert first == sorted(soon[-sp.AHEAD_CHUNK:]), first  # the last named, not 39, 38...
+        assert first == sorted(soon[-sp.AHEAD_CHUNK:]), first  # the last 8 named, not 32..39
         assert pool._solve_ahead()  # the 6 named left, then the queue's back
         second = sorted(agent_of[s] for s in pool._own if agent_of[s] not in first)
         rest = [a for a in range(39, -1, -1) if a not in soon][:sp.AHEAD_CHUNK - 6]
@@ -697,6 +697,61 @@ def test_while_it_waits_the_engine_solves_what_it_takes_next_first(pool: SolvePo
     assert pool.stats["ahead"] + pool.stats["taken"] == 40, pool.stats
     for t, p in zip(got, probs, strict=True):
         assert isinstance(t, MmpcResult) and same_bits(t, solve_mmpc(p, "exact"))
+
+
+def test_what_it_takes_next_and_the_queue_s_back_are_not_solved_twice(
+        pool: SolvePool, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """The agents named last in the queue, the back's loop passes over them: each problem of
+    a chunk solved ahead once."""
+    from ger_abm.engine import solve_pool as sp
+
+    chunks: list[list[int]] = []
+    solve = sp.solve_closed_forms
+
+    def spy(problems, gap_rel, gap_abs):  # type: ignore[no-untyped-def]
+        chunks.append([id(p) for p in problems])
+        return solve(problems, gap_rel, gap_abs)
+
+    monkeypatch.setattr(sp, "solve_closed_forms", spy)
+    assert pool._proc is not None
+    os.kill(pool._proc.pid, signal.SIGSTOP)
+    try:
+        probs = [random_slave(s, drain=25.0) for s in range(20)]
+        pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+        pool.expect([18, 19])
+        assert pool._solve_ahead()
+        pool.expect(())
+    finally:
+        os.kill(pool._proc.pid, signal.SIGCONT)
+    assert len(chunks) == 1 and len(set(chunks[0])) == len(chunks[0]) == sp.AHEAD_CHUNK, chunks
+    got = [pool.take(i, "k", p) for i, p in enumerate(probs)]
+    for t, p in zip(got, probs, strict=True):
+        assert isinstance(t, MmpcResult) and same_bits(t, solve_mmpc(p, "exact"))
+
+
+def test_one_of_those_named_that_the_worker_has_not_reached_is_solved_batched(
+        pool: SolvePool) -> None:  # fmt: skip
+    """Taking the result of a named agent (SolvePool.expect) that the worker has not
+    reached, nor is about to: the engine solves it at once with the next named ones, as
+    ahead, not on its own (outside expect: claimed, MISS, as before)."""
+    from ger_abm.engine import solve_pool as sp
+
+    assert pool._proc is not None
+    os.kill(pool._proc.pid, signal.SIGSTOP)  # (its next stays seq 0)
+    try:
+        probs = [random_slave(s, drain=d) for s in range(20) for d in (25.0, -25.0)]
+        pool.submit([(i, "k", p) for i, p in enumerate(probs)])
+        pool.expect(list(range(40)))
+        got = pool.take(20, "k", probs[20])
+        assert isinstance(got, MmpcResult) and same_bits(got, solve_mmpc(probs[20], "exact"))
+        assert pool.stats["claimed"] == 0 and pool.stats["ahead"] == 1, pool.stats
+        assert len(pool._own) == sp.AHEAD_CHUNK - 1  # (with the last named: 39..33)
+        pool.expect(())
+        assert pool.take(21, "k", probs[21]) is MISS and pool.stats["claimed"] == 1
+    finally:
+        os.kill(pool._proc.pid, signal.SIGCONT)
+    rest = [pool.take(i, "k", p) for i, p in enumerate(probs) if i not in (20, 21)]
+    assert all(isinstance(t, MmpcResult) for t in rest)
 
 
 def test_a_worker_that_dies_while_the_engine_solves_ahead(pool: SolvePool) -> None:

@@ -120,6 +120,7 @@ class SolvePool:
         # agents whose results the engine takes next, the last to be taken at the right
         # (:meth:`expect`): what it solves while it waits, before the queue's back
         self._soon: deque[int] = deque()
+        self._expecting = False
         # seqs the engine solved ahead: the result, None (the QPs must), or what raised
         self._own: dict[int, MmpcResult | str | None] = {}
         # (a result as the worker packed it, None: the QPs must solve it, or an exception's text)
@@ -278,6 +279,7 @@ class SolvePool:
         self._queue.clear()
         self._front = 0
         self._soon.clear()
+        self._expecting = False
         self._own.clear()
         self._dp.clear()  # (the stream draws what it has not taken)
         self._fate_asks.clear()  # (the links draw what they have not taken: fates_wait)
@@ -656,6 +658,16 @@ class SolvePool:
                 result = "does not unpack"
             self.stats["to_qps" if result is None else "failed"] += 1
             return MISS
+        if self._expecting and seq not in self._started and seq not in self._results:
+            # Within what :meth:`expect` named, the worker at others first: solved here now,
+            # with the next named ones (batched, as ahead), not on its own by the caller.
+            if self._solve_ahead((seq, agent, handed)) and seq in self._own:
+                own = self._own.pop(seq)
+                if isinstance(own, MmpcResult):
+                    self.stats["ahead"] += 1
+                    return own
+                self.stats["to_qps" if own is None else "failed"] += 1
+                return MISS
         self.stats["waited_out" if seq in self._started else "claimed"] += 1
         self._claim(seq)
         return MISS
@@ -704,20 +716,23 @@ class SolvePool:
         the worker waiting idle at the end of the dispatch.  The results are the same
         whoever solves a problem; only the time differs.  An empty ``agents`` ends it."""
         self._soon = deque(agents)
+        self._expecting = bool(self._soon)
 
-    def _solve_ahead(self) -> bool:
+    def _solve_ahead(self, first: tuple[int, int, Any] | None = None) -> bool:
         """Claim up to :data:`AHEAD_CHUNK` open problems, of those :meth:`expect` named
         from the last, else from the queue's back, and solve them here, by the worker's
         own closed forms (the same results); whether there were any (none: the worker has
-        reached the back)."""
+        reached the back).  ``first``: ``(seq, agent, as handed over)`` of the one the
+        engine takes now (no longer pending), solved with them."""
         q = self._queue
-        picked: list[tuple[int, int]] = []
+        picked: list[tuple[int, int]] = [] if first is None else [(first[0], first[1])]
         soon, pending = self._soon, self._pending
         while soon and len(picked) < AHEAD_CHUNK:  # (one waited on is no longer pending)
             agent = soon.pop()
             spec = pending.get(agent)
             if spec is not None and self._open(spec[0], agent):
                 picked.append((spec[0], agent))
+        chosen = {seq for seq, _ in picked}  # (still open until claimed, below)
         # (never the entry at the front: it may be the one waited on, which is no longer
         # pending and so not open, and the worker's next)
         while q and len(picked) < AHEAD_CHUNK and len(q) > self._front + 1:
@@ -725,12 +740,13 @@ class SolvePool:
             if seq in self._started:
                 break  # the worker is there: nothing is open before it either
             q.pop()
-            if self._open(seq, agent):
+            if self._open(seq, agent) and seq not in chosen:
                 picked.append((seq, agent))
         if not picked:
             return False
         seqs = [seq for seq, _ in picked]
-        handed = [(seq, agent, self._pending[agent][2]) for seq, agent in picked]
+        handed = [first if first is not None and seq == first[0] else
+                  (seq, agent, self._pending[agent][2]) for seq, agent in picked]  # fmt: skip
         self._mine.update(seqs)  # (the worker skips them; a result of its own is dropped)
         self._send(("claim", seqs))
         if self.dead:  # (the claim found the worker gone: the engine solves everything)
