@@ -619,12 +619,7 @@ class SolvePool:
             self._claim(seq)
             return MISS
         if seq in self._own:  # solved ahead, while the engine waited on another
-            res = self._own.pop(seq)
-            if isinstance(res, MmpcResult):
-                self.stats["ahead"] += 1
-                return res
-            self.stats["to_qps" if res is None else "failed"] += 1
-            return MISS
+            return self._take_own(seq)
         if seq not in self._results:  # (else nothing to read for it: no system call)
             self._drain()
         if seq not in self._results and (seq in self._started or self._next_for_worker(seq)):
@@ -662,14 +657,19 @@ class SolvePool:
             # Within what :meth:`expect` named, the worker at others first: solved here now,
             # with the next named ones (batched, as ahead), not on its own by the caller.
             if self._solve_ahead((seq, agent, handed)) and seq in self._own:
-                own = self._own.pop(seq)
-                if isinstance(own, MmpcResult):
-                    self.stats["ahead"] += 1
-                    return own
-                self.stats["to_qps" if own is None else "failed"] += 1
-                return MISS
+                return self._take_own(seq)
         self.stats["waited_out" if seq in self._started else "claimed"] += 1
         self._claim(seq)
+        return MISS
+
+    def _take_own(self, seq: int) -> MmpcResult | object:
+        """:meth:`take` of ``seq``, which the engine solved ahead: its result, or
+        :data:`MISS` where the QPs must solve it or it raised (counted)."""
+        res = self._own.pop(seq)
+        if isinstance(res, MmpcResult):
+            self.stats["ahead"] += 1
+            return res
+        self.stats["to_qps" if res is None else "failed"] += 1
         return MISS
 
     def _open(self, seq: int, agent: int) -> bool:
