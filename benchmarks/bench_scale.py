@@ -17,12 +17,16 @@ Energy level (no ``[device]``).
 
 For every N of ``--sizes`` (``--hours`` simulated, one value for all or one per size), a
 child process (``sys.executable``, the BLAS thread variables set, ``--blas-threads``)
-generates the network, builds the model and runs it; it reports the model's run
-(``SimulationResult.wall_s``), the build, the process total, events, messages, peak RSS
+generates the network, builds the model and runs it; it reports the model's run (wall
+time of ``GridModel.run()`` from its call to its return, the result built: what a user
+waits for; ``engine_wall_s``, ``SimulationResult.wall_s``, leaves out building the result,
+which at 10,000 GERs stacks 18 million message rows), the build, the process total,
+events, messages, peak RSS
 (``ru_maxrss``, and the RSS after the imports), ``timings_s`` per part (mmpc, tracking,
 variation, messages; the rest is the kernel and the processes' plumbing) and the energy
 residual.  With ``--repeat R`` a size whose first run took under ``--repeat-under`` s
-(process total) is run R times and the median run (by model wall) is shown.
+(process total) is run R times and the median run (by model wall) is shown, with the
+largest peak RSS of the R runs (the run's and the worker's each).
 
 Prints a table, then the growth exponent of wall time between consecutive sizes,
 log(t2/t1) / log(N2/N1) of the model's wall per simulated hour (the same as of wall when
@@ -199,15 +203,17 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         import cProfile
 
         prof = cProfile.Profile()
-        cpu0 = time.process_time()
+        cpu0, wall0 = time.process_time(), time.perf_counter()
         prof.enable()
         res = model.run()
         prof.disable()
+        run_wall_s = time.perf_counter() - wall0
         run_cpu_s = time.process_time() - cpu0
         prof.dump_stats(profile)
     else:
-        cpu0 = time.process_time()
+        cpu0, wall0 = time.process_time(), time.perf_counter()
         res = model.run()
+        run_wall_s = time.perf_counter() - wall0
         run_cpu_s = time.process_time() - cpu0
     total_s = time.perf_counter() - t_start
     ru = resource.getrusage(resource.RUSAGE_SELF)
@@ -218,7 +224,8 @@ def child(n: int, hours: float, seed: int, profile: str | None, build_only: bool
         "edges": len(sc.edges),
         "masters": sum(g.role == "master" for g in sc.gers),
         "hours": res.sim_ms / 3.6e6,
-        "wall_s": res.wall_s,
+        "wall_s": run_wall_s,  # run() from its call to its return, the result built
+        "engine_wall_s": res.wall_s,  # the same without building the result
         "gen_s": gen_s,
         "build_s": build_s,
         "child_total_s": total_s,
@@ -270,6 +277,24 @@ def run_child(n: int, hours: float, args: argparse.Namespace, profile: str | Non
     return out
 
 
+def median_run(runs: list[dict]) -> dict:
+    """One size's runs as one row: the median run by the model's wall (the lower middle
+    of an even count), its range, and the largest peak RSS of them all (the run's and the
+    worker's each), not the median run's."""
+    walls = [r["wall_s"] for r in runs]
+    med = sorted(runs, key=lambda r: r["wall_s"])[(len(runs) - 1) // 2]
+    return {**med, "runs": len(runs), "wall_min": min(walls), "wall_max": max(walls),
+            "wall_median": statistics.median(walls),
+            "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
+            "worker_rss_mb": max(r.get("worker_rss_mb", 0.0) for r in runs)}  # fmt: skip
+
+
+def worker_cpu(r: dict) -> float:
+    """The solve worker's CPU seconds in all (its solves, the variation's blocks, the links'
+    draws, its start), or its solving alone where a run (or a table) has not the first."""
+    return (r.get("worker") or {}).get("worker_process_cpu_s") or r["timings_s"].get(WORKER_CPU, 0.0)
+
+
 def per_hour(r: dict, key: str | None = None) -> float:
     v = r["wall_s"] if key is None else r["timings_s"].get(key, 0.0)
     return v / r["hours"]
@@ -307,6 +332,7 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "peak_rss_mb": round(r["peak_rss_mb"], 1),
             "worker_rss_mb": round(r.get("worker_rss_mb", 0.0), 1),
             "worker_cpu_s": round(t.get(WORKER_CPU, 0.0), 2),
+            "worker_cpu_all_s": round((r.get("worker") or {}).get("worker_process_cpu_s", 0.0), 2),
             "worker_taken": int((r.get("worker") or {}).get("taken", 0)),
             "engine_ahead": int((r.get("worker") or {}).get("ahead", 0)),
             "rss_imports_mb": round(r["rss_imports_mb"], 1),
@@ -381,11 +407,11 @@ def figure(results: list[dict], path: Path, note: str) -> None:
     if not all(math.isnan(c) for c in cpu):
         ax.plot(ns, cpu, "s--", color="C1", lw=1, ms=4,
                 label="CPU time of the model's run (wall less the waits for a core)")  # fmt: skip
-    worker = [r["timings_s"].get(WORKER_CPU, 0.0) / r["hours"] * 24 for r in results]
+    worker = [worker_cpu(r) / r["hours"] * 24 for r in results]
     if any(w > 0 for w in worker):
         both = [c + w for c, w in zip(cpu, worker, strict=True)]
         ax.plot(ns, both, "^:", color="C2", lw=1, ms=4,
-                label="CPU time of the run and its solve worker (the second core)")  # fmt: skip
+                label="CPU time of the run and its solve worker in all (the second core)")  # fmt: skip
     lo, hi = min(ns), max([*ns, *TARGETS])
     ref = [day[0] * (x / ns[0]) for x in (lo, hi)]
     ax.plot([lo, hi], ref, ":", color="grey", label=r"$\propto N^1$ (through the first size)")
@@ -469,7 +495,8 @@ def main() -> None:
         with args.replot.open(newline="") as f:
             table = [{"n": int(r["N"]), "hours": float(r["sim_h"]), "wall_s": float(r["wall_s"]),
                       "run_cpu_s": float(r.get("cpu_s") or "nan"),
-                      "timings_s": {WORKER_CPU: float(r.get("worker_cpu_s") or 0.0)}}
+                      "timings_s": {WORKER_CPU: float(r.get("worker_cpu_s") or 0.0)},
+                      "worker": {"worker_process_cpu_s": float(r.get("worker_cpu_all_s") or 0.0)}}
                      for r in csv.DictReader(f)]  # fmt: skip
         figure(table, args.figure, f"redrawn from {args.replot.name}")
         print(f"figure written to {args.figure}")
@@ -510,16 +537,14 @@ def main() -> None:
         runs = [run_child(n, h, args, prof)]
         if args.repeat > 1 and runs[0]["process_s"] < args.repeat_under:
             runs += [run_child(n, h, args, None) for _ in range(args.repeat - 1)]
-        walls = [r["wall_s"] for r in runs]
-        med = sorted(runs, key=lambda r: r["wall_s"])[(len(runs) - 1) // 2]
-        med = {**med, "runs": len(runs), "wall_min": min(walls), "wall_max": max(walls),
-               "wall_median": statistics.median(walls)}  # fmt: skip
+        med = median_run(runs)
         results.append(med)
         parts = ", ".join(f"{k} {v:.2f} s" for k, v in med["timings_s"].items()
                           if k != WORKER_CPU)
         rest = med["wall_s"] - sum(med["timings_s"].get(p, 0.0) for p in PARTS)
         print(f"N = {n:,}: {med['edges']:,} edges, {med['masters']} master(s), {med['hours']:g} h; "
-              f"model's run {med['wall_s']:.2f} s (median of {len(runs)}), build "
+              f"model's run {med['wall_s']:.2f} s (median of {len(runs)}; the result built in "
+              f"{med['wall_s'] - med.get('engine_wall_s', med['wall_s']):.2f} s of it), build "
               f"{med['gen_s'] + med['build_s']:.2f} s, process {med['process_s']:.2f} s; "
               f"{med['events']:,} events, {med['messages']:,} messages; peak RSS "
               f"{med['peak_rss_mb']:.0f} MB (after imports {med['rss_imports_mb']:.0f}); "
@@ -532,7 +557,8 @@ def main() -> None:
                   f"over taken from it, {w.get('ahead', 0):.0f} solved ahead by the run while "
                   f"it waited ({w.get('ahead_s', 0.0):.2f} s), {w['claimed']:.0f} claimed by "
                   f"the run before it got to them, {w['mismatched']:.0f} posed otherwise, "
-                  f"{w['to_qps']:.0f} to the QPs; its CPU {w['worker_cpu_s']:.2f} s, peak RSS "
+                  f"{w['to_qps']:.0f} to the QPs; its CPU {w['worker_cpu_s']:.2f} s solving, "
+                  f"{w.get('worker_process_cpu_s', 0.0):.2f} s in all, peak RSS "
                   f"{med['worker_rss_mb']:.0f} MB; the run waited {w['wait_s']:.2f} s on it "
                   f"(solving ahead included)", flush=True)  # fmt: skip
         print_big(med["big"])

@@ -25,7 +25,9 @@ From the engine:
     each link's generator, its jitter and its scale; ``("fates_want", [i, ...], now)``
     links asking for their next ``per`` draws each (``now``: the engine waits on them,
     before the next chunk of problems; else once there is none to solve);
-    ``("stop",)``: it answers ``("bye", peak_rss_mb)`` (its own peak, ``VmHWM``) and ends.
+    ``("stop",)``: it answers ``("bye", peak_rss_mb, cpu_s)`` (its own peak, ``VmHWM``,
+    and its process's CPU seconds: the solves, the variation's blocks, the links' draws
+    and its own start) and ends.
 To the engine:
     ``("hello", info)`` once, at the start (its ``ger_abm`` and numpy, so the engine can
     check they are its own: the results must be the same bits; its Python; its
@@ -285,7 +287,7 @@ def serve(pipe: Frames, dp_fd: int = -1) -> None:
         nonlocal dp, dp_limit, dp_end, dp_want, ring, fate_per, fate_now
         for msg in messages:
             if msg[0] == "stop":
-                pipe.send(("bye", _peak_rss_mb()))
+                pipe.send(("bye", _peak_rss_mb(), time.process_time()))
                 return False
             if msg[0] == "batch":
                 batches.append([msg[1], 0, msg[2], msg[3]])

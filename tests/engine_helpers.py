@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import networkx as nx
 import numpy as np
@@ -161,3 +164,13 @@ def assert_same_run(a: object, b: object) -> None:
         _same(x, y, f.name)
     for name, x in a.arrays().items():  # type: ignore[attr-defined]
         _same(x, b.arrays()[name], f"arrays()[{name!r}]")  # type: ignore[attr-defined]
+
+
+def bench_scale_module() -> Any:
+    """``benchmarks/bench_scale.py`` as a module (the benchmarks are not a package)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_scale.py"
+    spec = importlib.util.spec_from_file_location("bench_scale", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

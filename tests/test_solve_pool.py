@@ -272,6 +272,8 @@ def test_close_ends_the_worker_and_says_its_memory(pool: SolvePool) -> None:
     pool.close()
     assert proc is not None and proc.poll() is not None
     assert pool.stats["worker_peak_rss_mb"] > 10
+    # and its CPU in all (its start, importing NumPy, is more than 50 ms), not only solving
+    assert pool.stats["worker_process_cpu_s"] > max(0.05, pool.stats["worker_cpu_s"])
     pool.close()
 
 

@@ -154,7 +154,9 @@ class SolvePool:
         #: as the next and not started in WAIT_S), mismatched (the problem posed was not
         #: the one handed over), left to the QPs, failed (an exception in the worker, or
         #: in building it ahead: the engine's own solve meets it too), waited out
-        #: (started but not done in WAIT_S); the worker's CPU seconds; the engine's seconds
+        #: (started but not done in WAIT_S); the worker's CPU seconds solving
+        #: (``worker_cpu_s``) and in all, said as it ends (``worker_process_cpu_s``: the
+        #: variation's blocks, the links' draws and its start too); the engine's seconds
         #: waiting on a problem the worker had started or starts next; the problems of
         #: chunks whose batched solve raised in the worker (``batch_failed``: solved there
         #: one by one, the same results); the problems
@@ -171,7 +173,8 @@ class SolvePool:
                                         "worker_peak_rss_mb": 0.0, "batch_failed": 0.0,
                                         "ahead": 0, "ahead_s": 0.0, "dp_blocks": 0,
                                         "dp_wait_s": 0.0, "fates": 0, "fate_waits": 0,
-                                        "fate_wait_s": 0.0}  # fmt: skip
+                                        "fate_wait_s": 0.0,
+                                        "worker_process_cpu_s": 0.0}  # fmt: skip
         #: the first exception of the worker's batched closed forms (None: none raised);
         #: ``stats["batch_failed"]`` counts the problems of such batches (solved one by one)
         self.batch_failure: str | None = None
@@ -357,6 +360,7 @@ class SolvePool:
                 self.stats["fates"] += len(jits)
         elif kind == "bye":
             self.stats["worker_peak_rss_mb"] = msg[1]
+            self.stats["worker_process_cpu_s"] = msg[2]
         elif kind == "dropped":  # the worker is through with that batch, and all before it
             self._through = max(self._through, msg[2])
             mine = self._mine

@@ -6,7 +6,6 @@ other than the ones handed over) and with compute times (masters conclude later)
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import os
 import pickle
 from pathlib import Path
@@ -17,21 +16,13 @@ import pytest
 
 from ger_abm.engine import GridModel, LinkSpec, NetworkScenario
 from ger_abm.engine.timing import Delay
-from tests.engine_helpers import assert_same_run
+from tests.engine_helpers import assert_same_run, bench_scale_module
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _bench_scale() -> Any:
-    spec = importlib.util.spec_from_file_location("bench_scale", ROOT / "benchmarks" / "bench_scale.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def mesh(n: int = 100, hours: float = 2.0) -> NetworkScenario:
-    return _bench_scale().scale_scenario(n, hours, 1)
+    return bench_scale_module().scale_scenario(n, hours, 1)
 
 
 def run(sc: NetworkScenario, workers: int) -> tuple[Any, dict[str, float] | None]:
