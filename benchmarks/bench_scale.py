@@ -23,7 +23,8 @@ waits for; ``engine_wall_s``, ``SimulationResult.wall_s``, leaves out building t
 which at 10,000 GERs stacks 18 million message rows), the build, the process total,
 events, messages, peak RSS
 (``ru_maxrss``, and the RSS after the imports), ``timings_s`` per part (mmpc, tracking,
-variation, messages; the rest is the kernel and the processes' plumbing) and the energy
+variation, messages; the rest is the kernel, the processes' plumbing and building the
+result) and the energy
 residual.  With ``--repeat R`` a size whose first run took under ``--repeat-under`` s
 (process total) is run R times and the median run (by model wall) is shown, with the
 largest peak RSS of the R runs (the run's and the worker's each).
@@ -289,6 +290,18 @@ def median_run(runs: list[dict]) -> dict:
             "worker_rss_mb": max(r.get("worker_rss_mb", 0.0) for r in runs)}  # fmt: skip
 
 
+def table_from_csv(path: Path) -> list[dict]:
+    """The rows of a table ``--out`` wrote, as :func:`figure` reads runs (a table before
+    2e8bfab has no ``worker_cpu_all_s``: its worker's solving alone, and its ``wall_s``
+    leaves out building the result)."""
+    with path.open(newline="") as f:
+        return [{"n": int(r["N"]), "hours": float(r["sim_h"]), "wall_s": float(r["wall_s"]),
+                 "run_cpu_s": float(r.get("cpu_s") or "nan"),
+                 "timings_s": {WORKER_CPU: float(r.get("worker_cpu_s") or 0.0)},
+                 "worker": {"worker_process_cpu_s": float(r.get("worker_cpu_all_s") or 0.0)}}
+                for r in csv.DictReader(f)]  # fmt: skip
+
+
 def worker_cpu(r: dict) -> float:
     """The solve worker's CPU seconds in all (its solves, the variation's blocks, the links'
     draws, its start), or its solving alone where a run (or a table) has not the first."""
@@ -321,6 +334,7 @@ def rows_of(results: list[dict]) -> list[dict[str, Any]]:
             "sim_h": round(r["hours"], 3),
             "runs": r["runs"],
             "wall_s": round(r["wall_s"], 2),
+            "engine_wall_s": round(r.get("engine_wall_s", r["wall_s"]), 2),  # without the result
             # CPU time of the model's run: on a shared machine wall time also holds the
             # waits for a core; cpu_s / wall_s below 0.9 says the figures are loaded.
             "cpu_s": round(r.get("run_cpu_s", math.nan), 2),
@@ -492,13 +506,7 @@ def main() -> None:
     if args.replot:
         if args.figure is None:
             ap.error("--replot needs --figure")
-        with args.replot.open(newline="") as f:
-            table = [{"n": int(r["N"]), "hours": float(r["sim_h"]), "wall_s": float(r["wall_s"]),
-                      "run_cpu_s": float(r.get("cpu_s") or "nan"),
-                      "timings_s": {WORKER_CPU: float(r.get("worker_cpu_s") or 0.0)},
-                      "worker": {"worker_process_cpu_s": float(r.get("worker_cpu_all_s") or 0.0)}}
-                     for r in csv.DictReader(f)]  # fmt: skip
-        figure(table, args.figure, f"redrawn from {args.replot.name}")
+        figure(table_from_csv(args.replot), args.figure, f"redrawn from {args.replot.name}")
         print(f"figure written to {args.figure}")
         return
     if args.child:
@@ -549,7 +557,8 @@ def main() -> None:
               f"{med['events']:,} events, {med['messages']:,} messages; peak RSS "
               f"{med['peak_rss_mb']:.0f} MB (after imports {med['rss_imports_mb']:.0f}); "
               f"residual {med['residual_kwh']:.2e} kWh; {med['message']}", flush=True)  # fmt: skip
-        print(f"  wall by part: {parts}; the rest (the kernel and the processes' plumbing) "
+        print(f"  wall by part: {parts}; the rest (the kernel, the processes' plumbing and "
+              f"building the result) "
               f"{rest:.2f} s", flush=True)  # fmt: skip
         if med.get("worker"):
             w = med["worker"]
