@@ -30,6 +30,7 @@ import argparse
 import json
 import os
 import re
+import secrets
 import shutil
 import signal
 import sys
@@ -520,8 +521,19 @@ def _write_marker(folder: Path, meta: dict[str, Any]) -> None:
 
 
 def _stage_copy(src: Path, dst: Path) -> Path:
-    """Copy ``src`` to a temporary file beside ``dst``; the caller renames it into place."""
+    """``src`` as a temporary file beside ``dst``, which the caller renames into place: a
+    second link to the same file where both are on one file system (a recording is never
+    written again once closed, and a 10,000-GER day's is 2.9 GB), else a copy."""
     dst.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(16):  # a fresh name each time: a link never replaces what is there
+        tmp = dst.parent / f".{dst.name}.partial.{secrets.token_hex(6)}"
+        try:
+            os.link(src, tmp)
+            return tmp
+        except FileExistsError:
+            continue
+        except OSError:  # another file system, or one without links: a copy
+            break
     fd, name = tempfile.mkstemp(prefix=f".{dst.name}.partial.", dir=dst.parent)
     os.close(fd)
     tmp = Path(name)

@@ -389,3 +389,25 @@ def test_links_grouped_as_np_unique_groups_them(k: int) -> None:
     key = np.minimum(src, dst)[ok] * n + np.maximum(src, dst)[ok]
     assert list(message_report(log, names)["delay_ms_per_link"]) == [
         f"G{int(u) // n}-G{int(u) % n}" for u in np.unique(key)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 12), st.integers(0, 400))
+def test_by_link_groups_each_link_s_messages_in_their_order(seed: int, n: int, count: int) -> None:
+    from ger_abm.engine.recorder import by_link
+
+    rng = np.random.default_rng(seed)
+    src = rng.integers(0, n, count)
+    dst = (src + rng.integers(1, n, count)) % n  # never to itself
+    group = by_link(src, dst, n)
+    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+    want = {}
+    for a in range(n):
+        for b in range(a + 1, n):  # the mask per link it replaces
+            mine = np.flatnonzero((lo == a) & (hi == b))
+            if mine.size:
+                want[a * n + b] = mine
+    assert list(group) == sorted(want)  # the links that carry any, by key
+    for k, at in want.items():
+        assert np.array_equal(group[k], at)
+    assert by_link(src[:0], dst[:0], n) == {}

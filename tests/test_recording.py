@@ -431,3 +431,152 @@ def test_the_events_tab_and_the_logs_beside_their_ger(tmp_path: Path) -> None:
     assert origins(tabs[-1]) == {"/network/events"} and len(views) == 2
     logs = _text_logs(write_recording(big, tmp_path / "big.rrd"))
     assert len(logs["/network/events"]) == len(big.event_log)
+
+
+def _random_log(seed: int, n: int, count: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    src = rng.integers(0, n, count)
+    dst = (src + rng.integers(1, n, count)) % n
+    delay = rng.integers(0, 90, count)
+    status = rng.choice(np.array(["delivered", "lost", "down", "in_flight"]), count,
+                        p=[0.85, 0.07, 0.04, 0.04])  # fmt: skip
+    delay[status != "delivered"] = -1
+    return {"kind": rng.choice(np.array(["pc", "offer", "accept", "plan"]), count),
+            "src": src, "dst": dst, "sent_ms": np.sort(rng.integers(0, 3_600_000, count)),
+            "delay_ms": delay, "status": status}  # fmt: skip
+
+
+def _calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """What the recording's scalar series would send, captured (no recording stream)."""
+    import ger_abm.io.recording as R
+
+    calls: list[tuple[str, np.ndarray, np.ndarray]] = []
+    monkeypatch.setattr(R, "_series", lambda rec, path, t, v: calls.append((path, t, v)))
+    monkeypatch.setattr(R, "_style", lambda *a, **k: None)
+    monkeypatch.setattr(R.rr, "log", lambda *a, **k: None)
+    return calls
+
+
+def _old_delay_and_loss(names, edges, log, end_s):  # type: ignore[no-untyped-def]
+    """The per-link masks the grouping replaced (links x messages), as they were."""
+    out = []
+    ok = log["delay_ms"] >= 0
+    lo, hi = np.minimum(log["src"], log["dst"]), np.maximum(log["src"], log["dst"])
+    arrive = log["sent_ms"] + log["delay_ms"]
+    for a, b in edges:
+        mine = ok & (lo == min(a, b)) & (hi == max(a, b))
+        if mine.any():
+            order = np.argsort(arrive[mine], kind="stable")
+            out.append((f"network/delay/{names[a]}-{names[b]}", arrive[mine][order] / 1000.0,
+                        log["delay_ms"][mine][order].astype(float)))  # fmt: skip
+    if ok.any():
+        order = np.argsort(arrive[ok], kind="stable")
+        out.append(("network/delay_all", arrive[ok][order] / 1000.0,
+                    log["delay_ms"][ok][order].astype(float)))  # fmt: skip
+    bad = (log["delay_ms"] < 0) & (log["status"] != "in_flight")
+    for path, mine in [(f"network/lost/{names[a]}-{names[b]}",
+                        bad & (lo == min(a, b)) & (hi == max(a, b))) for a, b in edges] + [
+                       ("network/lost/all", bad)]:  # fmt: skip
+        if not mine.any() and path != "network/lost/all":
+            continue
+        t = np.sort(log["sent_ms"][mine], kind="stable") / 1000.0
+        c = np.arange(t.size + 2, dtype=float)
+        c[-1] = t.size
+        out.append((path, np.concatenate([[0.0], t, [max(end_s, t[-1] if t.size else 0.0)]]), c))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_links_delay_and_loss_series_are_those_of_a_mask_per_link(
+        seed: int, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    import ger_abm.io.recording as R
+
+    n = 30
+    names = tuple(f"G{i}" for i in range(n))
+    edges = (*((i, (i + 1) % n) for i in range(n)), (3, 17), (20, 4), (9, 0))
+    log = _random_log(seed, n, 5_000)
+    log["dst"] = np.where(np.arange(5_000) % 7 == 0, (log["src"] + 13) % n, log["dst"])
+    calls = _calls(monkeypatch)
+    R._delay_series(None, names, edges, log)  # type: ignore[arg-type]
+    R._loss_series(None, names, edges, log, 3_600.0)  # type: ignore[arg-type]
+    want = _old_delay_and_loss(names, edges, log, 3_600.0)
+    assert [c[0] for c in calls] == [w[0] for w in want]
+    for (_, t, v), (_, wt, wv) in zip(calls, want, strict=True):
+        assert np.array_equal(t, wt) and np.array_equal(v, wv)
+
+
+def test_the_links_loss_series_hold_no_mask_per_link(monkeypatch: pytest.MonkeyPatch) -> None:
+    """2,000 links and 200,000 messages: a mask per link would be 400 MB at once."""
+    import tracemalloc
+
+    import ger_abm.io.recording as R
+
+    n = 2_000
+    names = tuple(f"G{i}" for i in range(n))
+    edges = tuple((i, (i + 1) % n) for i in range(n))
+    log = _random_log(3, n, 200_000)
+    log["dst"] = (log["src"] + 1) % n  # every message on a ring link
+    _calls(monkeypatch)
+    tracemalloc.start()
+    R._loss_series(None, names, edges, log, 3_600.0)  # type: ignore[arg-type]
+    R._delay_series(None, names, edges, log)  # type: ignore[arg-type]
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 40e6, peak
+
+
+def test_the_message_lines_are_those_row_by_row() -> None:
+    from ger_abm.io.recording import message_lines
+
+    log = _random_log(4, 12, 3_000)
+    names = tuple(f"DER{i}" for i in range(12))
+    why = {"lost": "lost", "down": "dropped: link down", "in_flight": "in flight at the end"}
+    order = np.argsort(log["sent_ms"], kind="stable")
+    want = [f"{log['sent_ms'][j] / 1000:.3f} s  "
+            f"{log['kind'][j]} {names[log['src'][j]]} -> {names[log['dst'][j]]}: "
+            + (f"delay {log['delay_ms'][j]} ms" if log["delay_ms"][j] >= 0
+               else why.get(str(log["status"][j]), "lost"))
+            for j in order]  # fmt: skip
+    assert message_lines(log, names, order) == want
+    assert message_lines(log, names, order[:0]) == []
+
+
+def test_messages_in_flight_give_up_exactly_where_they_would_take_too_many_points(
+        monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    import ger_abm.io.recording as R
+
+    drawn: list[int] = []
+
+    class Columns:
+        def partition(self, counts: np.ndarray) -> Columns:
+            drawn.append(int(np.sum(counts)))
+            return self
+
+    monkeypatch.setattr(R.rr.Points2D, "columns", staticmethod(lambda **k: Columns()))
+    monkeypatch.setattr(R.rr, "send_columns", lambda *a, **k: None)
+    log = _random_log(5, 6, 400)
+    log["sent_ms"] = log["sent_ms"] // 60  # a minute's messages, some in flight at its end
+    xy = np.random.default_rng(0).random((6, 2))
+    monkeypatch.setattr(R, "MAX_FLIGHT_POINTS", 10**9)
+    assert R._messages_in_flight(None, log, xy, 60_000)  # type: ignore[arg-type]
+    total = drawn.pop()
+    assert total > 400  # more points than messages: the early checks are not the only ones
+    for limit in (10, 399, 400, total // 2, total - 1, total, total + 1):
+        monkeypatch.setattr(R, "MAX_FLIGHT_POINTS", limit)
+        assert R._messages_in_flight(None, log, xy, 60_000) == (total <= limit), limit  # type: ignore[arg-type]
+
+
+def test_the_message_log_goes_in_chunks_every_line_once_in_order(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    import ger_abm.io.recording as R
+
+    res = _small_run()
+    log = res.message_log
+    assert log is not None and log["kind"].size > 3 * 7
+    monkeypatch.setattr(R, "TEXT_CHUNK", 7)
+    rows = _text_logs(write_recording(res, tmp_path / "r.rrd"))["/network/messages"]
+    order = np.argsort(log["sent_ms"], kind="stable")
+    assert sorted(text for _, _, text in rows) == sorted(R.message_lines(log, res.names, order))
+    # (each at its send time: read back from seconds, to the ms below at worst)
+    got = np.sort([t for t, _, _ in rows])
+    assert np.all((np.sort(log["sent_ms"]) - got >= 0) & (np.sort(log["sent_ms"]) - got <= 1))

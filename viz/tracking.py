@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ger_abm.engine import SimulationResult
+from ger_abm.engine.recorder import by_link
 from ger_abm.io.recording import (
     fit_positions,
     focus_gers,
@@ -170,9 +171,12 @@ def draw_topology(ax: Any, res: SimulationResult, masters: tuple[int, ...] = (),
         bad = log["delay_ms"] < 0
         if "status" in log:
             bad &= log["status"] != "in_flight"
-        lo, hi = np.minimum(log["src"], log["dst"]), np.maximum(log["src"], log["dst"])
+        at = np.flatnonzero(bad)
+        n = len(res.names)
+        group = by_link(log["src"][at], log["dst"][at], n)  # (work ~ messages, not x links)
         for k, (a, b) in enumerate(res.edges):
-            lost[k] = int((bad & (lo == min(a, b)) & (hi == max(a, b))).sum())
+            mine = group.get(min(a, b) * n + max(a, b))
+            lost[k] = 0 if mine is None else mine.size
     cmap = plt.get_cmap("Oranges")
     for k, (a, b) in enumerate(res.edges):
         s = abs(mean[k]) / top

@@ -244,6 +244,28 @@ QUANTILES = (0.5, 0.95, 0.99)
 _CHUNK = 1 << 16
 
 
+def by_link(src: np.ndarray, dst: np.ndarray, n: int) -> dict[int, np.ndarray]:
+    """The messages of each link: ``{min(a, b) * n + max(a, b): positions}``, the positions
+    into ``src`` / ``dst`` of the link's messages in their order there, for the links that
+    carry any.  One stable sort on the link's key: work ~ messages, not links x messages
+    (a mask per link is 15,000 passes over 18 million messages at 10,000 GERs)."""
+    lo = np.minimum(src, dst).astype(np.int64)
+    key = lo * n + np.maximum(src, dst)
+    del lo
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    del key
+    # np.unique(sorted_key, return_index=True) of a sorted key, without its second sort:
+    # the distinct keys and where each begins.
+    first = np.ones(sorted_key.size, dtype=bool)
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    keys = sorted_key[starts]
+    del first, sorted_key
+    bounds = np.append(starts, order.size)
+    return {int(k): order[bounds[i]:bounds[i + 1]] for i, k in enumerate(keys)}
+
+
 def message_report(
     log: dict[str, np.ndarray],
     names: tuple[str, ...],
@@ -278,27 +300,10 @@ def message_report(
     ok = masks.pop("delivered")
     del masks
     delays = np.asarray(log["delay_ms"])[ok]
-    src, dst = np.asarray(log["src"])[ok], np.asarray(log["dst"])[ok]  # (the delivered only)
-    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
-    del src, dst
-    # Group the delays by link once (a stable sort on the link's key): work ~ messages,
-    # not links x messages.
+    # (the delivered only) grouped by link once
     n = len(names)
-    key = lo.astype(np.int64) * n + hi
-    del lo, hi
-    order = np.argsort(key, kind="stable")
-    sorted_key = key[order]
-    del key
-    # np.unique(sorted_key, return_index=True) of a sorted key, without its second sort:
-    # the distinct keys and where each begins.
-    first = np.ones(sorted_key.size, dtype=bool)
-    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
-    starts = np.flatnonzero(first)
-    keys = sorted_key[starts]
-    del first, sorted_key
-    bounds = np.append(starts, order.size)
-    group = {int(k): order[bounds[i]:bounds[i + 1]] for i, k in enumerate(keys)}
-    named = [(int(k) // n, int(k) % n) for k in keys] if edges is None else [
+    group = by_link(np.asarray(log["src"])[ok], np.asarray(log["dst"])[ok], n)
+    named = [(k // n, k % n) for k in group] if edges is None else [
         (a, b) for a, b in edges if min(a, b) * n + max(a, b) in group]  # fmt: skip
     links: dict[str, dict[str, float]] = {}
     for a, b in named:

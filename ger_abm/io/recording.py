@@ -77,13 +77,15 @@ to lose the file.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+
+from ger_abm.engine.recorder import by_link
 
 if TYPE_CHECKING:
     from ger_abm.engine import SimulationResult
@@ -536,12 +538,12 @@ def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray 
     t_end_ms = res.t_ms.astype(np.float64) + 180_000.0
     gers, episode_gers, links = event_gers(res)
     by_ger: dict[str, list[dict[str, Any]]] = {}
-    by_link: dict[str, list[dict[str, Any]]] = {}
+    on_link: dict[str, list[dict[str, Any]]] = {}
     for e in events:
         if e.get("ger") is not None:
             by_ger.setdefault(e["ger"], []).append(e)
         elif e.get("edge") is not None and e["kind"] in EPISODE_KINDS:
-            by_link.setdefault(e["edge"], []).append(e)
+            on_link.setdefault(e["edge"], []).append(e)
     for name in gers:
         mine = by_ger[name]
         text_log(f"ger/{name}/events", mine, [_event_line(e) for e in mine])
@@ -561,9 +563,28 @@ def _log_events(rec: rr.RecordingStream, res: SimulationResult, soc: np.ndarray 
             rr.log(path, rr.SeriesPoints(names=f"{name} {kind}", colors=[colour], markers=shape,
                                          marker_sizes=6.0), static=True, recording=rec)  # fmt: skip
     for k, edge in enumerate(links, start=len(episode_gers)):
-        t, n = episodes_open(by_link[edge], run_end)
+        t, n = episodes_open(on_link[edge], run_end)
         dense_series(rec, f"network/fault_active/{edge}", t, np.minimum(n, 1.0))
         _step_style(rec, f"network/fault_active/{edge}", f"link {edge}", k)
+
+
+#: The message log's lines go to the recording this many at a time: the Python strings
+#: of a 10,000-GER day's 18 million messages would take several GB at once.
+TEXT_CHUNK = 1 << 16
+_WHY = {"lost": "lost", "down": "dropped: link down", "in_flight": "in flight at the end"}
+
+
+def message_lines(log: dict[str, np.ndarray], names: Sequence[str], at: np.ndarray) -> list[str]:
+    """The message log's rows ``at`` as the recording's lines: send time, kind, sender
+    and receiver, and the one-way delay or what became of the message."""
+    sent = (log["sent_ms"][at] / 1000).tolist()
+    kind = log["kind"][at].tolist()
+    src, dst = log["src"][at].tolist(), log["dst"][at].tolist()
+    delay = log["delay_ms"][at].tolist()
+    status = log["status"][at].tolist() if log.get("status") is not None else ["lost"] * len(sent)
+    return [f"{t:.3f} s  {k} {names[a]} -> {names[b]}: "
+            + (f"delay {d} ms" if d >= 0 else _WHY.get(w, "lost"))
+            for t, k, a, b, d, w in zip(sent, kind, src, dst, delay, status, strict=True)]  # fmt: skip
 
 
 def write_recording(
@@ -683,21 +704,14 @@ def log_run(rec: rr.RecordingStream, res: SimulationResult, *, messages: bool = 
     log = res.message_log
     if messages and log is not None and log["kind"].size:
         order = np.argsort(log["sent_ms"], kind="stable")
-        status = log.get("status")
-        why = {"lost": "lost", "down": "dropped: link down", "in_flight": "in flight at the end"}
-        text = [
-            f"{log['sent_ms'][j] / 1000:.3f} s  "
-            f"{log['kind'][j]} {res.names[log['src'][j]]} -> {res.names[log['dst'][j]]}: "
-            + (f"delay {log['delay_ms'][j]} ms" if log["delay_ms"][j] >= 0
-               else why.get(str(status[j]) if status is not None else "lost", "lost"))
-            for j in order
-        ]  # fmt: skip
-        rr.send_columns(
-            "network/messages",
-            indexes=[rr.TimeColumn(TIMELINE, duration=log["sent_ms"][order] / 1000.0)],
-            columns=rr.TextLog.columns(text=text),
-            recording=rec,
-        )
+        for lo in range(0, order.size, TEXT_CHUNK):  # (the lines of a chunk at a time)
+            at = order[lo:lo + TEXT_CHUNK]
+            rr.send_columns(
+                "network/messages",
+                indexes=[rr.TimeColumn(TIMELINE, duration=log["sent_ms"][at] / 1000.0)],
+                columns=rr.TextLog.columns(text=message_lines(log, res.names, at)),
+                recording=rec,
+            )
         _delay_series(rec, res.names, res.edges, log)
         _loss_series(rec, res.names, res.edges, log, res.sim_ms / 1000.0)
         if not _messages_in_flight(rec, log, xy * MAP_SCALE, res.sim_ms):
@@ -783,6 +797,8 @@ def _messages_in_flight(rec: rr.RecordingStream, log: dict[str, np.ndarray], xy:
     each drawn on its link at the share of its delay gone by; a lost or dropped one in red at
     the link's middle for :data:`LOST_SHOW_MS`.  False (nothing logged) if they would take
     more than :data:`MAX_FLIGHT_POINTS` positions."""
+    if log["sent_ms"].size > MAX_FLIGHT_POINTS:  # (each message is drawn at one time at
+        return False  # least: too many, before the arrays of their times are built)
     xy = xy * np.array([1.0, -1.0])
     sent = np.asarray(log["sent_ms"], dtype=np.int64)
     delay = np.asarray(log["delay_ms"], dtype=np.int64)
@@ -794,6 +810,9 @@ def _messages_in_flight(rec: rr.RecordingStream, log: dict[str, np.ndarray], xy:
     # Every send and delivery, and every FLIGHT_STEP_MS while a message is on its way.
     first = -(-sent // FLIGHT_STEP_MS) * FLIGHT_STEP_MS
     steps = np.maximum(0, -(-(stop - first) // FLIGHT_STEP_MS))
+    # A message is drawn at its send and at each of its steps (at least): too many already?
+    if int(np.maximum(steps, 1).sum()) > MAX_FLIGHT_POINTS:
+        return False
     offs = np.arange(int(steps.sum())) - np.repeat(np.cumsum(steps) - steps, steps)
     grid = np.repeat(first, steps) + offs * FLIGHT_STEP_MS
     times = np.unique(np.concatenate([sent, stop, grid]))
@@ -855,13 +874,14 @@ def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...],
     """``network/delay/<a>-<b>``: each delivered message's one-way delay (ms), stamped at
     its arrival; the link named by its GERs as its edge ``(a, b)`` is."""
     ok = log["delay_ms"] >= 0
-    lo = np.minimum(log["src"], log["dst"])
-    hi = np.maximum(log["src"], log["dst"])
     arrive = log["sent_ms"] + log["delay_ms"]
+    delivered = np.flatnonzero(ok)
+    group = by_link(log["src"][delivered], log["dst"][delivered], len(names))
     for a, b in edges:
-        mine = ok & (lo == min(a, b)) & (hi == max(a, b))
-        if not mine.any():
+        at = group.get(min(a, b) * len(names) + max(a, b))
+        if at is None:
             continue
+        mine = delivered[at]  # the link's delivered messages, in the log's order
         order = np.argsort(arrive[mine], kind="stable")
         _series(rec, f"network/delay/{names[a]}-{names[b]}", arrive[mine][order] / 1000.0,
                 log["delay_ms"][mine][order].astype(float))  # fmt: skip
@@ -886,12 +906,13 @@ def _loss_series(rec: rr.RecordingStream, names: tuple[str, ...],
     status = log.get("status")
     if status is not None:
         bad &= status != "in_flight"
-    lo = np.minimum(log["src"], log["dst"])
-    hi = np.maximum(log["src"], log["dst"])
+    lost = np.flatnonzero(bad)
+    group = by_link(log["src"][lost], log["dst"][lost], len(names))
+    none = np.zeros(0, dtype=np.intp)
     for path, mine in [(f"network/lost/{names[a]}-{names[b]}",
-                        bad & (lo == min(a, b)) & (hi == max(a, b))) for a, b in edges] + [
-                       ("network/lost/all", bad)]:  # fmt: skip
-        if not mine.any() and path != "network/lost/all":
+                        lost[group.get(min(a, b) * len(names) + max(a, b), none)])
+                       for a, b in edges] + [("network/lost/all", lost)]:  # fmt: skip
+        if not mine.size and path != "network/lost/all":
             continue
         t = np.sort(log["sent_ms"][mine], kind="stable") / 1000.0
         n = np.arange(t.size + 2, dtype=float)

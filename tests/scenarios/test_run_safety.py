@@ -212,7 +212,11 @@ def test_disk_full_writing_the_rrd_leaves_nothing(
             fh.truncate(100)
         _enospc()
 
+    def elsewhere(*_: Any, **__: Any) -> None:  # the --rrd on another file system: copied
+        raise OSError(errno.EXDEV, os.strerror(errno.EXDEV))
+
     monkeypatch.setattr(shutil, "copyfile", half)
+    monkeypatch.setattr(os, "link", elsewhere)
     rrd = tmp_path / "r.rrd"
     assert main(["run", DAY, "--out", str(tmp_path / "run"), "--rrd", str(rrd), *QUICK]) == 1
     assert "No space left" in one_error_line(capsys.readouterr().err)
@@ -447,3 +451,22 @@ def test_bad_connect_url_is_bad_input(tmp_path: Path, capsys: pytest.CaptureFixt
     assert main(["run", DAY, "--out", str(tmp_path / "r"), "--connect", "localhost", *QUICK]) == 2
     assert "--connect" in one_error_line(capsys.readouterr().err)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_rrd_is_the_run_folder_s_recording_linked_or_copied(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rrd = tmp_path / "r.rrd"
+    assert main(["run", DAY, "--out", str(tmp_path / "run"), "--rrd", str(rrd), *QUICK]) == 0
+    inside = tmp_path / "run" / "recording.rrd"
+    assert os.path.samefile(rrd, inside)  # one file system: one file, two names
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+    def elsewhere(*_: Any, **__: Any) -> None:
+        raise OSError(errno.EXDEV, os.strerror(errno.EXDEV))
+
+    monkeypatch.setattr(os, "link", elsewhere)
+    other = tmp_path / "other.rrd"
+    assert main(["run", DAY, "--out", str(tmp_path / "run2"), "--rrd", str(other), *QUICK]) == 0
+    copy = tmp_path / "run2" / "recording.rrd"
+    assert not os.path.samefile(other, copy) and other.read_bytes() == copy.read_bytes()
