@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ger_abm.engine import SimulationResult
-from ger_abm.engine.recorder import by_link
+from ger_abm.engine.recorder import by_edge
 from ger_abm.io.recording import (
     fit_positions,
     focus_gers,
@@ -171,12 +171,9 @@ def draw_topology(ax: Any, res: SimulationResult, masters: tuple[int, ...] = (),
         bad = log["delay_ms"] < 0
         if "status" in log:
             bad &= log["status"] != "in_flight"
-        at = np.flatnonzero(bad)
-        n = len(res.names)
-        group = by_link(log["src"][at], log["dst"][at], n)  # (work ~ messages, not x links)
-        for k, (a, b) in enumerate(res.edges):
-            mine = group.get(min(a, b) * n + max(a, b))
-            lost[k] = 0 if mine is None else mine.size
+        per_edge = by_edge(log["src"], log["dst"], np.flatnonzero(bad), res.edges,
+                           len(res.names))  # (work ~ messages, not x links)  # fmt: skip
+        lost[:] = [mine.size for mine in per_edge]
     cmap = plt.get_cmap("Oranges")
     for k, (a, b) in enumerate(res.edges):
         s = abs(mean[k]) / top

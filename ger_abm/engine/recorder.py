@@ -266,6 +266,20 @@ def by_link(src: np.ndarray, dst: np.ndarray, n: int) -> dict[int, np.ndarray]:
     return {int(k): order[bounds[i]:bounds[i + 1]] for i, k in enumerate(keys)}
 
 
+def by_edge(src: np.ndarray, dst: np.ndarray, at: np.ndarray,
+            edges: Sequence[tuple[int, int]], n: int) -> list[np.ndarray]:  # fmt: skip
+    """For each edge ``(a, b)`` of ``edges``, the positions ``at`` (into ``src`` / ``dst``)
+    of its messages, in their order there (empty where it carries none): :func:`by_link`
+    of those messages, looked up per edge."""
+    group = by_link(src[at], dst[at], n)
+    none = at[:0]
+    out = []
+    for a, b in edges:
+        mine = group.get(min(a, b) * n + max(a, b))
+        out.append(none if mine is None else at[mine])
+    return out
+
+
 def message_report(
     log: dict[str, np.ndarray],
     names: tuple[str, ...],

@@ -85,7 +85,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ger_abm.engine.recorder import by_link
+from ger_abm.engine.recorder import by_edge
 
 if TYPE_CHECKING:
     from ger_abm.engine import SimulationResult
@@ -875,13 +875,10 @@ def _delay_series(rec: rr.RecordingStream, names: tuple[str, ...],
     its arrival; the link named by its GERs as its edge ``(a, b)`` is."""
     ok = log["delay_ms"] >= 0
     arrive = log["sent_ms"] + log["delay_ms"]
-    delivered = np.flatnonzero(ok)
-    group = by_link(log["src"][delivered], log["dst"][delivered], len(names))
-    for a, b in edges:
-        at = group.get(min(a, b) * len(names) + max(a, b))
-        if at is None:
+    per_edge = by_edge(log["src"], log["dst"], np.flatnonzero(ok), edges, len(names))
+    for (a, b), mine in zip(edges, per_edge, strict=True):  # (delivered, in the log's order)
+        if not mine.size:
             continue
-        mine = delivered[at]  # the link's delivered messages, in the log's order
         order = np.argsort(arrive[mine], kind="stable")
         _series(rec, f"network/delay/{names[a]}-{names[b]}", arrive[mine][order] / 1000.0,
                 log["delay_ms"][mine][order].astype(float))  # fmt: skip
@@ -907,11 +904,10 @@ def _loss_series(rec: rr.RecordingStream, names: tuple[str, ...],
     if status is not None:
         bad &= status != "in_flight"
     lost = np.flatnonzero(bad)
-    group = by_link(log["src"][lost], log["dst"][lost], len(names))
-    none = np.zeros(0, dtype=np.intp)
-    for path, mine in [(f"network/lost/{names[a]}-{names[b]}",
-                        lost[group.get(min(a, b) * len(names) + max(a, b), none)])
-                       for a, b in edges] + [("network/lost/all", lost)]:  # fmt: skip
+    per_edge = by_edge(log["src"], log["dst"], lost, edges, len(names))
+    for path, mine in [(f"network/lost/{names[a]}-{names[b]}", at)
+                       for (a, b), at in zip(edges, per_edge, strict=True)] + [
+                       ("network/lost/all", lost)]:  # fmt: skip
         if not mine.size and path != "network/lost/all":
             continue
         t = np.sort(log["sent_ms"][mine], kind="stable") / 1000.0
